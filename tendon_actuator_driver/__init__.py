@@ -1,0 +1,1 @@
+"""Driver for proprioceptive tendon-driven actuators: one ROS node over a swappable backend."""

@@ -1,0 +1,79 @@
+"""The seam between the control loop and whatever moves the tendons.
+
+A backend reads every actuator's sensors and writes every actuator's duty, as arrays of
+one entry per actuator in configuration order. The hardware backend speaks CAN; the sim
+backend steps the plant model. The control loop, the node and every ROS interface sit
+above this seam and are the same for both.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Dict, List
+
+import numpy as np
+
+
+@dataclass
+class SensorSample:
+    """One reading of every actuator's sensors (arrays of length n)."""
+
+    stamp: float
+    """Time of the reading on the loop clock (s)."""
+    load_cell_v: np.ndarray
+    """Raw load-cell amplifier output (V); the node applies gain and offset."""
+    hall_angle: np.ndarray
+    """Single-turn absolute spool angle in [0, 2*pi) (rad)."""
+    motor_current: np.ndarray
+    """Measured motor current (A)."""
+    valid: np.ndarray
+    """True where this actuator's reading is fresh and usable."""
+    device_faults: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.uint32))
+    """Fault bits reported by the device itself (0: none); empty when not reported."""
+
+
+class Backend(abc.ABC):
+    """Reads sensors and writes duty for a fixed set of actuators.
+
+    Lifecycle: `open()` once before use, then `read()`/`write()` once per control cycle,
+    then `close()`. `close()` leaves every motor unpowered and is safe to call twice.
+    """
+
+    #: True when the backend owns time (the sim): the loop then advances a simulated
+    #: clock by one period per cycle and may run faster or slower than real time.
+    simulated: bool = False
+
+    def __init__(self, names: List[str]) -> None:
+        self.names = list(names)
+
+    @property
+    def n(self) -> int:
+        """Number of actuators."""
+        return len(self.names)
+
+    @abc.abstractmethod
+    def open(self) -> None:
+        """Acquire the transport (open the bus, build the plant)."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Command zero duty, release the transport; idempotent."""
+
+    @abc.abstractmethod
+    def read(self) -> SensorSample:
+        """Return the latest sensor reading of every actuator, without blocking long."""
+
+    @abc.abstractmethod
+    def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
+        """Send one duty (signed fraction, already limited) and enable flag per actuator.
+
+        A simulated backend advances its plant by one control period here.
+        """
+
+    def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
+        """Pass device-side settings (limits, watchdog) to actuator `index`; default: none."""
+
+    def diagnostics(self) -> List[Dict[str, str]]:
+        """Per-actuator key/value details for /diagnostics (counters, link state)."""
+        return [{} for _ in self.names]

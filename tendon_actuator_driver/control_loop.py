@@ -1,0 +1,595 @@
+"""The control loop: sensors in, safety, observer, tension controller, duty out.
+
+It runs in a thread of its own at the configured rate, whatever the ROS executor is
+doing, over any `Backend`. It imports no rclpy: the node hands it commands through
+`command()` and takes its state from `snapshot()` or the `on_state` callback, neither of
+which blocks the loop. Everything sent to a motor passes through `_limit_duty()`, the one
+place that enforces each actuator's duty limit, enable and fault state.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, List, Optional, Sequence
+
+import numpy as np
+
+from .backend import Backend, SensorSample
+from .core.controller import TUNED, ControllerGains, TensionController
+from .core.observer import LengthObserver
+
+#: Hardware limit of the actuator (paper: maximum tension 350 N).
+HARDWARE_MAX_TENSION = 350.0
+
+MODE_DISABLED = 0
+MODE_TENSION = 1
+MODE_OPEN_LOOP = 2
+MODE_FAULT = 3
+
+FAULT_OVER_TENSION = 1
+FAULT_SENSOR_RANGE = 2
+FAULT_COMMS_TIMEOUT = 4
+FAULT_DEVICE = 8
+FAULT_EMERGENCY_STOP = 16
+
+FAULT_NAMES = {
+    FAULT_OVER_TENSION: 'over-tension',
+    FAULT_SENSOR_RANGE: 'sensor reading out of range',
+    FAULT_COMMS_TIMEOUT: 'no sensor data (comms timeout)',
+    FAULT_DEVICE: 'device fault',
+    FAULT_EMERGENCY_STOP: 'emergency stop',
+}
+
+TIMEOUT_ACTIONS = ('hold', 'zero', 'disable')
+
+
+def describe_faults(bits: int) -> str:
+    """Human-readable list of the fault bits set in `bits`."""
+    return ', '.join(name for bit, name in FAULT_NAMES.items() if bits & bit) or 'none'
+
+
+@dataclass
+class ActuatorSettings:
+    """Everything the loop needs to know about one actuator (SI units)."""
+
+    gains: ControllerGains = field(default_factory=lambda: TUNED)
+    max_tension: float = 300.0
+    """Largest setpoint accepted (N); at most HARDWARE_MAX_TENSION."""
+    tension_fault_margin: float = 20.0
+    """Measured tension above max_tension + margin latches an over-tension fault (N)."""
+    max_duty: float = 0.9
+    """Largest duty magnitude ever sent to the motor driver (fraction)."""
+    max_setpoint_rate: float = 5000.0
+    """Rate limit applied to setpoint changes (N/s)."""
+    spool_radius: float = 0.004
+    ks_slope: float = 0.0
+    initial_length: float = 0.0
+    load_cell_gain: float = 100.0
+    """Tension per volt of the load-cell amplifier (N/V)."""
+    load_cell_offset: float = 0.0
+    """Amplifier output at zero tension (V)."""
+    load_cell_range: tuple = (-0.1, 5.1)
+    """Physical range of the amplifier output (V); outside it the reading is a fault."""
+    command_timeout: float = 0.0
+    """Watchdog on tension commands (s); 0 disables it."""
+    timeout_action: str = 'hold'
+    """What the watchdog does: 'hold' the last setpoint, ramp to 'zero' N, or 'disable'."""
+    state_rate: float = 100.0
+    """State publication rate (Hz, loop time)."""
+
+
+@dataclass
+class LoopSnapshot:
+    """A consistent copy of the loop's state after one cycle (arrays of length n)."""
+
+    stamp_ns: int
+    measured: np.ndarray
+    mode: np.ndarray
+    faults: np.ndarray
+    watchdog_tripped: np.ndarray
+    tension: np.ndarray
+    setpoint: np.ndarray
+    command: np.ndarray
+    duty: np.ndarray
+    motor_current: np.ndarray
+    spool_angle: np.ndarray
+    spool_angle_raw: np.ndarray
+    length: np.ndarray
+    velocity: np.ndarray
+    length_referenced: np.ndarray
+    p_term: np.ndarray
+    i_term: np.ndarray
+    d_term: np.ndarray
+    ff_term: np.ndarray
+    damping_term: np.ndarray
+    due: np.ndarray
+    """True for each actuator whose state is due for publication at this cycle."""
+
+
+@dataclass
+class Counters:
+    """Per-actuator event counters (arrays) and loop-wide timing figures."""
+
+    setpoints_refused: np.ndarray
+    watchdog_trips: np.ndarray
+    faults_latched: np.ndarray
+    deadlines_missed: int = 0
+    cycles: int = 0
+    max_cycle_time: float = 0.0
+
+
+class ControlLoop:
+    """Closed-loop tension control of every actuator of one backend."""
+
+    def __init__(
+        self,
+        backend: Backend,
+        settings: Sequence[ActuatorSettings],
+        rate: float = 1000.0,
+        real_time_factor: float = 1.0,
+        start_time_ns: Optional[int] = None,
+    ) -> None:
+        if rate <= 0 or not math.isfinite(rate):
+            raise ValueError(f'control rate must be positive and finite, got {rate}')
+        if len(settings) != backend.n:
+            raise ValueError('one ActuatorSettings per actuator of the backend')
+        self.backend = backend
+        self.names = backend.names
+        self.n = n = backend.n
+        self.period = 1.0 / rate
+        self.real_time_factor = real_time_factor
+        self.on_state: Optional[Callable[[LoopSnapshot], None]] = None
+        self.on_cycle: Optional[Callable[[int], None]] = None
+        """Called after every cycle with the loop time (ns), e.g. to publish /clock."""
+
+        self.controller = TensionController(n, [s.gains for s in settings])
+        self.observer = LengthObserver(n)
+        self._lock = threading.Lock()
+        self.settings: List[ActuatorSettings] = []
+        self._max_tension = np.zeros(n)
+        self._fault_tension = np.zeros(n)
+        self._max_duty = np.zeros(n)
+        self._rate_limit = np.zeros(n)
+        self._lc_gain = np.zeros(n)
+        self._lc_offset = np.zeros(n)
+        self._lc_min = np.zeros(n)
+        self._lc_max = np.zeros(n)
+        self._timeout = np.zeros(n)
+        self._timeout_action = [''] * n
+        self._state_period = np.zeros(n)
+
+        self._mode = np.full(n, MODE_DISABLED, dtype=np.uint8)
+        self._faults = np.zeros(n, dtype=np.uint32)
+        self._command = np.zeros(n)
+        self._command_time = np.full(n, -math.inf)
+        self._commanded = np.zeros(n, dtype=bool)
+        self._setpoint = np.zeros(n)
+        self._open_loop_duty = np.zeros(n)
+        self._tripped = np.zeros(n, dtype=bool)
+        self._measured = np.zeros(n, dtype=bool)
+        self._referenced = np.zeros(n, dtype=bool)
+        self._tension = np.full(n, math.nan)
+        self._duty = np.zeros(n)
+        self._next_publish = np.zeros(n)
+        self._sample: Optional[SensorSample] = None
+        self.counters = Counters(
+            setpoints_refused=np.zeros(n, dtype=np.int64),
+            watchdog_trips=np.zeros(n, dtype=np.int64),
+            faults_latched=np.zeros(n, dtype=np.int64),
+        )
+        self._captures: List[tuple] = []
+
+        self._t = 0.0  # loop time since start (s): simulated, or monotonic on hardware
+        self._t0_ns = time.time_ns() if start_time_ns is None else start_time_ns
+        self._mono0 = time.monotonic()
+        self._snapshot: Optional[LoopSnapshot] = None
+        self._thread: Optional[threading.Thread] = None
+        self._stop = threading.Event()
+        for i, s in enumerate(settings):
+            self.apply_settings(i, s)
+
+    # ----------------------------------------------------------------- settings
+    def apply_settings(self, index: int, s: ActuatorSettings) -> None:
+        """Adopt new settings for one actuator; gains change bumplessly."""
+        with self._lock:
+            if index < len(self.settings):
+                self.settings[index] = s
+            else:
+                self.settings.append(s)
+            g = s.gains
+            self.controller.set_gains(
+                index, kp=g.kp, ki=g.ki, kd=g.kd, kff=g.kff, kv=g.kv, d_filter=g.d_filter)
+            self.controller.duty_limit[index] = s.max_duty
+            self._max_tension[index] = min(s.max_tension, HARDWARE_MAX_TENSION)
+            self._fault_tension[index] = self._max_tension[index] + s.tension_fault_margin
+            self._max_duty[index] = min(abs(s.max_duty), 1.0)
+            self._rate_limit[index] = s.max_setpoint_rate
+            self._lc_gain[index] = s.load_cell_gain
+            self._lc_offset[index] = s.load_cell_offset
+            self._lc_min[index], self._lc_max[index] = s.load_cell_range
+            self._timeout[index] = s.command_timeout
+            self._timeout_action[index] = s.timeout_action
+            self._state_period[index] = 1.0 / s.state_rate if s.state_rate > 0 else math.inf
+            self.observer.spool_radius[index] = s.spool_radius
+            self.observer.ks_slope[index] = s.ks_slope
+            if not self._referenced[index]:
+                self.observer.initial_length[index] = s.initial_length
+
+    # ----------------------------------------------------------------- commands
+    def check_setpoint(self, index: int, value: float) -> Optional[str]:
+        """Return why `value` is not an acceptable tension setpoint, or None if it is."""
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            return f'setpoint {value!r} is not a finite number'
+        if value < 0.0:
+            return f'setpoint {value:.3f} N is negative (a tendon can only pull)'
+        if value > self._max_tension[index]:
+            return (f'setpoint {value:.3f} N is above max_tension '
+                    f'{self._max_tension[index]:.1f} N')
+        return None
+
+    def command(self, index: int, value: float) -> Optional[str]:
+        """Set actuator `index`'s tension setpoint (N); returns the refusal reason, if any.
+
+        Only the newest command counts: nothing queues behind anything.
+        """
+        reason = self.check_setpoint(index, value)
+        if reason is not None:
+            self.counters.setpoints_refused[index] += 1
+            return reason
+        self._command[index] = float(value)
+        self._command_time[index] = self._t
+        self._commanded[index] = True
+        if self._tripped[index]:
+            self._tripped[index] = False
+            if self._timeout_action[index] == 'disable' and self._mode[index] == MODE_DISABLED \
+                    and self._faults[index] == 0:
+                self._set_mode(index, MODE_TENSION)
+        return None
+
+    def enable(self, index: int, on: bool) -> Optional[str]:
+        """Enable or disable closed-loop tension control; returns why not, if refused."""
+        with self._lock:
+            if on:
+                if self._faults[index]:
+                    return ('cannot enable with a latched fault: '
+                            f'{describe_faults(int(self._faults[index]))}; call clear_fault')
+                if not self._measured[index]:
+                    return 'cannot enable before the first sensor reading'
+                if not self._commanded[index]:
+                    # Enabled before any command: hold the tension there is.
+                    self._command[index] = max(float(self._tension[index]), 0.0)
+                self._command_time[index] = self._t
+                self._tripped[index] = False
+                self._set_mode(index, MODE_TENSION)
+            else:
+                self._set_mode(index, MODE_DISABLED)
+        return None
+
+    def set_open_loop(self, index: int, duty: float) -> None:
+        """Drive actuator `index` at a fixed duty (feedforward calibration)."""
+        with self._lock:
+            if self._faults[index]:
+                raise RuntimeError(describe_faults(int(self._faults[index])))
+            self._open_loop_duty[index] = float(duty)
+            self._set_mode(index, MODE_OPEN_LOOP)
+
+    def emergency_stop(self, index: Optional[int] = None) -> None:
+        """Latch an emergency-stop fault: duty 0 until clear_fault."""
+        indices = range(self.n) if index is None else [index]
+        with self._lock:
+            for i in indices:
+                self._latch(i, FAULT_EMERGENCY_STOP)
+
+    def clear_fault(self, index: int) -> Optional[str]:
+        """Clear latched faults; refused while the cause is still there."""
+        with self._lock:
+            bits = int(self._faults[index])
+            if bits == 0:
+                return None
+            still = self._fault_causes(index)
+            if still:
+                return f'fault still present: {describe_faults(still)}'
+            self._faults[index] = 0
+            self._set_mode(index, MODE_DISABLED)
+        return None
+
+    def set_length_reference(self, index: int, length: float) -> Optional[str]:
+        """Declare the current tendon length of actuator `index` (m)."""
+        if not math.isfinite(length):
+            return f'length {length!r} is not finite'
+        if not self.observer.initialised[index]:
+            return 'no spool angle reading yet'
+        with self._lock:
+            self.observer.set_reference(index, float(length))
+            self._referenced[index] = True
+        return None
+
+    def mean_load_cell_v(self, index: int, duration: float) -> float:
+        """Average raw load-cell voltage of one actuator over `duration` of loop time."""
+        samples = self.capture(index, duration, lambda s, i: s.load_cell_v[i])
+        values = np.array([v for _, v in samples])
+        if values.size == 0 or not np.all(np.isfinite(values)):
+            raise RuntimeError('no valid load-cell readings')
+        return float(values.mean())
+
+    def capture(self, index: int, duration: float,
+                pick: Callable[[SensorSample, int], float] = None,
+                timeout: Optional[float] = None) -> list:
+        """Collect (t, value) of one actuator for `duration` seconds of loop time.
+
+        Blocks the caller (not the loop); `pick` chooses the value (default: tension).
+        """
+        done = threading.Event()
+        rows: list = []
+        entry = (index, self._t + duration, pick, rows, done)
+        with self._lock:
+            self._captures.append(entry)
+        wall = timeout if timeout is not None else 10.0 + duration / max(
+            self.real_time_factor if self.real_time_factor > 0 else 1.0, 1e-3) * 2.0
+        if not done.wait(wall):
+            with self._lock:
+                if entry in self._captures:
+                    self._captures.remove(entry)
+            raise TimeoutError(f'capture of {duration} s did not finish in {wall:.1f} s')
+        return rows
+
+    # ----------------------------------------------------------------- state
+    @property
+    def time(self) -> float:
+        """Loop time since start (s)."""
+        return self._t
+
+    @property
+    def stamp_ns(self) -> int:
+        """Loop time as nanoseconds since the epoch (the sim's clock, or the wall clock)."""
+        return self._t0_ns + int(round(self._t * 1e9))
+
+    def restart_clock(self) -> None:
+        """Re-anchor loop time to the wall clock (hardware: after a pause in the loop)."""
+        if not self.backend.simulated:
+            self._t0_ns = time.time_ns() - int(round(self._t * 1e9))
+            self._mono0 = time.monotonic() - self._t
+
+    def snapshot(self) -> Optional[LoopSnapshot]:
+        """The state after the latest cycle (None before the first)."""
+        return self._snapshot
+
+    @property
+    def faults(self) -> np.ndarray:
+        return self._faults.copy()
+
+    @property
+    def modes(self) -> np.ndarray:
+        return self._mode.copy()
+
+    @property
+    def watchdog_tripped(self) -> np.ndarray:
+        return self._tripped.copy()
+
+    @property
+    def last_sample(self) -> Optional[SensorSample]:
+        return self._sample
+
+    # ----------------------------------------------------------------- thread
+    def start(self) -> None:
+        """Start the loop thread (idempotent)."""
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name='control_loop', daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the loop thread and leave every motor unpowered (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        with self._lock:
+            for i in range(self.n):
+                if self._mode[i] in (MODE_TENSION, MODE_OPEN_LOOP):
+                    self._set_mode(i, MODE_DISABLED)
+        self._duty[:] = 0.0
+        self.backend.write(np.zeros(self.n), np.zeros(self.n, dtype=bool))
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _run(self) -> None:
+        period_wall = (self.period / self.real_time_factor
+                       if self.real_time_factor > 0 and math.isfinite(self.real_time_factor)
+                       else 0.0)
+        next_deadline = time.perf_counter()
+        while not self._stop.is_set():
+            started = time.perf_counter()
+            self.step()
+            elapsed = time.perf_counter() - started
+            c = self.counters
+            c.cycles += 1
+            c.max_cycle_time = max(c.max_cycle_time, elapsed)
+            if period_wall <= 0.0:
+                continue
+            next_deadline += period_wall
+            delay = next_deadline - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            elif -delay > period_wall:
+                # A whole period late: count it, and start afresh rather than rush to
+                # catch up with cycles that are long gone.
+                c.deadlines_missed += 1
+                next_deadline = time.perf_counter()
+
+    # ----------------------------------------------------------------- one cycle
+    def _next_time(self, dt: float) -> float:
+        if self.backend.simulated:
+            return self._t + dt
+        return time.monotonic() - self._mono0
+
+    def _cycle_dt(self) -> float:
+        """The time step of this cycle: nominal in simulation, as measured on hardware."""
+        if self.backend.simulated or self._t == 0.0:
+            return self.period
+        elapsed = time.monotonic() - self._mono0 - self._t
+        return min(max(elapsed, 0.2 * self.period), 5.0 * self.period)
+
+    def step(self) -> None:
+        """Run one control cycle: read, check, observe, control, limit, write."""
+        dt = self._cycle_dt()
+        sample = self.backend.read()
+        self._sample = sample
+        with self._lock:
+            valid = np.asarray(sample.valid, dtype=bool)
+            tension = self._lc_gain * (sample.load_cell_v - self._lc_offset)
+            tension = np.where(valid, tension, math.nan)
+            self._measured |= valid
+            self._tension = np.where(valid, tension, self._tension)
+            self._check_faults(sample, valid)
+            self.observer.update(sample.hall_angle, valid, dt)
+
+            self._watchdog()
+            # Setpoint: the newest command, rate limited, never above the limit.
+            target = np.where(self._mode == MODE_TENSION, self._command, 0.0)
+            zero = self._tripped & np.array([a == 'zero' for a in self._timeout_action])
+            target = np.where(zero, 0.0, target)
+            target = np.minimum(target, self._max_tension)
+            step_max = self._rate_limit * dt
+            self._setpoint += np.clip(target - self._setpoint, -step_max, step_max)
+            self._setpoint = np.where(self._mode == MODE_TENSION, self._setpoint,
+                                      np.where(np.isfinite(self._tension), self._tension, 0.0)
+                                      .clip(0.0, None))
+
+            closed = (self._mode == MODE_TENSION) & valid
+            measured = np.where(valid, self._tension, self._setpoint)
+            duty = self.controller.update(
+                self._setpoint, measured, self.observer.velocity, closed, dt)
+            duty = np.where(self._mode == MODE_OPEN_LOOP, self._open_loop_duty, duty)
+            self._duty = self._limit_duty(duty)
+            self._t = self._next_time(dt)
+            self._serve_captures(sample)
+            snap = self._make_snapshot(sample) if self.on_state is not None else None
+        self.backend.write(self._duty, self._mode >= MODE_TENSION)
+        if snap is not None:
+            self._snapshot = snap
+            if snap.due.any():
+                self.on_state(snap)
+        if self.on_cycle is not None:
+            self.on_cycle(self.stamp_ns)
+
+    def _limit_duty(self, duty: np.ndarray) -> np.ndarray:
+        """The last word on what reaches a motor: finite, within max_duty, 0 unless driving."""
+        duty = np.where(np.isfinite(duty), duty, 0.0)
+        duty = np.clip(duty, -self._max_duty, self._max_duty)
+        driving = ((self._mode == MODE_TENSION) | (self._mode == MODE_OPEN_LOOP)) \
+            & (self._faults == 0)
+        return np.where(driving, duty, 0.0)
+
+    def _check_faults(self, sample: SensorSample, valid: np.ndarray) -> None:
+        v = sample.load_cell_v
+        with np.errstate(invalid='ignore'):
+            bad_lc = valid & ~((v >= self._lc_min) & (v <= self._lc_max))
+            bad_hall = valid & ~((sample.hall_angle >= 0.0) & (sample.hall_angle < 2 * math.pi))
+            bad_current = valid & ~np.isfinite(sample.motor_current)
+            over = valid & (self._tension > self._fault_tension)
+        for i in np.flatnonzero(bad_lc | bad_hall | bad_current):
+            self._latch(int(i), FAULT_SENSOR_RANGE)
+        for i in np.flatnonzero(over):
+            self._latch(int(i), FAULT_OVER_TENSION)
+        for i in np.flatnonzero(~valid & self._measured):
+            self._latch(int(i), FAULT_COMMS_TIMEOUT)
+        dev = sample.device_faults
+        if len(dev) == self.n:
+            for i in np.flatnonzero(dev != 0):
+                self._latch(int(i), FAULT_DEVICE)
+        self._current_causes = (bad_lc | bad_hall | bad_current, over, ~valid, dev)
+
+    def _fault_causes(self, index: int) -> int:
+        """Fault bits whose cause is still present at the latest cycle."""
+        causes = getattr(self, '_current_causes', None)
+        if causes is None:
+            return 0
+        rng, over, invalid, dev = causes
+        bits = 0
+        bits |= FAULT_SENSOR_RANGE if rng[index] else 0
+        bits |= FAULT_OVER_TENSION if over[index] else 0
+        bits |= FAULT_COMMS_TIMEOUT if invalid[index] else 0
+        bits |= FAULT_DEVICE if len(dev) == self.n and dev[index] else 0
+        return bits & int(self._faults[index])
+
+    def _latch(self, index: int, bit: int) -> None:
+        if not self._faults[index] & bit:
+            self.counters.faults_latched[index] += 1
+        self._faults[index] |= bit
+        self._set_mode(index, MODE_FAULT)
+
+    def _set_mode(self, index: int, mode: int) -> None:
+        if self._faults[index] and mode != MODE_FAULT:
+            mode = MODE_FAULT
+        if mode == self._mode[index]:
+            return
+        if mode == MODE_TENSION:
+            # Bumpless start: the setpoint starts where the tension is.
+            t = self._tension[index]
+            self._setpoint[index] = max(t, 0.0) if math.isfinite(t) else 0.0
+        mask = np.zeros(self.n, dtype=bool)
+        mask[index] = True
+        self.controller.reset(mask)
+        self._mode[index] = mode
+
+    def _watchdog(self) -> None:
+        active = (self._mode == MODE_TENSION) & (self._timeout > 0)
+        late = active & ((self._t - self._command_time) > self._timeout)
+        for i in np.flatnonzero(late & ~self._tripped):
+            i = int(i)
+            self._tripped[i] = True
+            self.counters.watchdog_trips[i] += 1
+            if self._timeout_action[i] == 'disable':
+                self._set_mode(i, MODE_DISABLED)
+
+    def _serve_captures(self, sample: SensorSample) -> None:
+        if not self._captures:
+            return
+        for entry in list(self._captures):
+            index, t_end, pick, rows, done = entry
+            value = self._tension[index] if pick is None else pick(sample, index)
+            rows.append((self._t, float(value)))
+            if self._t >= t_end - 1e-12:
+                self._captures.remove(entry)
+                done.set()
+
+    def _make_snapshot(self, sample: SensorSample) -> LoopSnapshot:
+        due = self._t + 1e-9 >= self._next_publish
+        if due.any():
+            self._next_publish = np.where(
+                due, np.maximum(self._next_publish + self._state_period, self._t),
+                self._next_publish)
+        m = self._measured
+        nan = math.nan
+        c = self.controller
+        ob = self.observer
+        return LoopSnapshot(
+            stamp_ns=self.stamp_ns,
+            measured=m.copy(),
+            mode=self._mode.copy(),
+            faults=self._faults.copy(),
+            watchdog_tripped=self._tripped.copy(),
+            tension=self._tension.copy(),
+            setpoint=self._setpoint.copy(),
+            command=self._command.copy(),
+            duty=self._duty.copy(),
+            motor_current=np.where(m, sample.motor_current, nan),
+            spool_angle=np.where(ob.initialised, ob.cumulative_angle, nan),
+            spool_angle_raw=np.where(m, sample.hall_angle, nan),
+            length=np.where(ob.initialised, ob.length, nan),
+            velocity=np.where(ob.initialised, ob.velocity, nan),
+            length_referenced=self._referenced.copy(),
+            p_term=c.p_term.copy(),
+            i_term=c.i_term.copy(),
+            d_term=c.d_term.copy(),
+            ff_term=c.ff_term.copy(),
+            damping_term=c.damping_term.copy(),
+            due=due,
+        )

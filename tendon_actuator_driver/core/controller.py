@@ -1,0 +1,190 @@
+"""Feedforward PID tension controller (paper section 3.2), batched over actuators.
+
+    u = Kp*e + I + D + Kff*r - Kv*v,    e = r - y,    dI/dt = Ki*e
+
+r: tension setpoint (N), y: measured tension (N), v: tendon velocity (m/s, positive when
+reeling in), u: duty (signed fraction). The paper's controller is the first four terms;
+`kv` adds damping on the spool's velocity from the Hall angle (0 leaves the paper's law).
+
+* D acts on the measurement, -Kd * dy/dt, through a first-order filter of time constant
+  `d_filter`: it equals Kd * de/dt while the setpoint holds, and a setpoint step causes no
+  derivative kick.
+* The integral is held in duty units, so changing Ki does not bump the output; it is
+  clamped to +-`i_limit`, frozen while the output saturates in the error's direction
+  (anti-windup), and integrates only while |e| <= `i_band` (integral separation: no
+  windup while the tendon takes up slack).
+* Disabled actuators get exactly 0 and their state is cleared; on the enable edge the
+  derivative filter starts from the current measurement (no kick from stale memory) and
+  the integral from zero, or from the value that makes the first output equal `track`.
+* `set_gains` is bumpless: the integral absorbs the change of the other terms, so the
+  next output equals the last one for unchanged inputs (within the integral's clamp).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Optional, Sequence, Union
+
+import numpy as np
+
+
+@dataclass
+class ControllerGains:
+    """Gains of one actuator's tension controller."""
+
+    kp: float = 0.0
+    """Proportional gain (duty per N)."""
+    ki: float = 0.0
+    """Integral gain (duty per N s)."""
+    kd: float = 0.0
+    """Derivative gain on the measured tension (duty s per N)."""
+    kff: float = 0.0
+    """Feedforward gain (duty per N of setpoint): the inverse slope of Fig. 11."""
+    kv: float = 0.0
+    """Velocity damping on the tendon velocity (duty per m/s); 0: none."""
+    d_filter: float = 0.01
+    """Time constant of the derivative's low-pass filter (s)."""
+    i_limit: float = 0.3
+    """Clamp of the integral's contribution (duty)."""
+    i_band: float = math.inf
+    """Integrate only while |error| <= i_band (N); inf: always."""
+
+
+#: The paper's PID as our simulated bench reproduces it: Kp*526 N/duty ~ 2 and a modest
+#: integral, so an error of a few percent is still decaying 2.5-3 s after the step, and
+#: a derivative that damps the 1.3 Hz mode enough for ~0.6 s rises without ringing.
+PAPER_PID = ControllerGains(kp=0.004, ki=0.003, kd=0.0006, kff=0.0, kv=0.0,
+                            d_filter=0.02, i_limit=1.0)
+#: The same feedback with the feedforward of the open-loop fit (section 4.4, Fig. 11).
+PAPER_FF_PID = ControllerGains(kp=0.004, ki=0.003, kd=0.0006, kff=1.0 / 505.0, kv=0.0,
+                               d_filter=0.02, i_limit=1.0)
+#: Ours, the node's default: feedforward, tension feedback, velocity damping from the
+#: Hall angle for a near-critically damped mode, and a separated, clamped integral.
+TUNED = ControllerGains(kp=0.006, ki=0.02, kd=0.0, kff=1.0 / 505.0, kv=12.0,
+                        d_filter=0.01, i_limit=0.15, i_band=20.0)
+
+_GAIN_NAMES = tuple(f.name for f in fields(ControllerGains))
+
+
+class TensionController:
+    """Feedforward PID for a batch of `n` actuators, all state held as arrays."""
+
+    def __init__(
+        self,
+        n: int,
+        gains: Union[ControllerGains, Sequence[ControllerGains]] = TUNED,
+        duty_limit: Union[float, np.ndarray] = 1.0,
+    ) -> None:
+        if n < 1:
+            raise ValueError(f"n must be at least 1, got {n}")
+        self.n = int(n)
+        glist = [gains] * n if isinstance(gains, ControllerGains) else list(gains)
+        if len(glist) != n:
+            raise ValueError(f"got {len(glist)} ControllerGains for {n} actuators")
+        for name in _GAIN_NAMES:
+            setattr(self, name, np.array([float(getattr(g, name)) for g in glist]))
+        self.duty_limit = np.broadcast_to(np.asarray(duty_limit, dtype=float),
+                                          (n,)).copy()
+        z = np.zeros(n)
+        self.p_term = z.copy()
+        self.i_term = z.copy()
+        self.d_term = z.copy()
+        self.ff_term = z.copy()
+        self.damping_term = z.copy()
+        self.output = z.copy()
+        self._y_prev = z.copy()
+        self._deriv = z.copy()            # filtered -dy/dt (N/s)
+        self._enabled = np.zeros(n, dtype=bool)
+        self._last_e = z.copy()
+        self._last_r = z.copy()
+        self._last_v = z.copy()
+
+    def gains(self, index: int) -> ControllerGains:
+        """The gains of actuator `index`."""
+        return ControllerGains(**{name: float(getattr(self, name)[index])
+                                  for name in _GAIN_NAMES})
+
+    def set_gains(self, index: int, **changes: float) -> None:
+        """Change actuator `index`'s gains (names of ControllerGains); bumpless."""
+        unknown = set(changes) - set(_GAIN_NAMES) - {'duty_limit'}
+        if unknown:
+            raise ValueError(f"unknown gain(s): {', '.join(sorted(unknown))}")
+        j = int(index)
+        before = (self.kp[j] * self._last_e[j] + self.kff[j] * self._last_r[j]
+                  - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
+        for name, value in changes.items():
+            getattr(self, name)[j] = float(value)
+        after = (self.kp[j] * self._last_e[j] + self.kff[j] * self._last_r[j]
+                 - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
+        if self._enabled[j]:
+            lim = self.i_limit[j]
+            self.i_term[j] = min(max(self.i_term[j] + before - after, -lim), lim)
+
+    def update(
+        self,
+        setpoint: np.ndarray,
+        measured: np.ndarray,
+        velocity: np.ndarray,
+        enabled: np.ndarray,
+        dt: float,
+        track: Optional[np.ndarray] = None,
+    ) -> np.ndarray:
+        """One control step of length `dt` (s); returns the duty per actuator.
+
+        The duty is saturated to +-duty_limit and exactly 0 where not `enabled`. `track`
+        (optional) is the duty each actuator was getting before it was enabled: on the
+        enable edge the integral starts where the output continues from it.
+        """
+        r = np.asarray(setpoint, dtype=float)
+        y = np.asarray(measured, dtype=float)
+        v = np.asarray(velocity, dtype=float)
+        en = np.asarray(enabled, dtype=bool)
+        rising = en & ~self._enabled
+        if rising.any():
+            self._y_prev[rising] = y[rising]
+            self._deriv[rising] = 0.0
+            self.i_term[rising] = 0.0
+        e = r - y
+        # Filtered derivative of -y (backward Euler of Kd s / (1 + tau s)): no kick.
+        tau = self.d_filter
+        self._deriv = (tau * self._deriv - (y - self._y_prev)) / (tau + dt)
+        self._y_prev = y.copy()
+        self.p_term = self.kp * e
+        self.ff_term = self.kff * r
+        self.d_term = self.kd * self._deriv
+        self.damping_term = -self.kv * v
+        rest = self.p_term + self.ff_term + self.d_term + self.damping_term
+        lim = self.duty_limit
+        if rising.any():
+            if track is not None:
+                want = np.asarray(track, dtype=float) - rest
+                self.i_term[rising] = want[rising]
+        # Anti-windup: integrate unless the output saturates in the error's direction.
+        i_old = self.i_term
+        u_old = rest + i_old
+        windup = ((u_old >= lim) & (e > 0.0)) | ((u_old <= -lim) & (e < 0.0))
+        grow = np.where(windup | (np.abs(e) > self.i_band), 0.0, self.ki * e * dt)
+        ilim = self.i_limit
+        self.i_term = np.minimum(np.maximum(i_old + grow, -ilim), ilim)
+        u = np.minimum(np.maximum(rest + self.i_term, -lim), lim)
+        off = ~en
+        if off.any():
+            u[off] = 0.0
+            self.i_term[off] = 0.0
+            self._deriv[off] = 0.0
+        self._enabled = en.copy()
+        self._last_e = e
+        self._last_r = r.copy()
+        self._last_v = v.copy()
+        self.output = u
+        return u.copy()
+
+    def reset(self, mask: Optional[np.ndarray] = None) -> None:
+        """Clear the state of the actuators in `mask` (all when None); gains are kept."""
+        sel = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        for arr in (self.p_term, self.i_term, self.d_term, self.ff_term, self.damping_term,
+                    self.output, self._y_prev, self._deriv, self._last_e, self._last_r,
+                    self._last_v):
+            arr[sel] = 0.0
+        self._enabled[sel] = False

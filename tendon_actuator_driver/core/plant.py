@@ -1,0 +1,428 @@
+"""Plant model of the tendon actuator on the paper's spring bench, batched over actuators.
+
+The six equations of the paper's section 3.1 (SPEC.md, "Plant model"), in motor-shaft
+coordinates, with the bench departures the paper names (section 4.4) added on top:
+
+1. driver current lag            tau_m * di/dt + i = Ki * u        (u: duty, the command)
+2. motor torque                  Tm = Kt * i
+3. motor speed                   Im * dw/dt = Tm - Tl
+4. gearbox                       Tg = (Tl - Ig * dw/dt) * eta_g * i_g
+5. spool                         Ft = Tg / r
+6. spring load                   Ft = Ke * Lt
+
+Eliminating the gearbox input torque Tl between 3 and 4 gives one equation of motion,
+
+    (Im + Ig) * dw/dt = Kt * i - Ft * r / (eta_g * i_g) - friction,
+
+and the spool turns at w / i_g. Departures, each a field of `PlantParams` with its value
+and reason:
+
+* slack: the tendon is taut only once the spool has reeled in `slack` (random per run);
+  before that the motor spins against friction and inertia alone.
+* tendon and structure compliance in series with the bench spring, and a little
+  structural damping, acting only while the tendon is taut.
+* tendon creep above `creep_threshold` (Kelvin-Voigt element: recoverable, bounded).
+* friction: viscous and Coulomb at the motor shaft, plus routing friction on the guide
+  pulley proportional to the tendon's torque (capstan-like).
+* the effective spool radius grows linearly with the angle wound on,
+  r(phi) = r0 + a * phi, so the tendon reeled in is L(phi) = r0 * phi + a * phi**2 / 2.
+* the current-mode driver cannot hold its current once back-EMF uses up the supply
+  voltage (matters only while the spool free-runs in the slack region).
+* sensors: load-cell gain, offset, per-run offset drift and noise; a single-turn Hall
+  angle with quantisation and noise; current noise; a common sensor latency.
+
+Integration, at the control period dt (1 ms by default): the current lag is solved
+exactly for a duty held over the step, and the motor torque uses the current averaged over
+the step; the mechanics advance by semi-implicit (symplectic) Euler, with viscous
+friction implicit and Coulomb friction as an implicit velocity projection (the motor sticks
+when friction can stop it within the step), so it is stable at any dt far below the
+mode period and needs no substeps. doc/science.md gives the measured error against a
+10x finer step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import List, Optional, Sequence, Union
+
+import numpy as np
+
+TWO_PI = 2.0 * math.pi
+
+_NOISE_BLOCK = 512  # steps of sensor noise drawn at once: one RNG call per block
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Physical and sensor parameters of one actuator on the spring bench (SI units).
+
+    The first group is the paper's (Tables 2 and 3); every other value is an assumption,
+    documented where it is declared with the reason for its value (and in doc/science.md).
+    """
+
+    # --- from the paper --------------------------------------------------------------
+    kt: float = 22.78e-3
+    """Motor torque constant Kt (N m/A); also its back-EMF constant (V s/rad). Paper."""
+    rotor_inertia: float = 9.13e-7
+    """Motor rotor inertia Im (kg m^2): 9.13 g cm^2. Paper."""
+    gear_inertia: float = 9.1e-6
+    """Gearbox inertia Ig at the motor side (kg m^2): 91 g cm^2. Paper."""
+    gear_ratio: float = 21.0
+    """Planetary gear ratio i_g. Paper."""
+    gear_efficiency: float = 0.88
+    """Gearbox efficiency eta_g, applied in both directions as the paper's model does."""
+    spool_radius: float = 0.004
+    """Effective spool radius r0 at the start of a run (m). Paper: 4 mm."""
+    spring_stiffness: float = 16e3
+    """Bench load spring Ke (N/m): 16 N/mm, relaxed at the start. Paper."""
+    supply_voltage: float = 24.0
+    """Driver supply voltage (V). Paper: rated voltage 24 V."""
+
+    # --- drive: assumptions ------------------------------------------------------------
+    current_lag: float = 0.002
+    """Driver current-loop time constant tau_m (s). Assumed 2 ms: a PWM-input
+    current-mode driver filters its PWM command and closes its current loop at a few
+    hundred Hz; anything well under the 1.3 Hz mechanics' period behaves the same."""
+    current_gain: float = 5.0
+    """Ki, motor current per unit duty (A). Assumed 5 A at full duty: 5 A at 24 V is the
+    actuator's 120-130 W rating, so full duty is the rated current. Then 350 N (3.3 A at
+    ~105 N/A) needs ~0.67 duty and the paper's 8-48 % sweep spans ~40-250 N, the range of
+    its closed-loop tests, with headroom left for feedback above the feedforward."""
+    max_duty: float = 1.0
+    """Largest duty magnitude the driver accepts (fraction); larger commands clip."""
+    winding_resistance: float = 1.0
+    """Motor winding resistance (ohm). Assumed 1 ohm, typical of a ~20 mm 24 V slotless
+    motor; with back-EMF it caps the free-running speed in the slack region (~950 rad/s
+    at 2.4 A) and plays no part once the tendon is taut."""
+
+    # --- friction and compliance: assumptions ------------------------------------------
+    viscous_friction: float = 2.4e-5
+    """Viscous friction at the motor shaft (N m s/rad), gearbox grease and bearings.
+    Assumed so that the taut open-loop mode has a damping ratio of ~0.15: lightly damped,
+    as SPEC.md says the bench is; it also sets how fast the spool free-runs in the slack
+    region (time constant (Im+Ig)/b ~ 0.4 s), and so the 100-500 ms delays."""
+    coulomb_friction: float = 1.0e-3
+    """Coulomb friction at the motor shaft (N m). Assumed 1 mN m (~4 % of the torque at
+    1 A): small slotless motor plus a planetary stage; it is a +-4.6 N dead band in
+    tension and what makes open-loop steady states scatter by a few newtons."""
+    routing_friction: float = 0.02
+    """Friction on the tendon's routing (guide pulley, spool flange) as a fraction of the
+    tendon's torque at the motor (-). Assumed 2 %: the paper's single-pulley routing is
+    chosen for low friction; it adds a tension-proportional dead band."""
+    tendon_stiffness: float = 2.0e6
+    """Stiffness of the tendon and structure in series with the spring (N/m). Assumed
+    2000 N/mm: a short (~50 mm), ~1 mm UHMWPE tendon plus the frame; it stretches
+    0.15 mm at 300 N, which the observer neglects as the paper does."""
+    tendon_damping: float = 100.0
+    """Structural damping of tendon and spring while taut (N s/m). Assumed 100 N s/m:
+    damping ratio ~0.03 of the taut mode, a minor share next to the motor's friction."""
+    creep_threshold: float = 200.0
+    """Tension above which the tendon creeps (N). Paper: responses change above ~200 N."""
+    creep_compliance: float = 3.0e-6
+    """Creep elongation per newton above the threshold, at equilibrium (m/N). Assumed
+    3 um/N: 0.3 mm at 300 N, about 1.5 % of the spring's extension then."""
+    creep_time: float = 1.0
+    """Creep time constant (s). Assumed 1 s: visible within a 3 s step as in Fig. 12."""
+    radius_growth: float = 0.3e-3 / TWO_PI
+    """Growth of the effective spool radius per radian wound on (m/rad). Assumed 0.3 mm
+    per turn: the tendon partly stacks in the narrow spool; +7.5 % radius per turn. The
+    observer's Ks is then exactly linear: Ks(phi) = 1 + a / (2 r0) * phi."""
+    slack_min: float = 0.007
+    """Smallest initial slack drawn when a run's slack is not given (m)."""
+    slack_max: float = 0.012
+    """Largest initial slack drawn (m). 7-12 mm, uniform: hand pre-tensioning is
+    imprecise; with this range the spool takes 100-500 ms to take the slack up over the
+    paper's 8-48 % duties, its measured delays, and the observer over-reads ~10 mm
+    at the start, the paper's Fig. 14 observation."""
+
+    # --- sensors: assumptions ------------------------------------------------------------
+    load_cell_gain: float = 100.0
+    """True load-cell characteristic, tension = gain * (volts - offset) (N/V). Assumed
+    100 N/V: 350 N is 3.5 V above the offset, inside a 5 V amplifier's swing."""
+    load_cell_offset: float = 0.5
+    """Load-cell amplifier output at zero tension (V). Assumed 0.5 V, keeping the
+    amplifier off its rail at zero load."""
+    load_cell_offset_sigma: float = 0.001
+    """Per-run random drift of the load-cell offset (V, standard deviation). Assumed
+    1 mV = 0.1 N: zero drift of a bridge amplifier between tares."""
+    load_cell_noise: float = 0.005
+    """Load-cell noise (V RMS, white at the sample rate). Assumed 5 mV = 0.5 N, the
+    figure SPEC.md's controller study used."""
+    hall_bits: int = 12
+    """Hall-angle resolution (bits per turn). Assumed 12 bits, typical of 3D Hall
+    sensors' angle output: 1.53 mrad, 6 um of tendon."""
+    hall_noise: float = 0.002
+    """Hall-angle noise before quantisation (rad RMS). Assumed 2 mrad (0.11 deg)."""
+    current_noise: float = 0.01
+    """Motor-current measurement noise (A RMS). Assumed 10 mA."""
+    latency: float = 0.002
+    """Latency of every sensor reading (s), rounded to whole steps. Assumed 2 ms: ADC
+    conversion, amplifier filtering and one CAN frame."""
+    hall_zero: Optional[float] = None
+    """Hall reading at the start of a run (rad); None: uniform at random, as a magnet's
+    mounting angle is arbitrary."""
+
+
+@dataclass
+class PlantSensors:
+    """One sensor reading of every actuator, as the hardware would deliver it."""
+
+    load_cell_v: np.ndarray
+    """Load-cell amplifier output (V)."""
+    hall_angle: np.ndarray
+    """Single-turn spool angle, quantised, in [0, 2*pi) (rad)."""
+    motor_current: np.ndarray
+    """Measured motor current (A)."""
+
+
+def _column(plist: List[PlantParams], name: str) -> np.ndarray:
+    return np.array([float(getattr(p, name)) for p in plist], dtype=float)
+
+
+class Plant:
+    """A batch of `n` actuators on spring benches, stepped together at a fixed `dt`.
+
+    All state is held as arrays of length n. `step(duty)` holds each duty for one `dt`;
+    `sensors()` returns what the hardware would report at the current time (noise,
+    offsets, quantisation, latency); the read-only properties give the true state.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        params: Union[PlantParams, Sequence[PlantParams]] = PlantParams(),
+        dt: float = 1e-3,
+        seed: Optional[int] = None,
+        slack: Union[np.ndarray, float, None] = None,
+    ) -> None:
+        if n < 1:
+            raise ValueError(f"n must be at least 1, got {n}")
+        if not dt > 0.0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        if isinstance(params, PlantParams):
+            plist = [params] * n
+        else:
+            plist = list(params)
+            if len(plist) != n:
+                raise ValueError(f"got {len(plist)} PlantParams for {n} actuators")
+        self.n = int(n)
+        self.dt = float(dt)
+        self.params: List[PlantParams] = plist
+        self._rng = np.random.default_rng(seed)
+        col = {f.name: _column(plist, f.name) for f in fields(PlantParams)
+               if f.name != 'hall_zero'}
+        self._col = col
+
+        # Derived constants, per actuator.
+        inertia = col['rotor_inertia'] + col['gear_inertia']
+        damp = 1.0 + dt * col['viscous_friction'] / inertia
+        self._w_gain = dt / inertia / damp          # rad/s per N m of net torque
+        self._w_keep = 1.0 / damp                   # implicit viscous decay per step
+        self._kt = col['kt']
+        self._ki = col['current_gain']
+        self._max_duty = col['max_duty']
+        self._v_over_r = col['supply_voltage'] / col['winding_resistance']
+        self._emf_over_r = col['kt'] / col['winding_resistance']
+        tau = col['current_lag']
+        self._i_decay = np.exp(-dt / tau)
+        self._i_avg = tau / dt * (1.0 - self._i_decay)   # mean of the decay over a step
+        self._load_per_n = 1.0 / (col['gear_efficiency'] * col['gear_ratio'])
+        self._tc0 = col['coulomb_friction']
+        self._mu = col['routing_friction']
+        self._dt_over_ig = dt / col['gear_ratio']
+        self._inv_ig = 1.0 / col['gear_ratio']
+        self._r0 = col['spool_radius']
+        self._a = col['radius_growth']
+        self._half_a = 0.5 * col['radius_growth']
+        self._r_min = 0.5 * col['spool_radius']
+        self._k_series = 1.0 / (1.0 / col['spring_stiffness'] + 1.0 / col['tendon_stiffness'])
+        self._spring_share = self._k_series / col['spring_stiffness']
+        self._c_tendon = col['tendon_damping']
+        self._creep_f0 = col['creep_threshold']
+        self._creep_c = col['creep_compliance']
+        self._creep_keep = np.exp(-dt / col['creep_time'])
+        self._lc_gain = col['load_cell_gain']
+        self._lc_noise = col['load_cell_noise']
+        self._hall_levels = np.exp2(col['hall_bits'])
+        self._hall_scale = self._hall_levels / TWO_PI
+        self._hall_noise = col['hall_noise']
+        self._i_noise = col['current_noise']
+        self._lag_steps = np.rint(col['latency'] / dt).astype(np.intp)
+        self._depth = int(self._lag_steps.max()) + 1
+        self._cols = np.arange(self.n)
+
+        # State.
+        z = np.zeros(self.n)
+        self._i = z.copy()
+        self._omega = z.copy()
+        self._phi = z.copy()
+        self._creep = z.copy()
+        self._slack = z.copy()
+        self._tension = z.copy()
+        self._r_eff = self._r0.copy()
+        self._lc_offset = col['load_cell_offset'].copy()
+        self._hall_zero = z.copy()
+        self._buf_tension = np.zeros((self._depth, self.n))
+        self._buf_phi = np.zeros((self._depth, self.n))
+        self._buf_i = np.zeros((self._depth, self.n))
+        self._noise = np.zeros((_NOISE_BLOCK, 3, self.n))
+        self._k = 0
+        self.t = 0.0
+        self.reset(slack=slack)
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, mask: Optional[np.ndarray] = None,
+              slack: Union[np.ndarray, float, None] = None) -> None:
+        """Put the actuators in `mask` (all when None) back to rest, spring relaxed.
+
+        `slack` is each one's new initial slack (m), negative for a pre-tension; None
+        draws it uniformly from the params' slack_min..slack_max. The load-cell offset
+        drift is drawn anew; the magnet's zero stays. `t` restarts only when mask is None.
+        """
+        sel = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if sel.shape != (self.n,):
+            raise ValueError(f"mask must have shape ({self.n},), got {sel.shape}")
+        m = int(sel.sum())
+        if slack is None:
+            lo, hi = self._col['slack_min'][sel], self._col['slack_max'][sel]
+            new_slack = lo + (hi - lo) * self._rng.random(m)
+        else:
+            new_slack = np.broadcast_to(np.asarray(slack, dtype=float), (self.n,))[sel]
+        for arr in (self._i, self._omega, self._phi, self._creep):
+            arr[sel] = 0.0
+        self._slack[sel] = new_slack
+        self._r_eff[sel] = self._r0[sel]
+        # A negative slack is a pre-tension: the tendon starts stretched.
+        self._tension[sel] = self._k_series[sel] * np.maximum(-new_slack, 0.0)
+        self._lc_offset[sel] = (self._col['load_cell_offset'][sel]
+                                + self._col['load_cell_offset_sigma'][sel]
+                                * self._rng.standard_normal(m))
+        if mask is None or not hasattr(self, '_hall_set'):
+            zeros = [p.hall_zero for p in self.params]
+            drawn = self._rng.random(self.n) * TWO_PI
+            self._hall_zero[:] = [drawn[j] if z is None else float(z) % TWO_PI
+                                  for j, z in enumerate(zeros)]
+            self._hall_set = True
+        self._buf_tension[:, sel] = self._tension[sel]
+        self._buf_phi[:, sel] = 0.0
+        self._buf_i[:, sel] = 0.0
+        if mask is None:
+            self.t = 0.0
+            self._k = 0
+            self._refill_noise()
+
+    def _refill_noise(self) -> None:
+        self._rng.standard_normal(out=self._noise)
+
+    # ------------------------------------------------------------------ dynamics
+    def step(self, duty: np.ndarray) -> None:
+        """Hold `duty` (signed fraction per actuator, clipped to +-max_duty) for one dt."""
+        u = np.asarray(duty, dtype=float)
+        u = np.minimum(np.maximum(u, -self._max_duty), self._max_duty)
+        omega = self._omega
+        # Eq. 1 with the driver's voltage limit: R i + Kt w must stay within +-V.
+        emf = self._emf_over_r * omega
+        i_target = np.minimum(np.maximum(self._ki * u, -self._v_over_r - emf),
+                              self._v_over_r - emf)
+        di = self._i - i_target
+        i_mean = i_target + di * self._i_avg
+        self._i = i_target + di * self._i_decay
+        # Eqs. 2-5: torque balance at the motor shaft, load from the tendon's tension.
+        load = self._tension * self._r_eff * self._load_per_n
+        coulomb = self._tc0 + self._mu * load
+        w_free = (omega + self._w_gain * (self._kt * i_mean - load)) * self._w_keep
+        # Coulomb friction, implicit: stick when it can stop the motor within this step.
+        stop = np.abs(w_free) - self._w_gain * self._w_keep * coulomb
+        omega = np.copysign(np.maximum(stop, 0.0), w_free)
+        self._omega = omega
+        self._phi += omega * self._dt_over_ig
+        phi = self._phi
+        # Creep: first-order towards its equilibrium elongation, solved exactly.
+        creep_eq = self._creep_c * np.maximum(self._tension - self._creep_f0, 0.0)
+        self._creep = creep_eq + (self._creep - creep_eq) * self._creep_keep
+        # Eq. 6 with slack, series compliance, winding radius and structural damping.
+        self._r_eff = np.maximum(self._r0 + self._a * phi, self._r_min)
+        stretch = phi * (self._r0 + self._half_a * phi) - self._slack - self._creep
+        rate = self._r_eff * omega * self._inv_ig
+        tension = self._k_series * stretch + self._c_tendon * rate
+        self._tension = np.where(stretch > 0.0, np.maximum(tension, 0.0), 0.0)
+
+        self._k += 1
+        self.t = self._k * self.dt
+        row = self._k % self._depth
+        self._buf_tension[row] = self._tension
+        self._buf_phi[row] = phi
+        self._buf_i[row] = self._i
+        if self._k % _NOISE_BLOCK == 0:
+            self._refill_noise()
+
+    def sensors(self) -> PlantSensors:
+        """What the sensors report now: delayed by `latency`, with noise and offsets."""
+        rows = (self._k - self._lag_steps) % self._depth
+        noise = self._noise[self._k % _NOISE_BLOCK]
+        tension = self._buf_tension[rows, self._cols]
+        phi = self._buf_phi[rows, self._cols]
+        current = self._buf_i[rows, self._cols]
+        volts = self._lc_offset + tension / self._lc_gain + self._lc_noise * noise[0]
+        counts = np.floor((self._hall_zero + phi + self._hall_noise * noise[1])
+                          * self._hall_scale)
+        hall = np.mod(counts, self._hall_levels) / self._hall_scale
+        return PlantSensors(load_cell_v=volts, hall_angle=hall,
+                            motor_current=current + self._i_noise * noise[2])
+
+    # ------------------------------------------------------------------ true state
+    @property
+    def tension(self) -> np.ndarray:
+        """True tendon tension (N)."""
+        return self._tension.copy()
+
+    @property
+    def tendon_length(self) -> np.ndarray:
+        """Tendon reeled in by the spool since the start (m): L(phi) = r0 phi + a phi^2/2."""
+        return self._phi * (self._r0 + self._half_a * self._phi)
+
+    @property
+    def load_displacement(self) -> np.ndarray:
+        """Displacement of the spring's end since the start (m): the draw-wire reading."""
+        stretch = self.tendon_length - self._slack - self._creep
+        return np.maximum(stretch, 0.0) * self._spring_share
+
+    @property
+    def spool_angle(self) -> np.ndarray:
+        """Cumulative spool angle since the start (rad)."""
+        return self._phi.copy()
+
+    @property
+    def spool_velocity(self) -> np.ndarray:
+        """Spool angular velocity (rad/s)."""
+        return self._omega * self._inv_ig
+
+    @property
+    def motor_current(self) -> np.ndarray:
+        """True motor current (A)."""
+        return self._i.copy()
+
+    @property
+    def creep(self) -> np.ndarray:
+        """Creep elongation of the tendon (m)."""
+        return self._creep.copy()
+
+    @property
+    def slack(self) -> np.ndarray:
+        """Initial slack of this run (m); negative for a pre-tension."""
+        return self._slack.copy()
+
+    @property
+    def load_cell_offset(self) -> np.ndarray:
+        """True load-cell offset of this run (V), nominal plus drift."""
+        return self._lc_offset.copy()
+
+    @property
+    def hall_zero(self) -> np.ndarray:
+        """Hall reading (before noise) at spool angle zero (rad)."""
+        return self._hall_zero.copy()
+
+    def tension_per_ampere(self) -> np.ndarray:
+        """Static tension per ampere at the current radius, friction aside (N/A)."""
+        return self._kt / (self._r_eff * self._load_per_n)

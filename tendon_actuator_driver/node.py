@@ -1,0 +1,548 @@
+"""The one node both the driver and the sim present: topics, parameters, services, lifecycle.
+
+`ActuatorNode` owns every ROS interface and runs a `ControlLoop` over a backend made by
+a `BackendFactory`: the CAN hardware (`tendon_actuator_driver.can_backend`) or the plant
+model (`tendon_actuator_sim`). What a user sees is therefore identical by construction.
+
+Per actuator `<a>` (relative names, so a namespace applies):
+  <a>/tension_command  std_msgs/Float64 (N)           subscribed, best effort, depth 1
+  <a>/state            tendon_actuator_msgs/ActuatorState  published at <a>.state_rate
+  <a>/enable           std_srvs/SetBool
+  <a>/emergency_stop, <a>/clear_fault, <a>/tare      std_srvs/Trigger
+  <a>/set_length_reference   tendon_actuator_msgs/SetLengthReference
+  <a>/calibrate_feedforward  tendon_actuator_msgs/CalibrateFeedforward
+and emergency_stop (all actuators), /diagnostics, and /clock from a sim that asks for it.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+import threading
+from typing import Callable, List, Optional, Protocol
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
+from std_srvs.srv import SetBool, Trigger
+from tendon_actuator_msgs.msg import ActuatorState
+from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
+
+from .backend import Backend
+from .control_loop import (MODE_DISABLED, MODE_FAULT, ControlLoop, LoopSnapshot,
+                           describe_faults)
+from .core.calibration import fit_feedforward
+from .errors import ConfigurationError, TendonActuatorError
+from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
+
+#: Commands: only the newest matters (a stale setpoint is worth nothing), and best
+#: effort matches every publisher, reliable or not.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.VOLATILE)
+#: State: reliable so that any subscriber (echo, recorder, a controller) matches it.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
+PAPER_SWEEP = (0.08, 0.16, 0.24, 0.32, 0.40, 0.48)
+NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
+_LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
+           'error': DiagnosticStatus.ERROR}
+
+
+class BackendFactory(Protocol):
+    """Makes the backend of an ActuatorNode: CAN hardware or the plant model."""
+
+    #: Shown in diagnostics and logs: 'can', 'sim', ...
+    kind: str
+
+    def declare_parameters(self, node: Node, names: List[str]) -> None:
+        """Declare the backend's own parameters on the node (at construction)."""
+
+    def create(self, node: Node, names: List[str]) -> Backend:
+        """Build the (unopened) backend from the node's parameters (on configure)."""
+
+
+def parameter_descriptor(description: str, low: Optional[float] = None,
+                         high: Optional[float] = None,
+                read_only: bool = False) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=description, read_only=read_only)
+    if low is not None and high is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                     to_value=float(high), step=0.0)]
+    return d
+
+
+class ActuatorNode(LifecycleNode):
+    """A managed node exposing every actuator of one backend."""
+
+    def __init__(self, factory: BackendFactory, node_name: str = 'tendon_actuator',
+                 **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self._factory = factory
+        self.declare_parameter('actuators', Parameter.Type.STRING_ARRAY, parameter_descriptor(
+            'names of the actuators, each with its own topics, services and parameters',
+            read_only=True))
+        self.declare_parameter('control_rate', 1000.0, parameter_descriptor(
+            'control loop rate (Hz)', 10.0, 5000.0, read_only=True))
+        self.declare_parameter('diagnostics_rate', 1.0, parameter_descriptor(
+            '/diagnostics publication rate (Hz)', 0.1, 50.0, read_only=True))
+        self.declare_parameter('enable_on_activate', True, parameter_descriptor(
+            'enable tension control of every actuator when the node activates'))
+        self.declare_parameter('autostart', True, parameter_descriptor(
+            'configure and activate at start-up, without a lifecycle manager',
+            read_only=True))
+        names = list(self.get_parameter('actuators').value or [])
+        self.names = self._check_names(names)
+        for name in self.names:
+            for spec in ACTUATOR_PARAMS:
+                self.declare_parameter(f'{name}.{spec.name}', spec.default, parameter_descriptor(
+                    spec.description, spec.low, spec.high))
+        factory.declare_parameters(self, self.names)
+        self.add_on_set_parameters_callback(self._validate_parameters_callback)
+        self.add_post_set_parameters_callback(self._apply_parameters_callback)
+
+        self.loop: Optional[ControlLoop] = None
+        self._backend: Optional[Backend] = None
+        self._handles: list = []
+        self._state_pubs: list = []
+        self._diag_pub = None
+        self._clock_pub = None
+        self._diag_timer = None
+        self._state_msgs = [ActuatorState(name=n) for n in self.names]
+        for msg, name in zip(self._state_msgs, self.names):
+            msg.header.frame_id = name
+        self._last_refusal: List[str] = [''] * len(self.names)
+        self._pending: Optional[LoopSnapshot] = None
+        self._wake = threading.Condition()
+        self._publishing = False
+        self._publisher_thread: Optional[threading.Thread] = None
+        self._slow_group = MutuallyExclusiveCallbackGroup()
+        self._clock_every = 1
+        self._cycle_count = 0
+
+    # ------------------------------------------------------------- configuration
+    @staticmethod
+    def _check_names(names: List[str]) -> List[str]:
+        if not names:
+            raise ConfigurationError("parameter 'actuators' must name at least one actuator")
+        for n in names:
+            if not NAME_RE.match(n):
+                raise ConfigurationError(
+                    f"actuator name '{n}' must start with a letter and hold only letters, "
+                    'digits and underscores (it becomes part of topic and parameter names)')
+        if len(set(names)) != len(names):
+            raise ConfigurationError(f'actuator names must be unique: {names}')
+        return names
+
+    def _split(self, full: str):
+        name, _, key = full.partition('.')
+        if name in self.names and key in SPECS:
+            return self.names.index(name), key
+        return None, None
+
+    def _validate_parameters_callback(self, params: List[Parameter]) -> SetParametersResult:
+        for p in params:
+            index, key = self._split(p.name)
+            if index is None:
+                continue
+            reason = check_value(key, p.value)
+            if reason is not None:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters_callback(self, params: List[Parameter]) -> None:
+        if self.loop is None:
+            return
+        touched = {self._split(p.name)[0] for p in params} - {None}
+        for index in touched:
+            self.loop.apply_settings(index, self._settings(index))
+
+    def _settings(self, index: int):
+        name = self.names[index]
+        values = {s.name: self.get_parameter(f'{name}.{s.name}').value for s in ACTUATOR_PARAMS}
+        return settings_from(values)
+
+    # ------------------------------------------------------------- lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            backend = self._factory.create(self, self.names)
+            backend.open()
+        except (TendonActuatorError, OSError, ValueError) as e:
+            self.get_logger().error(f'cannot open the {self._factory.kind} backend: {e}')
+            return TransitionCallbackReturn.FAILURE
+        self._backend = backend
+        rate = self.get_parameter('control_rate').value
+        self.loop = ControlLoop(backend, [self._settings(i) for i in range(len(self.names))],
+                                rate=rate,
+                                real_time_factor=getattr(backend, 'real_time_factor', 1.0))
+        self.loop.on_state = self._on_state
+        if getattr(backend, 'publish_clock', False):
+            self._clock_pub = self.create_publisher(Clock, '/clock', 10)
+            clock_rate = getattr(backend, 'clock_rate', rate)
+            self._clock_every = max(1, int(round(rate / clock_rate)))
+            self.loop.on_cycle = self._on_cycle
+        self._state_pubs = [self.create_lifecycle_publisher(ActuatorState, f'{n}/state',
+                                                            STATE_QOS)
+                            for n in self.names]
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        h = self._handles
+        for i, n in enumerate(self.names):
+            h.append(self.create_subscription(
+                Float64, f'{n}/tension_command',
+                lambda msg, i=i: self._command_callback(i, msg.data), COMMAND_QOS))
+            h.append(self.create_service(SetBool, f'{n}/enable',
+                                         lambda rq, rs, i=i: self._enable_callback(i, rq, rs)))
+            h.append(self.create_service(Trigger, f'{n}/emergency_stop',
+                                         lambda rq, rs, i=i: self._estop_callback(i, rs)))
+            h.append(self.create_service(Trigger, f'{n}/clear_fault',
+                                         lambda rq, rs, i=i: self._clear_callback(i, rs)))
+            h.append(self.create_service(
+                Trigger, f'{n}/tare', lambda rq, rs, i=i: self._tare_callback(i, rs),
+                callback_group=self._slow_group))
+            h.append(self.create_service(
+                SetLengthReference, f'{n}/set_length_reference',
+                lambda rq, rs, i=i: self._length_callback(i, rq, rs)))
+            h.append(self.create_service(
+                CalibrateFeedforward, f'{n}/calibrate_feedforward',
+                lambda rq, rs, i=i: self._calibrate_callback(i, rq, rs),
+                callback_group=self._slow_group))
+        h.append(self.create_service(Trigger, 'emergency_stop',
+                                     lambda rq, rs: self._estop_callback(None, rs)))
+        self._diag_timer = self.create_timer(
+            1.0 / self.get_parameter('diagnostics_rate').value, self._publish_diagnostics)
+        self.get_logger().info(
+            f"configured {len(self.names)} actuators ({', '.join(self.names)}) on the "
+            f'{self._factory.kind} backend at {rate:g} Hz')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        assert self.loop is not None
+        self._publishing = True
+        self._publisher_thread = threading.Thread(target=self._publisher_run,
+                                                  name='state_publisher', daemon=True)
+        self._publisher_thread.start()
+        self.loop.start()
+        if self.get_parameter('enable_on_activate').value:
+            self._enable_all_when_measured()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_driving()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _enable_all_when_measured(self, timeout: float = 2.0) -> None:
+        loop = self.loop
+        deadline = threading.Event()
+        for i, n in enumerate(self.names):
+            reason = loop.enable(i, True)
+            waited = 0.0
+            while reason == 'cannot enable before the first sensor reading' and waited < timeout:
+                deadline.wait(0.005)
+                waited += 0.005
+                reason = loop.enable(i, True)
+            if reason is not None:
+                self.get_logger().warning(f'{n}: not enabled on activation: {reason}')
+
+    def _stop_driving(self) -> None:
+        """Stop the loop with every motor unpowered, and the state publisher with it."""
+        if self.loop is not None:
+            self.loop.stop()
+        self._publishing = False
+        with self._wake:
+            self._wake.notify_all()
+        if self._publisher_thread is not None:
+            self._publisher_thread.join(timeout=2.0)
+            self._publisher_thread = None
+
+    def _release(self) -> None:
+        """Undo configure: motors off, backend closed, interfaces destroyed (idempotent)."""
+        self._stop_driving()
+        if self._backend is not None:
+            self._backend.close()
+            self._backend = None
+        for handle in self._handles:
+            if hasattr(handle, 'srv_name'):
+                self.destroy_service(handle)
+            else:
+                self.destroy_subscription(handle)
+        self._handles = []
+        for pub in self._state_pubs:
+            self.destroy_lifecycle_publisher(pub)
+        self._state_pubs = []
+        for pub in (self._diag_pub, self._clock_pub):
+            if pub is not None:
+                self.destroy_publisher(pub)
+        self._diag_pub = self._clock_pub = None
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        self.loop = None
+
+    def destroy_node(self) -> None:
+        """Leave every motor unpowered before the node goes."""
+        self._release()
+        super().destroy_node()
+
+    # ------------------------------------------------------------- commands
+    def _command_callback(self, index: int, value: float) -> None:
+        if self.loop is None:
+            return
+        reason = self.loop.command(index, value)
+        if reason is not None:
+            self._last_refusal[index] = reason
+            self.get_logger().warning(f'{self.names[index]}: refused: {reason}',
+                                      throttle_duration_sec=1.0)
+
+    def _enable_callback(self, index, request, response):
+        reason = self.loop.enable(index, bool(request.data))
+        response.success = reason is None
+        response.message = reason or ('enabled' if request.data else 'disabled')
+        return response
+
+    def _estop_callback(self, index, response):
+        self.loop.emergency_stop(index)
+        who = 'all actuators' if index is None else self.names[index]
+        self.get_logger().warning(f'emergency stop: {who}')
+        response.success = True
+        response.message = f'emergency stop latched on {who}; clear_fault to release'
+        return response
+
+    def _clear_callback(self, index, response):
+        reason = self.loop.clear_fault(index)
+        response.success = reason is None
+        response.message = reason or 'faults cleared; actuator disabled, enable to drive'
+        return response
+
+    def _tare_callback(self, index, response):
+        name = self.names[index]
+        if self.loop.modes[index] not in (MODE_DISABLED, MODE_FAULT):
+            response.success = False
+            response.message = 'disable the actuator first: tare needs the tendon unloaded'
+            return response
+        try:
+            offset = self.loop.mean_load_cell_v(index, 0.2)
+        except (RuntimeError, TimeoutError) as e:
+            response.success = False
+            response.message = f'tare failed: {e}'
+            return response
+        result = self.set_parameters([Parameter(f'{name}.load_cell_offset', value=offset)])[0]
+        response.success = result.successful
+        response.message = (f'load_cell_offset = {offset:.6f} V' if result.successful
+                            else f'tare refused: {result.reason}')
+        return response
+
+    def _length_callback(self, index, request, response):
+        reason = self.loop.set_length_reference(index, request.length)
+        response.success = reason is None
+        response.message = reason or f'tendon length set to {request.length:.6f} m'
+        return response
+
+    def _calibrate_callback(self, index, request, response):
+        """Open-loop duty sweep, steady state per step, linear fit, Kff on a good fit."""
+        loop = self.loop
+        name = self.names[index]
+        duties = list(request.duties) or list(PAPER_SWEEP)
+        hold = request.hold_time if request.hold_time > 0 else 2.5
+        min_r2 = request.min_r_squared if request.min_r_squared > 0 else 0.99
+        max_duty = loop.settings[index].max_duty
+        bad = [d for d in duties if not (0.0 < d <= max_duty)]
+        if bad:
+            response.message = f'duties must be in (0, max_duty={max_duty}]: {bad}'
+            return response
+        was_enabled = loop.modes[index] != MODE_DISABLED
+        steady = []
+        try:
+            for d in duties:
+                self.get_logger().info(f'{name}: open-loop duty {d:.2f} for {hold:g} s')
+                loop.set_open_loop(index, d)
+                rows = np.array(loop.capture(index, hold))
+                if loop.faults[index]:
+                    raise RuntimeError(describe_faults(int(loop.faults[index])))
+                window = rows[:, 0] >= rows[-1, 0] - min(0.5, hold / 4)
+                steady.append(float(np.mean(rows[window, 1])))
+                loop.set_open_loop(index, 0.0)
+                loop.capture(index, min(hold, 1.0))
+        except (RuntimeError, TimeoutError) as e:
+            loop.enable(index, False)
+            response.message = f'sweep aborted: {e}'
+            return response
+        loop.enable(index, False)
+        if was_enabled:
+            loop.enable(index, True)
+        fit = fit_feedforward(np.array(duties), np.array(steady))
+        response.success = True
+        response.kff = float(fit.kff)
+        response.r_squared = float(fit.r_squared)
+        response.duty_steps = [float(d) for d in duties]
+        response.steady_tension = steady
+        if request.adopt and fit.good(min_r2):
+            result = self.set_parameters([Parameter(f'{name}.kff', value=float(fit.kff))])[0]
+            response.adopted = result.successful
+            response.message = (f'kff = {fit.kff:.6g} adopted (R^2 = {fit.r_squared:.4f})'
+                                if result.successful else f'kff refused: {result.reason}')
+        else:
+            response.message = (f'kff = {fit.kff:.6g}, R^2 = {fit.r_squared:.4f}: '
+                                + ('not adopted (adopt=false)' if request.adopt is False
+                                   and fit.good(min_r2) else
+                                   f'fit below R^2 {min_r2}, not adopted'))
+        return response
+
+    # ------------------------------------------------------------- state out
+    def _on_state(self, snap: LoopSnapshot) -> None:
+        """Called by the loop thread: hand over the newest state, never block."""
+        self._pending = snap
+        if self._wake.acquire(blocking=False):
+            self._wake.notify()
+            self._wake.release()
+
+    def _on_cycle(self, stamp_ns: int) -> None:
+        self._cycle_count += 1
+        if self._cycle_count % self._clock_every == 0 and self._clock_pub is not None:
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
+            self._clock_pub.publish(msg)
+
+    def _publisher_run(self) -> None:
+        while self._publishing:
+            with self._wake:
+                if self._pending is None:
+                    self._wake.wait(0.1)
+            snap, self._pending = self._pending, None
+            if snap is None:
+                continue
+            for i in np.flatnonzero(snap.due):
+                self._state_pubs[i].publish(self._fill_state(int(i), snap))
+
+    def _fill_state(self, i: int, s: LoopSnapshot) -> ActuatorState:
+        msg = self._state_msgs[i]
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(s.stamp_ns, 1_000_000_000)
+        msg.measured = bool(s.measured[i])
+        msg.mode = int(s.mode[i])
+        msg.faults = int(s.faults[i])
+        msg.watchdog_tripped = bool(s.watchdog_tripped[i])
+        msg.tension = float(s.tension[i])
+        msg.tension_setpoint = float(s.setpoint[i])
+        msg.tension_command = float(s.command[i])
+        msg.duty = float(s.duty[i])
+        msg.motor_current = float(s.motor_current[i])
+        msg.spool_angle = float(s.spool_angle[i])
+        msg.spool_angle_raw = float(s.spool_angle_raw[i])
+        msg.tendon_length = float(s.length[i])
+        msg.tendon_velocity = float(s.velocity[i])
+        msg.length_referenced = bool(s.length_referenced[i])
+        msg.p_term = float(s.p_term[i])
+        msg.i_term = float(s.i_term[i])
+        msg.d_term = float(s.d_term[i])
+        msg.ff_term = float(s.ff_term[i])
+        msg.damping_term = float(s.damping_term[i])
+        return msg
+
+    def _publish_diagnostics(self) -> None:
+        loop = self.loop
+        if loop is None or self._diag_pub is None:
+            return
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        snap = loop.snapshot()
+        extra = self._backend.diagnostics() if self._backend is not None else []
+        c = loop.counters
+        running = loop.running
+        for i, name in enumerate(self.names):
+            faults = int(loop.faults[i])
+            tripped = bool(loop.watchdog_tripped[i])
+            if faults:
+                level, message = 'error', f'fault: {describe_faults(faults)}'
+            elif not running:
+                level, message = 'warn', 'inactive: control loop not running'
+            elif tripped:
+                level, message = 'warn', 'command watchdog tripped: no tension command'
+            elif snap is not None and not snap.measured[i]:
+                level, message = 'warn', 'no sensor reading yet'
+            else:
+                level, message = 'ok', ('enabled' if loop.modes[i] != MODE_DISABLED
+                                        else 'disabled')
+            values = {
+                'backend': self._factory.kind,
+                'mode': str(int(loop.modes[i])),
+                'faults': describe_faults(faults),
+                'setpoints refused': str(int(c.setpoints_refused[i])),
+                'last refusal': self._last_refusal[i],
+                'watchdog trips': str(int(c.watchdog_trips[i])),
+                'faults latched': str(int(c.faults_latched[i])),
+                'control deadlines missed': str(c.deadlines_missed),
+                'control cycles': str(c.cycles),
+                'max cycle time (s)': f'{c.max_cycle_time:.6f}',
+            }
+            if snap is not None:
+                values['tension (N)'] = f'{snap.tension[i]:.3f}'
+                values['setpoint (N)'] = f'{snap.setpoint[i]:.3f}'
+            if i < len(extra):
+                values.update(extra[i])
+            arr.status.append(DiagnosticStatus(
+                level=_LEVELS[level], name=f'{self.get_name()}: {name}', message=message,
+                hardware_id=name,
+                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
+        self._diag_pub.publish(arr)
+
+
+def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
+    """Entry point shared by the driver and the sim executables."""
+    # The control loop thread must get the interpreter promptly after each sleep, even
+    # while the executor or the state publisher is busy: hand the GIL over every 0.1 ms.
+    sys.setswitchinterval(1e-4)
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = ActuatorNode(factory)
+        except ConfigurationError as e:
+            print(f'tendon_actuator: configuration error: {e}', file=sys.stderr)
+            return 2
+        if node.get_parameter('autostart').value:
+            node.trigger_configure()
+            if node.loop is None:
+                return 1
+            node.trigger_activate()
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def make_main(factory_builder: Callable[[], BackendFactory]) -> Callable[[], int]:
+    """A console-script `main` for a backend factory."""
+    def main(args: Optional[List[str]] = None) -> int:
+        return run(factory_builder(), args if args is not None else sys.argv)
+    return main
+
+
+__all__ = ['ActuatorNode', 'BackendFactory', 'COMMAND_QOS', 'STATE_QOS', 'make_main', 'parameter_descriptor', 'run']

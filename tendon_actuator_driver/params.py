@@ -1,0 +1,106 @@
+"""Per-actuator parameters: names, defaults, units, ranges and checks, in one table.
+
+The node declares these for every actuator as `<actuator>.<name>`, with descriptors built
+from this table, so `ros2 param describe` tells users the unit and range of each, and both
+the sim and the driver present exactly the same parameters.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Dict, Optional, Tuple, Union
+
+from .control_loop import HARDWARE_MAX_TENSION, TIMEOUT_ACTIONS, ActuatorSettings
+from .core.controller import TUNED
+from .core.plant import PlantParams
+
+Value = Union[float, str]
+
+_NOMINAL = PlantParams()
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One per-actuator parameter."""
+
+    name: str
+    default: Value
+    description: str
+    low: Optional[float] = None
+    high: Optional[float] = None
+
+
+def _spec(name: str, default: Value, description: str,
+          bounds: Optional[Tuple[float, float]] = None) -> ParamSpec:
+    low, high = bounds if bounds is not None else (None, None)
+    return ParamSpec(name, default, description, low, high)
+
+
+# Gains act on tension in N and produce duty as a fraction of full scale.
+ACTUATOR_PARAMS = (
+    _spec('kp', TUNED.kp, 'proportional gain (duty per N)', (0.0, 1.0)),
+    _spec('ki', TUNED.ki, 'integral gain (duty per N*s)', (0.0, 100.0)),
+    _spec('kd', TUNED.kd, 'derivative gain (duty*s per N)', (0.0, 1.0)),
+    _spec('kff', TUNED.kff, 'feedforward coefficient (duty per N of setpoint)', (0.0, 0.1)),
+    _spec('kv', TUNED.kv, 'velocity damping on tendon velocity (duty per m/s)', (0.0, 1000.0)),
+    _spec('d_filter', TUNED.d_filter, 'derivative filter time constant (s)', (0.0, 1.0)),
+    _spec('max_tension', 300.0, 'largest tension setpoint accepted (N)',
+          (0.0, HARDWARE_MAX_TENSION)),
+    _spec('tension_fault_margin', 20.0,
+          'measured tension above max_tension + margin latches a fault (N)', (0.0, 50.0)),
+    _spec('max_duty', 0.9, 'largest duty magnitude sent to the motor (fraction)', (0.0, 1.0)),
+    _spec('max_setpoint_rate', 5000.0, 'setpoint rate limit (N/s)', (1.0, 1.0e6)),
+    _spec('spool_radius', _NOMINAL.spool_radius, 'spool radius at zero angle (m)',
+          (0.001, 0.05)),
+    _spec('ks_slope', 0.0, 'radius correction Ks = 1 + ks_slope * angle (1/rad)',
+          (-0.01, 0.01)),
+    _spec('initial_length', 0.0, 'tendon length at the first reading (m)', (-10.0, 10.0)),
+    _spec('load_cell_gain', _NOMINAL.load_cell_gain, 'load-cell gain (N per V)',
+          (1.0, 10000.0)),
+    _spec('load_cell_offset', _NOMINAL.load_cell_offset,
+          'load-cell amplifier output at zero tension (V)', (-1.0, 5.0)),
+    _spec('command_timeout', 0.0,
+          'tension command watchdog (s); 0 disables it', (0.0, 60.0)),
+    _spec('timeout_action', 'hold',
+          "on watchdog: 'hold' the setpoint, ramp to 'zero' N, or 'disable' the motor"),
+    _spec('state_rate', 100.0, 'state publication rate (Hz)', (0.1, 1000.0)),
+)
+
+SPECS: Dict[str, ParamSpec] = {s.name: s for s in ACTUATOR_PARAMS}
+GAIN_NAMES = ('kp', 'ki', 'kd', 'kff', 'kv', 'd_filter')
+
+
+def check_value(name: str, value: Value) -> Optional[str]:
+    """Return why `value` is not acceptable for parameter `name`, or None."""
+    spec = SPECS[name]
+    if isinstance(spec.default, str):
+        if not isinstance(value, str):
+            return f'{name} must be a string'
+        if name == 'timeout_action' and value not in TIMEOUT_ACTIONS:
+            return f"{name} must be one of {', '.join(TIMEOUT_ACTIONS)}, got '{value}'"
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f'{name} must be a number, got {type(value).__name__}'
+    if not math.isfinite(value):
+        return f'{name} must be finite, got {value}'
+    if spec.low is not None and value < spec.low:
+        return f'{name} = {value} is below its minimum {spec.low}'
+    if spec.high is not None and value > spec.high:
+        return f'{name} = {value} is above its maximum {spec.high}'
+    return None
+
+
+def settings_from(values: Dict[str, Value], base: Optional[ActuatorSettings] = None
+                  ) -> ActuatorSettings:
+    """Build ActuatorSettings from parameter values (missing ones keep `base`'s)."""
+    base = base or ActuatorSettings()
+    gains = {k: float(values[k]) for k in GAIN_NAMES if k in values}
+    others = {k: (v if isinstance(v, str) else float(v))
+              for k, v in values.items() if k not in GAIN_NAMES and k in SPECS}
+    return replace(base, gains=replace(base.gains, **gains), **others)
+
+
+def default_settings() -> ActuatorSettings:
+    """The settings of an actuator configured with every default."""
+    return settings_from({s.name: s.default for s in ACTUATOR_PARAMS})

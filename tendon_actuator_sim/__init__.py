@@ -1,0 +1,1 @@
+"""Simulated tendon actuators behind the driver's very own node and interfaces."""

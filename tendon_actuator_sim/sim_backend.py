@@ -1,0 +1,116 @@
+"""The sim backend: the plant model behind the driver's own node.
+
+`SimBackend` steps every actuator's plant together, as arrays, by one control period on
+each `write()`. The node, the control loop and every interface are the driver's: only
+this seam differs, so a robot switches between bench and simulation by the executable
+it launches, with the same YAML file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from tendon_actuator_driver.backend import Backend, SensorSample
+from tendon_actuator_driver.core.plant import Plant, PlantParams
+
+
+#: The plant's sensor-noise parameters, zeroed by `sim.noise: false`.
+NOISE_FIELDS = ('load_cell_noise', 'load_cell_offset_sigma', 'hall_noise', 'current_noise')
+
+
+class SimBackend(Backend):
+    """Simulated actuators: the plant model, with the bench's sensor departures."""
+
+    simulated = True
+
+    def __init__(self, names: Sequence[str], dt: float,
+                 params: Optional[Sequence[PlantParams]] = None,
+                 slack: Optional[Sequence[float]] = None, seed: Optional[int] = None,
+                 real_time_factor: float = 1.0, publish_clock: bool = False,
+                 clock_rate: float = 1000.0) -> None:
+        super().__init__(list(names))
+        self.dt = dt
+        self.params = list(params) if params is not None else [PlantParams()] * self.n
+        self.slack = None if slack is None else np.asarray(slack, dtype=float)
+        self.seed = seed
+        self.real_time_factor = real_time_factor
+        self.publish_clock = publish_clock
+        self.clock_rate = clock_rate
+        self.plant: Optional[Plant] = None
+        self._valid = np.ones(self.n, dtype=bool)
+
+    def open(self) -> None:
+        self.plant = Plant(self.n, self.params, dt=self.dt, seed=self.seed, slack=self.slack)
+
+    def close(self) -> None:
+        if self.plant is not None:
+            self.plant.step(np.zeros(self.n))
+        self.plant = None
+
+    def read(self) -> SensorSample:
+        s = self.plant.sensors()
+        return SensorSample(stamp=self.plant.t, load_cell_v=s.load_cell_v,
+                            hall_angle=s.hall_angle, motor_current=s.motor_current,
+                            valid=self._valid)
+
+    def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
+        self.plant.step(np.where(enable, duty, 0.0))
+
+    def diagnostics(self) -> List[Dict[str, str]]:
+        if self.plant is None:
+            return super().diagnostics()
+        p = self.plant
+        return [{'sim true tension (N)': f'{p.tension[i]:.3f}',
+                 'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}'}
+                for i in range(self.n)]
+
+
+class SimBackendFactory:
+    """Declares the sim's own parameters and builds a SimBackend from them."""
+
+    kind = 'sim'
+
+    def declare_parameters(self, node, names: List[str]) -> None:
+        from tendon_actuator_driver.node import parameter_descriptor as _descriptor
+        nominal = PlantParams()
+        node.declare_parameter('sim.real_time_factor', 1.0, _descriptor(
+            'simulated seconds per wall-clock second; 0 runs as fast as possible',
+            0.0, 1000.0, read_only=True))
+        node.declare_parameter('sim.publish_clock', False, _descriptor(
+            'publish the simulated time on /clock (for nodes with use_sim_time)',
+            read_only=True))
+        node.declare_parameter('sim.clock_rate', 1000.0, _descriptor(
+            '/clock publication rate in simulated time (Hz)', 1.0, 10000.0, read_only=True))
+        node.declare_parameter('sim.seed', -1, _descriptor(
+            'seed of the sensor noise and pre-tension draws; -1: a fresh one each run',
+            read_only=True))
+        node.declare_parameter('sim.noise', True, _descriptor(
+            'simulate sensor noise (false: noiseless sensors)', read_only=True))
+        for name in names:
+            node.declare_parameter(f'{name}.sim.slack', -1.0, _descriptor(
+                'tendon slack at start (m); -1: drawn as on the bench', -1.0, 0.1,
+                read_only=True))
+            node.declare_parameter(f'{name}.sim.spring_stiffness', nominal.spring_stiffness,
+                                   _descriptor('stiffness of the simulated load (N/m)',
+                                               100.0, 1.0e7, read_only=True))
+
+    def create(self, node, names: List[str]) -> SimBackend:
+        get = lambda key: node.get_parameter(key).value  # noqa: E731
+        base = PlantParams()
+        if not get('sim.noise'):
+            base = dataclasses.replace(base, **{f: 0.0 for f in NOISE_FIELDS})
+        params = [dataclasses.replace(base, spring_stiffness=get(f'{n}.sim.spring_stiffness'))
+                  for n in names]
+        seed = get('sim.seed')
+        seed = None if seed < 0 else seed
+        # A negative slack parameter means 'as on the bench': drawn from the plant's range.
+        rng = np.random.default_rng(seed)
+        slack = [s if s >= 0 else rng.uniform(p.slack_min, p.slack_max)
+                 for s, p in zip((get(f'{n}.sim.slack') for n in names), params)]
+        return SimBackend(
+            names, dt=1.0 / get('control_rate'), params=params, slack=slack, seed=seed,
+            real_time_factor=get('sim.real_time_factor'),
+            publish_clock=get('sim.publish_clock'), clock_rate=get('sim.clock_rate'))

@@ -1,0 +1,234 @@
+"""The control loop's safety and bookkeeping, over the plant and over scripted sensors."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tendon_actuator_driver.backend import Backend, SensorSample
+from tendon_actuator_driver.control_loop import (
+    FAULT_COMMS_TIMEOUT, FAULT_EMERGENCY_STOP, FAULT_OVER_TENSION, FAULT_SENSOR_RANGE,
+    MODE_DISABLED, MODE_FAULT, MODE_TENSION, ActuatorSettings, ControlLoop)
+from tendon_actuator_driver.core.plant import PlantParams
+from tendon_actuator_driver.params import default_settings
+from tendon_actuator_sim.sim_backend import SimBackend
+
+GAIN = PlantParams().load_cell_gain
+OFFSET = PlantParams().load_cell_offset
+
+
+class ScriptedBackend(Backend):
+    """Sensors set by the test; every duty written is kept."""
+
+    simulated = True
+
+    def __init__(self, n: int = 1) -> None:
+        super().__init__([f'a{i}' for i in range(n)])
+        self.tension = np.zeros(n)
+        self.hall = np.full(n, 1.0)
+        self.valid = np.ones(n, dtype=bool)
+        self.load_cell_v = None
+        self.written = []
+
+    def open(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def read(self) -> SensorSample:
+        v = self.tension / GAIN + OFFSET if self.load_cell_v is None else self.load_cell_v
+        return SensorSample(0.0, np.array(v, dtype=float), self.hall.copy(),
+                            np.zeros(self.n), self.valid.copy())
+
+    def write(self, duty, enable) -> None:
+        self.written.append(np.array(duty))
+
+
+def make_loop(backend, **changes) -> ControlLoop:
+    settings = replace(default_settings(), **changes)
+    loop = ControlLoop(backend, [settings] * backend.n)
+    loop.on_state = lambda snap: None
+    return loop
+
+
+def run(loop: ControlLoop, seconds: float) -> None:
+    for _ in range(int(round(seconds / loop.period))):
+        loop.step()
+
+
+@pytest.fixture
+def sim_loop():
+    backend = SimBackend(['a', 'b'], dt=1e-3, slack=[0.0, 0.0], seed=1)
+    backend.open()
+    loop = make_loop(backend)
+    run(loop, 0.01)
+    yield loop
+    backend.close()
+
+
+@pytest.mark.parametrize('value, words', [
+    (math.nan, 'not a finite'), (math.inf, 'not a finite'), (-1.0, 'negative'),
+    (300.5, 'above max_tension'), ('12', 'not a finite'),
+])
+def test_bad_setpoints_are_refused_counted_and_never_forwarded(sim_loop, value, words):
+    assert sim_loop.enable(0, True) is None
+    assert sim_loop.command(0, 80.0) is None
+    reason = sim_loop.command(0, value)
+    assert reason is not None and words in reason
+    assert sim_loop.counters.setpoints_refused[0] == 1
+    run(sim_loop, 0.05)
+    assert sim_loop.snapshot().command[0] == 80.0
+
+
+def test_duty_never_exceeds_its_limit_whatever_the_gains(sim_loop):
+    sim_loop.apply_settings(0, replace(default_settings(), max_duty=0.3,
+                                       gains=replace(default_settings().gains, kp=1.0,
+                                                     ki=100.0, kff=0.1)))
+    written = []
+    backend = sim_loop.backend
+    original = backend.write
+    backend.write = lambda duty, enable: (written.append(np.array(duty)),
+                                          original(duty, enable))
+    sim_loop.enable(0, True)
+    for target in (300.0, 0.0, 250.0):
+        sim_loop.command(0, target)
+        run(sim_loop, 0.3)
+    duty = np.array(written)
+    assert np.max(np.abs(duty[:, 0])) <= 0.3 + 1e-12
+    assert np.max(np.abs(duty[:, 0])) == pytest.approx(0.3)  # it did saturate
+    assert np.all(duty[:, 1] == 0.0)  # the disabled one never moved
+
+
+def test_state_before_first_reading_says_so():
+    backend = ScriptedBackend()
+    backend.valid[:] = False
+    loop = make_loop(backend)
+    run(loop, 0.01)
+    snap = loop.snapshot()
+    assert not snap.measured[0]
+    assert math.isnan(snap.tension[0]) and math.isnan(snap.length[0])
+    assert loop.enable(0, True) == 'cannot enable before the first sensor reading'
+    assert loop.faults[0] == 0
+
+
+def test_over_tension_latches_until_cleared():
+    backend = ScriptedBackend()
+    loop = make_loop(backend, max_tension=100.0, tension_fault_margin=10.0)
+    run(loop, 0.01)
+    loop.enable(0, True)
+    loop.command(0, 50.0)
+    backend.tension[:] = 111.0
+    run(loop, 0.01)
+    assert loop.faults[0] == FAULT_OVER_TENSION and loop.modes[0] == MODE_FAULT
+    assert np.all(np.array(backend.written[-5:]) == 0.0)
+    assert 'still present' in loop.clear_fault(0)
+    backend.tension[:] = 20.0
+    run(loop, 0.01)
+    assert loop.modes[0] == MODE_FAULT  # latched, not self-clearing
+    assert loop.clear_fault(0) is None
+    assert loop.modes[0] == MODE_DISABLED and loop.faults[0] == 0
+    assert loop.counters.faults_latched[0] == 1
+
+
+@pytest.mark.parametrize('field, value', [
+    ('load_cell_v', [np.nan]), ('load_cell_v', [9.0]), ('hall', [7.0]), ('hall', [-0.1]),
+])
+def test_sensor_out_of_physical_range_latches(field, value):
+    backend = ScriptedBackend()
+    loop = make_loop(backend)
+    run(loop, 0.01)
+    loop.enable(0, True)
+    setattr(backend, field, np.array(value))
+    run(loop, 0.005)
+    assert loop.faults[0] & FAULT_SENSOR_RANGE
+    assert backend.written[-1][0] == 0.0
+
+
+def test_lost_sensor_data_latches_comms_fault():
+    backend = ScriptedBackend()
+    loop = make_loop(backend)
+    run(loop, 0.01)
+    loop.enable(0, True)
+    backend.valid[:] = False
+    run(loop, 0.005)
+    assert loop.faults[0] & FAULT_COMMS_TIMEOUT
+    assert backend.written[-1][0] == 0.0
+
+
+def test_emergency_stop_all(sim_loop):
+    for i in range(2):
+        sim_loop.enable(i, True)
+        sim_loop.command(i, 60.0)
+    run(sim_loop, 0.2)
+    sim_loop.emergency_stop()
+    run(sim_loop, 0.01)
+    assert np.all(sim_loop.faults == FAULT_EMERGENCY_STOP)
+    assert np.all(sim_loop.snapshot().duty == 0.0)
+    assert 'latched fault' in sim_loop.enable(0, True)
+    assert sim_loop.clear_fault(0) is None and sim_loop.enable(0, True) is None
+
+
+@pytest.mark.parametrize('action', ['hold', 'zero', 'disable'])
+def test_watchdog_applies_its_action(sim_loop, action):
+    sim_loop.apply_settings(0, replace(default_settings(), command_timeout=0.2,
+                                       timeout_action=action))
+    sim_loop.enable(0, True)
+    sim_loop.command(0, 100.0)
+    run(sim_loop, 0.19)
+    assert not sim_loop.watchdog_tripped[0]
+    run(sim_loop, 0.05)
+    assert sim_loop.watchdog_tripped[0] and sim_loop.counters.watchdog_trips[0] == 1
+    run(sim_loop, 0.3)
+    snap = sim_loop.snapshot()
+    if action == 'hold':
+        assert snap.setpoint[0] == pytest.approx(100.0) and snap.mode[0] == MODE_TENSION
+    elif action == 'zero':
+        assert snap.setpoint[0] == pytest.approx(0.0) and snap.mode[0] == MODE_TENSION
+    else:
+        assert snap.mode[0] == MODE_DISABLED and snap.duty[0] == 0.0
+    # A fresh command clears the trip and, after 'disable', drives again.
+    sim_loop.command(0, 90.0)
+    run(sim_loop, 0.01)
+    assert not sim_loop.watchdog_tripped[0]
+    assert sim_loop.modes[0] == MODE_TENSION
+
+
+def test_gain_change_is_bumpless(sim_loop):
+    sim_loop.enable(0, True)
+    sim_loop.command(0, 120.0)
+    run(sim_loop, 1.0)
+    before = sim_loop.snapshot().duty[0]
+    s = sim_loop.settings[0]
+    sim_loop.apply_settings(0, replace(s, gains=replace(s.gains, kp=s.gains.kp * 3,
+                                                        ki=s.gains.ki * 2)))
+    run(sim_loop, 0.001)
+    after = sim_loop.snapshot().duty[0]
+    assert abs(after - before) < 0.01
+
+
+def test_stop_leaves_motors_unpowered(sim_loop):
+    sim_loop.enable(0, True)
+    sim_loop.command(0, 100.0)
+    run(sim_loop, 0.3)
+    assert sim_loop.snapshot().duty[0] != 0.0
+    written = []
+    sim_loop.backend.write = lambda duty, enable: written.append((np.array(duty), enable))
+    sim_loop.stop()
+    duty, enable = written[-1]
+    assert np.all(duty == 0.0) and not np.any(enable)
+    assert sim_loop.modes[0] == MODE_DISABLED
+
+
+def test_settings_reject_beyond_hardware():
+    loop = make_loop(ScriptedBackend(), max_tension=1000.0)
+    assert loop.check_setpoint(0, 349.0) is None
+    assert 'above max_tension' in loop.check_setpoint(0, 351.0)
+
+
+def test_actuator_settings_defaults_are_safe():
+    s = ActuatorSettings()
+    assert s.max_tension <= 350.0 and 0.0 < s.max_duty <= 1.0

@@ -1,0 +1,58 @@
+"""The sim node end to end: its own process, setpoints and state over real DDS."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+rclpy = pytest.importorskip('rclpy')
+from std_msgs.msg import Float64  # noqa: E402
+from tendon_actuator_msgs.msg import ActuatorState  # noqa: E402
+
+CONFIG = ROOT / 'config' / 'two_actuators.yaml'
+
+
+def subscribe_states(client, names):
+    """Keep every state message of each actuator, newest last."""
+    states = defaultdict(list)
+    for n in names:
+        client.node.create_subscription(
+            ActuatorState, f'/{n}/state', lambda m, n=n: states[n].append(m), 50)
+    return states
+
+
+def settled(states, name, target, tolerance, hold):
+    """True once the last `hold` seconds of tension all lie within tolerance of target."""
+    msgs = states[name]
+    if not msgs:
+        return False
+    t = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
+    y = np.array([m.tension for m in msgs])
+    recent = t >= t[-1] - hold
+    return t[-1] - t[0] > hold and bool(np.all(np.abs(y[recent] - target) <= tolerance))
+
+
+def test_setpoint_settles_and_other_actuator_stays(node_process, client):
+    node_process('sim', params_file=CONFIG)
+    states = subscribe_states(client, ['biceps', 'triceps'])
+    client.spin_until(lambda: all(states[n] and states[n][-1].measured
+                                  for n in ('biceps', 'triceps')), 20.0, 'first states')
+    before = states['triceps'][-1].tension
+    pub = client.node.create_publisher(Float64, '/biceps/tension_command', 10)
+    client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'command subscriber')
+    pub.publish(Float64(data=100.0))
+    client.spin_until(lambda: states['biceps'][-1].tension_command == 100.0, 5.0,
+                      'command accepted')
+    client.spin_until(lambda: settled(states, 'biceps', 100.0, 2.0, 0.5), 10.0,
+                      'biceps within 2 % of 100 N for 0.5 s')
+
+    last = states['biceps'][-1]
+    assert last.tension_setpoint == pytest.approx(100.0)
+    assert last.mode == ActuatorState.MODE_TENSION and last.faults == 0
+    assert np.isfinite(last.tendon_length) and last.tendon_length > 0.0
+    other = states['triceps'][-1]
+    assert other.tension_command != 100.0
+    assert abs(other.tension - before) < 2.0
