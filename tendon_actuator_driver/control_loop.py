@@ -119,6 +119,19 @@ class Counters:
     deadlines_missed: int = 0
     cycles: int = 0
     max_cycle_time: float = 0.0
+    wakeup_lateness: np.ndarray = field(default_factory=lambda: np.zeros(20000))
+    """Ring of the most recent cycle start delays after their deadline (s)."""
+    _wakeups: int = 0
+
+    def record_wakeup(self, late: float) -> None:
+        self.wakeup_lateness[self._wakeups % self.wakeup_lateness.size] = late
+        self._wakeups += 1
+
+    def lateness(self) -> np.ndarray:
+        """The recorded wake-up delays, oldest first (s)."""
+        ring = self.wakeup_lateness
+        k = self._wakeups
+        return ring[:k].copy() if k <= ring.size else np.roll(ring, -(k % ring.size))
 
 
 class ControlLoop:
@@ -168,6 +181,8 @@ class ControlLoop:
         self._commanded = np.zeros(n, dtype=bool)
         self._setpoint = np.zeros(n)
         self._open_loop_duty = np.zeros(n)
+        self._open_loop_target = np.zeros(n)
+        self._open_loop_rate = np.full(n, math.inf)
         self._tripped = np.zeros(n, dtype=bool)
         self._measured = np.zeros(n, dtype=bool)
         self._referenced = np.zeros(n, dtype=bool)
@@ -188,6 +203,8 @@ class ControlLoop:
         self._snapshot: Optional[LoopSnapshot] = None
         self._thread: Optional[threading.Thread] = None
         self._stop = threading.Event()
+        self.error: Optional[BaseException] = None
+        """What stopped the loop thread, if it died rather than being stopped."""
         for i, s in enumerate(settings):
             self.apply_settings(i, s)
 
@@ -268,12 +285,19 @@ class ControlLoop:
                 self._set_mode(index, MODE_DISABLED)
         return None
 
-    def set_open_loop(self, index: int, duty: float) -> None:
-        """Drive actuator `index` at a fixed duty (feedforward calibration)."""
+    def set_open_loop(self, index: int, duty: float, ramp_rate: float = math.inf) -> None:
+        """Drive actuator `index` open loop towards `duty`, at most `ramp_rate` per second.
+
+        Used by the feedforward calibration; a finite ramp keeps the lightly damped
+        motor-and-spring mode from ringing up to twice the steady tension.
+        """
         with self._lock:
             if self._faults[index]:
                 raise RuntimeError(describe_faults(int(self._faults[index])))
-            self._open_loop_duty[index] = float(duty)
+            if self._mode[index] != MODE_OPEN_LOOP:
+                self._open_loop_duty[index] = 0.0
+            self._open_loop_target[index] = float(duty)
+            self._open_loop_rate[index] = ramp_rate
             self._set_mode(index, MODE_OPEN_LOOP)
 
     def emergency_stop(self, index: Optional[int] = None) -> None:
@@ -400,15 +424,35 @@ class ControlLoop:
         return self._thread is not None and self._thread.is_alive()
 
     def _run(self) -> None:
-        period_wall = (self.period / self.real_time_factor
-                       if self.real_time_factor > 0 and math.isfinite(self.real_time_factor)
-                       else 0.0)
+        try:
+            self._pace()
+        except BaseException as e:  # noqa: B902 - whatever killed the loop, stop the motors
+            self.error = e
+            raise
+        finally:
+            self._duty[:] = 0.0
+            self.backend.write(np.zeros(self.n), np.zeros(self.n, dtype=bool))
+
+    def _pace(self) -> None:
+        """Run cycles at the control period (scaled by the real-time factor)."""
+        rtf = self.real_time_factor
+        period_wall = self.period / rtf if rtf > 0 and math.isfinite(rtf) else 0.0
+        # A sim catches up after a hiccup, so its time keeps pace with the wall clock;
+        # hardware never rushes through cycles whose moment has passed.
+        catch_up = 0.05 if self.backend.simulated else period_wall
+        c = self.counters
         next_deadline = time.perf_counter()
         while not self._stop.is_set():
             started = time.perf_counter()
+            if period_wall > 0.0:
+                late = started - next_deadline
+                c.record_wakeup(late)
+                if late > period_wall:
+                    c.deadlines_missed += 1
+                if late > catch_up:
+                    next_deadline = started
             self.step()
             elapsed = time.perf_counter() - started
-            c = self.counters
             c.cycles += 1
             c.max_cycle_time = max(c.max_cycle_time, elapsed)
             if period_wall <= 0.0:
@@ -417,11 +461,6 @@ class ControlLoop:
             delay = next_deadline - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-            elif -delay > period_wall:
-                # A whole period late: count it, and start afresh rather than rush to
-                # catch up with cycles that are long gone.
-                c.deadlines_missed += 1
-                next_deadline = time.perf_counter()
 
     # ----------------------------------------------------------------- one cycle
     def _next_time(self, dt: float) -> float:
@@ -466,6 +505,9 @@ class ControlLoop:
             measured = np.where(valid, self._tension, self._setpoint)
             duty = self.controller.update(
                 self._setpoint, measured, self.observer.velocity, closed, dt)
+            ramp = self._open_loop_rate * dt
+            self._open_loop_duty += np.clip(self._open_loop_target - self._open_loop_duty,
+                                            -ramp, ramp)
             duty = np.where(self._mode == MODE_OPEN_LOOP, self._open_loop_duty, duty)
             self._duty = self._limit_duty(duty)
             self._t = self._next_time(dt)

@@ -16,6 +16,7 @@ and emergency_stop (all actuators), /diagnostics, and /clock from a sim that ask
 
 from __future__ import annotations
 
+import functools
 import re
 import sys
 import threading
@@ -27,6 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -55,6 +57,8 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        durability=DurabilityPolicy.VOLATILE)
 
 PAPER_SWEEP = (0.08, 0.16, 0.24, 0.32, 0.40, 0.48)
+#: Duty ramp of the calibration sweep (1/s): no step excites the spring mode.
+SWEEP_RAMP_RATE = 1.0
 NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 _LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
            'error': DiagnosticStatus.ERROR}
@@ -130,6 +134,9 @@ class ActuatorNode(LifecycleNode):
         self._slow_group = MutuallyExclusiveCallbackGroup()
         self._clock_every = 1
         self._cycle_count = 0
+        self._clock_msg = Clock()
+        # Signals shut the context down first: stop driving at once, not at teardown.
+        self.context.on_shutdown(functools.partial(ActuatorNode._stop_driving, self))
 
     # ------------------------------------------------------------- configuration
     @staticmethod
@@ -377,14 +384,14 @@ class ActuatorNode(LifecycleNode):
         try:
             for d in duties:
                 self.get_logger().info(f'{name}: open-loop duty {d:.2f} for {hold:g} s')
-                loop.set_open_loop(index, d)
-                rows = np.array(loop.capture(index, hold))
+                loop.set_open_loop(index, d, SWEEP_RAMP_RATE)
+                rows = np.array(loop.capture(index, hold + d / SWEEP_RAMP_RATE))
                 if loop.faults[index]:
                     raise RuntimeError(describe_faults(int(loop.faults[index])))
                 window = rows[:, 0] >= rows[-1, 0] - min(0.5, hold / 4)
                 steady.append(float(np.mean(rows[window, 1])))
-                loop.set_open_loop(index, 0.0)
-                loop.capture(index, min(hold, 1.0))
+                loop.set_open_loop(index, 0.0, SWEEP_RAMP_RATE)
+                loop.capture(index, d / SWEEP_RAMP_RATE + min(hold, 1.0))
         except (RuntimeError, TimeoutError) as e:
             loop.enable(index, False)
             response.message = f'sweep aborted: {e}'
@@ -420,10 +427,15 @@ class ActuatorNode(LifecycleNode):
 
     def _on_cycle(self, stamp_ns: int) -> None:
         self._cycle_count += 1
-        if self._cycle_count % self._clock_every == 0 and self._clock_pub is not None:
-            msg = Clock()
-            msg.clock.sec, msg.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
-            self._clock_pub.publish(msg)
+        if self._cycle_count % self._clock_every == 0 and self._clock_pub is not None \
+                and self.context.ok():
+            self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(
+                stamp_ns, 1_000_000_000)
+            try:
+                self._clock_pub.publish(self._clock_msg)
+            except _rclpy.RCLError:
+                if self.context.ok():
+                    raise
 
     def _publisher_run(self) -> None:
         while self._publishing:
@@ -433,8 +445,13 @@ class ActuatorNode(LifecycleNode):
             snap, self._pending = self._pending, None
             if snap is None:
                 continue
-            for i in np.flatnonzero(snap.due):
-                self._state_pubs[i].publish(self._fill_state(int(i), snap))
+            try:
+                for i in np.flatnonzero(snap.due):
+                    self._state_pubs[i].publish(self._fill_state(int(i), snap))
+            except _rclpy.RCLError:
+                if self.context.ok():
+                    raise
+                return  # shutting down: the context went first
 
     def _fill_state(self, i: int, s: LoopSnapshot) -> ActuatorState:
         msg = self._state_msgs[i]
@@ -473,7 +490,9 @@ class ActuatorNode(LifecycleNode):
         for i, name in enumerate(self.names):
             faults = int(loop.faults[i])
             tripped = bool(loop.watchdog_tripped[i])
-            if faults:
+            if loop.error is not None:
+                level, message = 'error', f'control loop stopped: {loop.error!r}'
+            elif faults:
                 level, message = 'error', f'fault: {describe_faults(faults)}'
             elif not running:
                 level, message = 'warn', 'inactive: control loop not running'

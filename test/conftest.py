@@ -126,15 +126,26 @@ class Client:
         self.rclpy.try_shutdown(context=self.context)
 
 
+_DOMAINS = iter(range(10_000))
+
+
+@pytest.fixture(autouse=True)
+def ros_domain(monkeypatch):
+    """A fresh ROS_DOMAIN_ID per test: no test sees a node (or its ghost) from another."""
+    domain = 1 + (os.getpid() * 7 + next(_DOMAINS)) % 100
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    return domain
+
+
 @pytest.fixture
-def client():
+def client(ros_domain):
     c = Client()
     yield c
     c.close()
 
 
 @pytest.fixture
-def node_process():
+def node_process(ros_domain):
     """Factory fixture: start node processes that are always stopped afterwards."""
     procs: List[NodeProcess] = []
 
@@ -146,3 +157,81 @@ def node_process():
     for p in procs:
         code = p.stop()
         print(f'--- {" ".join(p.cmd)} exited {code}:\n{p.output()}')
+
+
+class StateWatcher:
+    """Keeps every ActuatorState and DiagnosticArray the node publishes."""
+
+    def __init__(self, client: Client, names, qos_depth: int = 100) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from tendon_actuator_msgs.msg import ActuatorState
+        self.client = client
+        self.states = {n: [] for n in names}
+        self.diagnostics: Dict[str, list] = {}
+        for n in names:
+            client.node.create_subscription(
+                ActuatorState, f'/{n}/state', lambda m, n=n: self.states[n].append(m),
+                qos_depth)
+        client.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            self.diagnostics.setdefault(st.hardware_id, []).append(st)
+
+    def last(self, name):
+        return self.states[name][-1] if self.states[name] else None
+
+    def wait_measured(self, timeout: float = 20.0) -> None:
+        self.client.spin_until(
+            lambda: all(m and m[-1].measured for m in self.states.values()), timeout,
+            'a measured state from every actuator')
+
+    def wait_state(self, name, predicate, timeout: float, what: str):
+        self.client.spin_until(lambda: self.states[name] and predicate(self.states[name][-1]),
+                               timeout, what)
+        return self.states[name][-1]
+
+    def diag(self, name):
+        """The newest diagnostic status of actuator `name`, values as a dict."""
+        st = self.diagnostics[name][-1]
+        return st, {kv.key: kv.value for kv in st.values}
+
+    def wait_diag(self, name, predicate, timeout: float, what: str):
+        def ok():
+            if not self.diagnostics.get(name):
+                return False
+            return predicate(*self.diag(name))
+        self.client.spin_until(ok, timeout, what)
+        return self.diag(name)
+
+    def settled(self, name, target, tolerance, hold) -> bool:
+        """True once the last `hold` seconds of tension all lie within tolerance."""
+        import numpy as np
+        msgs = self.states[name]
+        if len(msgs) < 2:
+            return False
+        t = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
+        y = np.array([m.tension for m in msgs])
+        recent = t >= t[-1] - hold
+        return t[-1] - t[0] > hold and bool(np.all(np.abs(y[recent] - target) <= tolerance))
+
+
+def set_params(client: Client, node_name: str, values: Dict):
+    """Set parameters through the node's standard services; returns the results."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    pc = AsyncParameterClient(client.node, node_name)
+    client.spin_until(pc.services_are_ready, 15.0, 'parameter services')
+    future = pc.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+    client.spin_until(future.done, 10.0, 'set_parameters')
+    return future.result().results
+
+
+def get_params(client: Client, node_name: str, names: List[str]):
+    from rclpy.parameter import parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+    pc = AsyncParameterClient(client.node, node_name)
+    client.spin_until(pc.services_are_ready, 15.0, 'parameter services')
+    future = pc.get_parameters(names)
+    client.spin_until(future.done, 10.0, 'get_parameters')
+    return [parameter_value_to_python(v) for v in future.result().values]

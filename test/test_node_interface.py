@@ -1,0 +1,283 @@
+"""The node's whole ROS interface, with the sim node in its own process and real clients.
+
+Parameters (live gains, refusals), services, lifecycle, diagnostics, the watchdog,
+refused setpoints and eight actuators from one YAML file.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import pytest
+from conftest import ROOT, StateWatcher, get_params, set_params
+
+rclpy = pytest.importorskip('rclpy')
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from lifecycle_msgs.msg import State, Transition  # noqa: E402
+from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+from std_srvs.srv import SetBool, Trigger  # noqa: E402
+from tendon_actuator_msgs.msg import ActuatorState  # noqa: E402
+from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference  # noqa: E402
+
+NODE = '/tendon_actuator'
+TWO = {'actuators': ['a', 'b'], 'sim.seed': 3, 'diagnostics_rate': 10.0,
+       'a.state_rate': 200.0, 'b.state_rate': 200.0, 'a.sim.slack': 0.0, 'b.sim.slack': 0.0}
+
+
+def commander(client, name, watcher=None):
+    """A function that publishes one tension command to actuator `name`.
+
+    With a watcher, valid commands are repeated until the state shows them taken: the
+    node's best-effort subscription may miss a message sent before it matched us.
+    """
+    pub = client.node.create_publisher(Float64, f'/{name}/tension_command', 10)
+    client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'command subscriber')
+
+    def send(value, taken=True):
+        pub.publish(Float64(data=float(value)))
+        if watcher is None or not taken:
+            return
+        deadline = time.monotonic() + 5.0
+        while not (watcher.last(name) and watcher.last(name).tension_command == value):
+            assert time.monotonic() < deadline, f'{name} did not take command {value}'
+            client.spin_for(0.05)
+            pub.publish(Float64(data=float(value)))
+    return send
+
+
+@pytest.fixture
+def two(node_process, client):
+    proc = node_process('sim', params=TWO)
+    w = StateWatcher(client, ['a', 'b'])
+    w.wait_measured()
+    w.proc = proc
+    return w
+
+
+def peak_after_step(client, w, name, cmd, target, seconds=1.5):
+    """Step to `target` and return the highest tension within `seconds`."""
+    n = len(w.states[name])
+    cmd(target)
+    client.spin_for(seconds)
+    return max(m.tension for m in w.states[name][n:])
+
+
+def test_gain_change_shows_in_response_without_jump(node_process, client):
+    # Noiseless sensors, so that any jump in duty would stand out.
+    node_process('sim', params={**TWO, 'sim.noise': False})
+    two = StateWatcher(client, ['a', 'b'])
+    two.wait_measured()
+    cmd = commander(client, 'a', two)
+    cmd(100.0)
+    client.spin_until(lambda: two.settled('a', 100.0, 2.0, 0.3), 10.0, 'a settles at 100 N')
+    damped = peak_after_step(client, two, 'a', cmd, 200.0)
+    assert damped < 210.0
+    client.spin_until(lambda: two.settled('a', 200.0, 4.0, 0.3), 10.0, 'a settles at 200 N')
+
+    # Live change of three gains at once, while driving: the duty goes on smoothly.
+    n_before = len(two.states['a'])
+    kff = get_params(client, NODE, ['a.kff'])[0]
+    results = set_params(client, NODE, {'a.kv': 0.0, 'a.kp': 0.012, 'a.kff': 0.9 * kff})
+    assert all(r.successful for r in results), [r.reason for r in results]
+    client.spin_for(0.3)
+    changed = two.states['a'][n_before - 1:]
+    steps = [abs(b.duty - a.duty) for a, b in zip(changed, changed[1:])]
+    assert max(steps) < 0.01, 'gain change made the duty jump'
+    last = two.last('a')
+    assert last.ff_term == pytest.approx(0.9 * kff * last.tension_setpoint)
+    assert last.damping_term == 0.0
+    assert last.p_term == pytest.approx(0.012 * (last.tension_setpoint - last.tension), abs=1e-6)
+
+    # Without velocity damping the lightly damped mode shows: a large overshoot.
+    cmd(100.0)
+    client.spin_until(lambda: two.settled('a', 100.0, 4.0, 0.3), 15.0, 'a back at 100 N')
+    undamped = peak_after_step(client, two, 'a', cmd, 200.0)
+    assert undamped > 230.0 and undamped - 200.0 > 5 * max(damped - 200.0, 1.0)
+    assert two.last('b').tension_command == 0.0
+
+
+@pytest.mark.parametrize('name, value, words', [
+    ('a.kp', math.nan, 'out of range'),
+    ('a.kp', math.inf, 'out of range'),
+    ('a.ki', -0.5, 'out of range'),
+    ('a.max_tension', 400.0, 'out of range'),
+    ('a.max_duty', 1.5, 'out of range'),
+    ('a.kp', 'fast', 'type'),
+    ('a.timeout_action', 'explode', 'must be one of'),
+    ('control_rate', 2000.0, 'read-only'),
+])
+def test_invalid_parameters_are_refused_with_reason(two, client, name, value, words):
+    old = get_params(client, NODE, [name])[0]
+    result = set_params(client, NODE, {name: value})[0]
+    assert not result.successful
+    assert words in result.reason.lower() or words in result.reason
+    assert get_params(client, NODE, [name])[0] == old
+
+
+def test_services(two, client):
+    cmd = commander(client, 'a', two)
+    cmd(80.0)
+    client.spin_until(lambda: two.settled('a', 80.0, 2.0, 0.2), 10.0, 'a at 80 N')
+
+    r = client.call(SetBool, '/a/enable', SetBool.Request(data=False))
+    assert r.success
+    two.wait_state('a', lambda m: m.mode == ActuatorState.MODE_DISABLED and m.duty == 0.0,
+                   2.0, 'a disabled')
+    client.spin_until(lambda: two.settled('a', 0.0, 4.0, 0.3), 10.0, 'a relaxed')
+
+    r = client.call(Trigger, '/a/tare', Trigger.Request())
+    assert r.success, r.message
+    offset = get_params(client, NODE, ['a.load_cell_offset'])[0]
+    assert f'{offset:.6f}' in r.message
+    client.spin_until(lambda: two.settled('a', 0.0, 1.5, 0.2), 10.0,
+                      'tension near 0 after tare')
+
+    r = client.call(SetLengthReference, '/a/set_length_reference',
+                    SetLengthReference.Request(length=0.25))
+    assert r.success
+    m = two.wait_state('a', lambda m: m.length_referenced, 2.0, 'length referenced')
+    assert m.tendon_length == pytest.approx(0.25, abs=1e-3)
+
+    r = client.call(SetBool, '/a/enable', SetBool.Request(data=True))
+    assert r.success
+    cmd(60.0)
+    client.spin_until(lambda: two.settled('a', 60.0, 2.0, 0.2), 10.0, 'a at 60 N again')
+
+    r = client.call(Trigger, '/a/emergency_stop', Trigger.Request())
+    assert r.success
+    m = two.wait_state('a', lambda m: m.faults & ActuatorState.FAULT_EMERGENCY_STOP, 2.0,
+                       'emergency stop latched')
+    assert m.mode == ActuatorState.MODE_FAULT and m.duty == 0.0
+    r = client.call(SetBool, '/a/enable', SetBool.Request(data=True))
+    assert not r.success and 'fault' in r.message
+    r = client.call(Trigger, '/a/clear_fault', Trigger.Request())
+    assert r.success
+    two.wait_state('a', lambda m: m.faults == 0 and m.mode == ActuatorState.MODE_DISABLED,
+                   2.0, 'fault cleared')
+
+    r = client.call(Trigger, '/emergency_stop', Trigger.Request())
+    assert r.success
+    for n in ('a', 'b'):
+        two.wait_state(n, lambda m: m.mode == ActuatorState.MODE_FAULT, 2.0, f'{n} stopped')
+
+
+def test_calibrate_feedforward_adopts_on_good_fit(node_process, client):
+    node_process('sim', params={**TWO, 'sim.real_time_factor': 4.0, 'sim.noise': True})
+    w = StateWatcher(client, ['a', 'b'])
+    w.wait_measured()
+    old = get_params(client, NODE, ['a.kff'])[0]
+    set_params(client, NODE, {'a.kff': 0.001})
+    req = CalibrateFeedforward.Request(duties=[0.08, 0.16, 0.24, 0.32], hold_time=2.0,
+                                       adopt=True)
+    r = client.call(CalibrateFeedforward, '/a/calibrate_feedforward', req, timeout=60.0)
+    assert r.success and r.adopted, r.message
+    assert r.r_squared >= 0.99
+    assert len(r.steady_tension) == 4 and all(b > a for a, b in
+                                               zip(r.steady_tension, r.steady_tension[1:]))
+    new = get_params(client, NODE, ['a.kff'])[0]
+    assert new == pytest.approx(r.kff) and new == pytest.approx(old, rel=0.15)
+    # A sweep that asks for more duty than the limit is refused before it starts.
+    bad = client.call(CalibrateFeedforward, '/a/calibrate_feedforward',
+                      CalibrateFeedforward.Request(duties=[0.95]))
+    assert not bad.success and 'max_duty' in bad.message
+
+
+def test_lifecycle_transitions(node_process, client):
+    node_process('sim', params={**TWO, 'autostart': False})
+    w = StateWatcher(client, ['a', 'b'])
+
+    def state():
+        return client.call(GetState, f'{NODE}/get_state', GetState.Request()).current_state.id
+
+    def change(tid):
+        return client.call(ChangeState, f'{NODE}/change_state',
+                           ChangeState.Request(transition=Transition(id=tid))).success
+
+    assert state() == State.PRIMARY_STATE_UNCONFIGURED
+    assert change(Transition.TRANSITION_CONFIGURE)
+    assert state() == State.PRIMARY_STATE_INACTIVE
+    st, values = w.wait_diag('a', lambda st, v: True, 5.0, 'diagnostics while inactive')
+    assert st.level == DiagnosticStatus.WARN and 'inactive' in st.message
+    client.spin_for(0.3)
+    assert not w.states['a'], 'an inactive node published state'
+
+    assert change(Transition.TRANSITION_ACTIVATE)
+    w.wait_measured()
+    w.wait_state('a', lambda m: m.mode == ActuatorState.MODE_TENSION, 2.0, 'enabled on activate')
+
+    assert change(Transition.TRANSITION_DEACTIVATE)
+    assert state() == State.PRIMARY_STATE_INACTIVE
+    client.spin_for(0.2)
+    count = len(w.states['a'])
+    client.spin_for(0.3)
+    assert len(w.states['a']) == count, 'state published after deactivate'
+    w.wait_diag('a', lambda st, v: 'inactive' in st.message, 3.0, 'inactive again')
+
+    assert change(Transition.TRANSITION_CLEANUP)
+    assert state() == State.PRIMARY_STATE_UNCONFIGURED
+    assert change(Transition.TRANSITION_CONFIGURE)
+    assert change(Transition.TRANSITION_ACTIVATE)
+    client.spin_until(lambda: len(w.states['a']) > count + 5, 5.0, 'state after reactivation')
+
+
+def test_watchdog_and_diagnostics(node_process, client):
+    node_process('sim', params={**TWO, 'a.command_timeout': 0.3, 'a.timeout_action': 'disable'})
+    w = StateWatcher(client, ['a', 'b'])
+    w.wait_measured()
+    cmd = commander(client, 'a', w)
+    cmd(90.0)
+    w.wait_state('a', lambda m: m.tension_command == 90.0, 2.0, 'command taken')
+    m = w.wait_state('a', lambda m: m.watchdog_tripped, 3.0, 'watchdog trip')
+    m = w.wait_state('a', lambda m: m.mode == ActuatorState.MODE_DISABLED, 1.0, 'disabled')
+    assert m.duty == 0.0
+    st, v = w.wait_diag('a', lambda st, v: v['watchdog trips'] == '1', 3.0, 'trip counted')
+    assert st.level == DiagnosticStatus.WARN and 'watchdog' in st.message
+    assert w.diag('b')[0].level == DiagnosticStatus.OK
+
+    # Refused setpoints: counted, reasoned, never forwarded.
+    cmd(50.0)
+    w.wait_state('a', lambda m: m.mode == ActuatorState.MODE_TENSION, 2.0, 're-enabled')
+    # Commands never queue (depth 1): send each only once the previous one was counted.
+    for k, (bad, words) in enumerate([(math.nan, 'not a finite number'), (-5.0, 'negative'),
+                                      (400.0, 'above max_tension'),
+                                      (math.inf, 'not a finite number')], start=1):
+        cmd(bad, taken=False)
+        st, v = w.wait_diag('a', lambda st, v: v['setpoints refused'] == str(k), 3.0,
+                            f'refusal {k} counted')
+        assert words in v['last refusal']
+    assert w.last('a').tension_command == 50.0
+
+    # An induced fault: tension well above a lowered limit latches over-tension.
+    cmd(200.0)
+    w.wait_state('a', lambda m: m.tension > 150.0, 5.0, 'a above 150 N')
+    assert set_params(client, NODE, {'a.max_tension': 100.0, 'a.tension_fault_margin': 10.0}
+                      )[0].successful
+    m = w.wait_state('a', lambda m: m.faults & ActuatorState.FAULT_OVER_TENSION, 2.0,
+                     'over-tension latched')
+    assert m.duty == 0.0
+    st, v = w.wait_diag('a', lambda st, v: st.level == DiagnosticStatus.ERROR, 3.0,
+                        'diagnostics error')
+    assert 'over-tension' in st.message and v['faults latched'] == '1'
+
+
+def test_eight_actuators_from_one_yaml(node_process, client):
+    proc = node_process('sim', params_file=ROOT / 'config' / 'eight_actuators.yaml')
+    names = ['shoulder_flexor', 'shoulder_extensor', 'shoulder_abductor', 'shoulder_adductor',
+             'elbow_flexor', 'elbow_extensor', 'wrist_flexor', 'wrist_extensor']
+    w = StateWatcher(client, names)
+    w.wait_measured(30.0)
+    targets = {n: 40.0 + 15.0 * i for i, n in enumerate(names)}
+    for n, t in targets.items():
+        commander(client, n, w)(t)
+    for n, t in targets.items():
+        try:
+            client.spin_until(lambda: w.settled(n, t, 0.02 * t, 0.2), 15.0, f'{n} at {t} N')
+        except AssertionError:
+            print([(m.tension, m.tension_command, m.mode) for m in w.states[n][-40:]])
+            raise
+    # Per-actuator settings from the file took effect.
+    assert get_params(client, NODE, ['wrist_flexor.max_duty'])[0] == 0.6
+    assert proc.stop(signal.SIGTERM) == 0
