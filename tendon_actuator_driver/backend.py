@@ -30,7 +30,12 @@ class SensorSample:
     valid: np.ndarray
     """True where this actuator's reading is fresh and usable."""
     device_faults: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.uint32))
-    """Fault bits reported by the device itself (0: none); empty when not reported."""
+    """Fault bits reported by the device itself (0: none); empty when not reported.
+    Bit `COMMS_TIMEOUT_BIT` means the backend lost the device, not a device fault."""
+
+
+#: Set in `SensorSample.device_faults` by a backend that has lost touch with a device.
+COMMS_TIMEOUT_BIT = 1 << 31
 
 
 class Backend(abc.ABC):
@@ -73,6 +78,10 @@ class Backend(abc.ABC):
 
     def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
         """Pass device-side settings (limits, watchdog) to actuator `index`; default: none."""
+
+    def clear_faults(self, index: int) -> bool:
+        """Ask actuator `index`'s device to clear its own faults; True when it did."""
+        return True
 
     def diagnostics(self) -> List[Dict[str, str]]:
         """Per-actuator key/value details for /diagnostics (counters, link state)."""

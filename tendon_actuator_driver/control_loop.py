@@ -17,7 +17,7 @@ from typing import Callable, List, Optional, Sequence
 
 import numpy as np
 
-from .backend import Backend, SensorSample
+from .backend import COMMS_TIMEOUT_BIT, Backend, SensorSample
 from .core.controller import TUNED, ControllerGains, TensionController
 from .core.observer import LengthObserver
 
@@ -513,7 +513,7 @@ class ControlLoop:
             self._t = self._next_time(dt)
             self._serve_captures(sample)
             snap = self._make_snapshot(sample) if self.on_state is not None else None
-        self.backend.write(self._duty, self._mode >= MODE_TENSION)
+        self.backend.write(self._duty, self._driving())
         if snap is not None:
             self._snapshot = snap
             if snap.due.any():
@@ -521,13 +521,16 @@ class ControlLoop:
         if self.on_cycle is not None:
             self.on_cycle(self.stamp_ns)
 
+    def _driving(self) -> np.ndarray:
+        """Which motors may be powered: in tension or open-loop mode, with no fault."""
+        return ((self._mode == MODE_TENSION) | (self._mode == MODE_OPEN_LOOP)) \
+            & (self._faults == 0)
+
     def _limit_duty(self, duty: np.ndarray) -> np.ndarray:
         """The last word on what reaches a motor: finite, within max_duty, 0 unless driving."""
         duty = np.where(np.isfinite(duty), duty, 0.0)
         duty = np.clip(duty, -self._max_duty, self._max_duty)
-        driving = ((self._mode == MODE_TENSION) | (self._mode == MODE_OPEN_LOOP)) \
-            & (self._faults == 0)
-        return np.where(driving, duty, 0.0)
+        return np.where(self._driving(), duty, 0.0)
 
     def _check_faults(self, sample: SensorSample, valid: np.ndarray) -> None:
         v = sample.load_cell_v
@@ -544,6 +547,10 @@ class ControlLoop:
             self._latch(int(i), FAULT_COMMS_TIMEOUT)
         dev = sample.device_faults
         if len(dev) == self.n:
+            lost = (dev & COMMS_TIMEOUT_BIT) != 0
+            dev = dev & ~np.uint32(COMMS_TIMEOUT_BIT)
+            for i in np.flatnonzero(lost):
+                self._latch(int(i), FAULT_COMMS_TIMEOUT)
             for i in np.flatnonzero(dev != 0):
                 self._latch(int(i), FAULT_DEVICE)
         self._current_causes = (bad_lc | bad_hall | bad_current, over, ~valid, dev)

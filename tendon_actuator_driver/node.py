@@ -171,7 +171,15 @@ class ActuatorNode(LifecycleNode):
     def _apply_parameters_callback(self, params: List[Parameter]) -> None:
         if self.loop is None:
             return
-        touched = {self._split(p.name)[0] for p in params} - {None}
+        touched = set()
+        for p in params:
+            index, key = self._split(p.name)
+            if index is None:
+                continue
+            touched.add(index)
+            if key == 'max_duty' and self._backend is not None:
+                # The device enforces the duty limit too, independently of this node.
+                self._backend.configure_actuator(index, {'duty_limit': float(p.value)})
         for index in touched:
             self.loop.apply_settings(index, self._settings(index))
 
@@ -338,6 +346,10 @@ class ActuatorNode(LifecycleNode):
         return response
 
     def _clear_callback(self, index, response):
+        if not self._backend.clear_faults(index):
+            response.success = False
+            response.message = 'the device did not clear its faults'
+            return response
         reason = self.loop.clear_fault(index)
         response.success = reason is None
         response.message = reason or 'faults cleared; actuator disabled, enable to drive'

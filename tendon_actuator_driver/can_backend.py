@@ -1,0 +1,796 @@
+"""The hardware backend: actuator boards on a CAN bus, through python-can.
+
+One `can.BusABC` is built from parameters with ``can.Bus(channel=..., interface=...,
+ignore_config=True)``, so any interface python-can supports (socketcan, pcan, slcan,
+gs_usb, virtual, ...) is a matter of configuration. The protocol is in
+:mod:`tendon_actuator_driver.core.protocol` and ``doc/can_protocol.md``.
+
+Threads: the control loop calls :meth:`CanBackend.read` and :meth:`CanBackend.write` from
+its own thread. ``read()`` never touches the bus: it copies the latest status of every
+actuator, kept up to date by this backend's I/O thread, which receives every frame, checks
+the status timeouts, (re)sends the boards' configuration and reopens the bus with back-off
+after a bus error or bus-off. ``write()`` sends the duty frames itself, so a command leaves
+in the cycle that computed it.
+
+Faults and how this backend answers them:
+
+- no status from a board within ``status_timeout``: the actuator's link latches
+  ``timeout``: its readings are invalid, ``DeviceFault.COMM_TIMEOUT`` is set in its
+  ``device_faults`` and its duty is forced to zero with enable off. The latch releases
+  once status frames are back *and* the loop has commanded zero duty (or disable) once,
+  so a motor never restarts by itself at the duty it had when the link was lost;
+- status frames lost: counted from the gaps of their 8-bit counter;
+- a bus error (``can.CanError`` from send or receive), an error frame reporting bus-off,
+  or the interface reporting ``BusState.ERROR``: the bus is shut down and reopened after
+  ``reconnect_delay``, doubling up to ``reconnect_max_delay`` while it keeps failing;
+- frames with foreign identifiers are counted as unknown, frames with our identifiers but
+  invalid payloads as malformed, and both are otherwise ignored;
+- device faults (the board's fault frame) are reported in ``device_faults`` and in
+  :meth:`CanBackend.diagnostics`; :meth:`CanBackend.clear_faults` asks the board to clear
+  them;
+- configuration: every board's settings are sent, then committed, whenever the bus is
+  (re)opened, the board (re)appears after a timeout, or its status shows it lost its
+  configuration (a reset); until all are acknowledged they are sent again every
+  ``config_retry`` seconds. A board refuses to enable until configured.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Set
+
+import can
+import numpy as np
+
+from .backend import Backend, SensorSample
+from .core import protocol as p
+from .errors import BusError, ConfigurationError
+
+_LOG = logging.getLogger(__name__)
+
+#: Error class bit of a SocketCAN error frame's identifier: the controller went bus-off.
+CAN_ERR_BUSOFF = 0x040
+
+INTERFACES = ("socketcan", "pcan", "slcan", "gs_usb", "virtual", "kvaser", "vector",
+              "ixxat", "neovi", "usb2can", "socketcand", "udp_multicast")
+"""Interfaces known to work with classic CAN frames; any other python-can name is tried."""
+
+DEFAULT_SETTINGS: Dict[str, float] = {
+    "watchdog_timeout": 0.1,
+    "duty_limit": 1.0,
+    "current_limit": 8.0,
+    "status_period": 0.001,
+    "heartbeat_period": 0.1,
+}
+"""Board settings sent at every connection unless `configure_actuator` changes them (SI)."""
+
+EMULATED_TIMEOUT = 0.5
+"""Status timeout and board watchdog when emulating (s). The emulator and the driver then
+share one general-purpose host, whose scheduler can stall a process for 100 ms; that is
+not a bus fault, and should not latch one."""
+
+BusFactory = Callable[[], can.BusABC]
+
+# Link states of one actuator.
+LINK_DOWN = "bus down"
+LINK_WAITING = "waiting for status"
+LINK_UP = "up"
+LINK_TIMEOUT = "timeout"
+
+
+@dataclass
+class LinkStats:
+    """Counters of one actuator's link (monotonic since `open()`)."""
+
+    status_frames: int = 0
+    status_lost: int = 0
+    """Status frames missed, from gaps of their counter."""
+    malformed: int = 0
+    """Frames with this board's identifiers but an invalid payload."""
+    fault_frames: int = 0
+    heartbeats: int = 0
+    timeouts: int = 0
+    board_resets: int = 0
+    """Times the board was seen to have lost its configuration (reboot)."""
+    config_pushes: int = 0
+    config_rejected: int = 0
+    commands_lost_at_board: int = 0
+    """Duty commands the board missed, from its heartbeat (wrapping at 65536)."""
+    last_fault: int = 0
+    """The latest nonzero fault bits the board reported."""
+
+
+@dataclass
+class BusStats:
+    """Counters of the bus as a whole."""
+
+    opens: int = 0
+    reconnects: int = 0
+    errors: int = 0
+    """Bus errors that made the bus reopen (send/receive errors, bus-off)."""
+    error_frames: int = 0
+    unknown: int = 0
+    """Frames whose identifier is not ours (foreign, extended, other nodes)."""
+    tx_errors: int = 0
+    tx_dropped: int = 0
+    """Frames not sent because the bus was down."""
+    last_error: str = ""
+
+
+@dataclass
+class _Actuator:
+    index: int
+    node_id: int
+    group: int
+    slot: int
+    settings: Dict[int, float]
+    stats: LinkStats = field(default_factory=LinkStats)
+    link: str = LINK_DOWN
+    latched: bool = False
+    last_rx: float = -math.inf
+    counter: Optional[int] = None
+    status: Optional[p.Status] = None
+    faults: int = 0
+    heartbeat: Optional[p.Heartbeat] = None
+    configured: bool = False
+    awaiting: Set[int] = field(default_factory=set)
+    config_sent_at: float = -math.inf
+    config_error: str = ""
+    clear_acked: bool = False
+    duty: float = 0.0
+    enable: bool = False
+
+
+class CanBackend(Backend):
+    """Actuator boards on one CAN bus.
+
+    :param names: actuator names, in configuration order.
+    :param node_ids: the board address (1..63) of each actuator.
+    :param interface: python-can interface name (``socketcan``, ``pcan``, ``slcan``,
+        ``gs_usb``, ``virtual``, ...).
+    :param channel: interface channel (``can0``, ``PCAN_USBBUS1``, ``/dev/ttyACM0``, ...).
+    :param bitrate: bus bit rate (bit/s); ignored by interfaces configured outside the
+        process (socketcan: ``ip link set can0 type can bitrate 1000000``).
+    :param status_timeout: a board whose status is older than this is timed out (s);
+        default 0.1, or `EMULATED_TIMEOUT` when emulating.
+    :param reconnect_delay: first wait before reopening a failed bus (s).
+    :param reconnect_max_delay: the wait doubles up to this (s).
+    :param config_retry: unacknowledged configuration is resent after this (s).
+    :param send_timeout: timeout of one frame's send (s).
+    :param settings: board settings (SI units, see `DEFAULT_SETTINGS`) for every actuator;
+        when emulating, the watchdog defaults to `EMULATED_TIMEOUT`.
+    :param bus_kwargs: extra keyword arguments for ``can.Bus`` (``fd``, ``serial``, ...).
+    :param bus_factory: builds the bus instead of ``can.Bus`` (tests, wrappers).
+    :param emulate: run an :class:`~tendon_actuator_driver.emulator.ActuatorBoardEmulator`
+        for the boards on a private virtual bus, opened and closed with this backend.
+    :param emulator_options: keyword arguments of the emulator (``seed``, ``params``...).
+    """
+
+    simulated = False
+
+    def __init__(
+        self,
+        names: Sequence[str],
+        node_ids: Sequence[int],
+        *,
+        interface: str = "socketcan",
+        channel: Any = "can0",
+        bitrate: Optional[int] = p.BITRATE,
+        status_timeout: Optional[float] = None,
+        reconnect_delay: float = 0.1,
+        reconnect_max_delay: float = 5.0,
+        config_retry: float = 0.1,
+        send_timeout: float = 0.002,
+        settings: Optional[Mapping[str, float]] = None,
+        bus_kwargs: Optional[Mapping[str, Any]] = None,
+        bus_factory: Optional[BusFactory] = None,
+        emulate: bool = False,
+        emulator_options: Optional[Mapping[str, Any]] = None,
+    ) -> None:
+        super().__init__(list(names))
+        if status_timeout is None:
+            status_timeout = EMULATED_TIMEOUT if emulate else 0.1
+        ids = [int(k) for k in node_ids]
+        if len(ids) != self.n:
+            raise ConfigurationError(
+                f"{self.n} actuators but {len(ids)} node ids: give one node id per actuator")
+        for k in ids:
+            try:
+                p.check_node_id(k)
+            except ValueError as e:
+                raise ConfigurationError(str(e)) from None
+        if len(set(ids)) != len(ids):
+            raise ConfigurationError(f"node ids must be distinct, got {ids}")
+        for name, value in (("status_timeout", status_timeout),
+                            ("reconnect_delay", reconnect_delay),
+                            ("reconnect_max_delay", reconnect_max_delay),
+                            ("config_retry", config_retry)):
+            if not (value > 0 and math.isfinite(value)):
+                raise ConfigurationError(f"{name} must be positive and finite, got {value}")
+        if reconnect_max_delay < reconnect_delay:
+            raise ConfigurationError("reconnect_max_delay must be at least reconnect_delay")
+        if not isinstance(interface, str) or not interface:
+            raise ConfigurationError(f"interface must be a python-can interface name, "
+                                     f"e.g. {', '.join(INTERFACES[:5])}")
+        self.node_ids = ids
+        self.emulate = bool(emulate)
+        self.interface = "virtual" if self.emulate else interface
+        self.channel = (f"tendon_actuator_emulated_{id(self):x}" if self.emulate else channel)
+        self.bitrate = bitrate
+        self.status_timeout = float(status_timeout)
+        self.reconnect_delay = float(reconnect_delay)
+        self.reconnect_max_delay = float(reconnect_max_delay)
+        self.config_retry = float(config_retry)
+        self.send_timeout = float(send_timeout)
+        self._bus_kwargs = dict(bus_kwargs or {})
+        self._bus_factory = bus_factory or self._make_bus
+        self._emulator_options = dict(emulator_options or {})
+        self.emulator: Any = None
+
+        base = dict(DEFAULT_SETTINGS)
+        if self.emulate:
+            base["watchdog_timeout"] = EMULATED_TIMEOUT
+        base.update(settings or {})
+        wire = self._to_wire(base)
+        self._acts = []
+        for i, k in enumerate(ids):
+            g, s = p.group_of(k)
+            self._acts.append(_Actuator(i, k, g, s, dict(wire)))
+        self._by_node = {a.node_id: a for a in self._acts}
+        self._groups = p.groups_for(ids)
+        self._cmd_counter = {g: 0 for g in self._groups}
+
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._tx_lock = threading.Lock()
+        self._bus: Optional[can.BusABC] = None
+        self._bus_state = "closed"
+        self._bus_stats = BusStats()
+        self._outbox: List[p.CanFrame] = []
+        self._failure: Optional[str] = None
+        self._delay = self.reconnect_delay
+        self._next_open = 0.0
+        self._next_state_check = 0.0
+        self._stop = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+        self._opened = False
+        self._closed = False
+        n = self.n
+        self._load_cell_v = np.full(n, math.nan)
+        self._hall_angle = np.full(n, math.nan)
+        self._current = np.full(n, math.nan)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def _make_bus(self) -> can.BusABC:
+        kwargs = dict(self._bus_kwargs)
+        if self.bitrate is not None:
+            kwargs.setdefault("bitrate", int(self.bitrate))
+        return can.Bus(channel=self.channel, interface=self.interface, ignore_config=True,
+                       **kwargs)
+
+    def open(self) -> None:
+        """Open the bus (BusError if that fails) and start the I/O thread."""
+        if self._opened:
+            return
+        if self.emulate:
+            from .emulator import ActuatorBoardEmulator  # the plant only when emulating
+            self.emulator = ActuatorBoardEmulator(self.node_ids, channel=self.channel,
+                                                  **self._emulator_options)
+            self.emulator.start()
+        try:
+            bus = self._bus_factory()
+        except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as e:
+            if self.emulator is not None:
+                self.emulator.close()
+            raise BusError(f"cannot open CAN interface {self.interface!r} channel "
+                           f"{self.channel!r}: {e}") from e
+        self._opened = True
+        with self._lock:
+            self._install(bus, time.monotonic())
+        self._thread = threading.Thread(target=self._run, name="can_backend_io", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Command zero duty to every board, stop the I/O thread, release the bus."""
+        if not self._opened or self._closed:
+            self._closed = True
+            return
+        self._closed = True
+        with self._lock:
+            frames = self._duty_frames(np.zeros(self.n), np.zeros(self.n, dtype=bool))
+        self._send(frames)
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        with self._tx_lock:
+            bus, self._bus = self._bus, None
+        if bus is not None:
+            self._shutdown_bus(bus)
+        with self._lock:
+            self._bus_state = "closed"
+            for a in self._acts:
+                a.link = LINK_DOWN
+        if self.emulator is not None:
+            self.emulator.close()
+
+    def __enter__(self) -> "CanBackend":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ the seam
+
+    def read(self) -> SensorSample:
+        """Copy the latest status of every actuator; never waits for the bus."""
+        now = time.monotonic()
+        with self._lock:
+            self._expire(now)
+            valid = np.array([a.link == LINK_UP and not a.latched for a in self._acts])
+            faults = np.array([a.faults | (int(p.DeviceFault.COMM_TIMEOUT) if a.latched else 0)
+                               for a in self._acts], dtype=np.uint32)
+            return SensorSample(stamp=now, load_cell_v=self._load_cell_v.copy(),
+                                hall_angle=self._hall_angle.copy(),
+                                motor_current=self._current.copy(), valid=valid,
+                                device_faults=faults)
+
+    def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
+        """Send the duty command of every group; timed-out actuators get zero, disabled."""
+        duty = np.broadcast_to(np.asarray(duty, dtype=float), (self.n,))
+        enable = np.broadcast_to(np.asarray(enable, dtype=bool), (self.n,))
+        now = time.monotonic()
+        with self._lock:
+            self._expire(now)
+            for a in self._acts:
+                i = a.index
+                if a.latched and a.link == LINK_UP and (duty[i] == 0.0 or not enable[i]):
+                    a.latched = False
+                    _LOG.info("node %d: status back, link fault released", a.node_id)
+            frames = self._duty_frames(duty, enable)
+        self._send(frames)
+
+    def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
+        """Change board settings of actuator `index` (SI units, keys of DEFAULT_SETTINGS).
+
+        Kept here and sent now if the board is reachable, and again at every connection.
+        """
+        wire = self._to_wire(settings)
+        with self._lock:
+            a = self._acts[index]
+            a.settings.update(wire)
+            if self._bus is not None:
+                self._push_config(a, time.monotonic(), keys=list(wire))
+
+    def clear_faults(self, index: Optional[int] = None, timeout: float = 0.2) -> bool:
+        """Ask the board(s) to clear latched device faults; wait for their answer.
+
+        Also releases a comms-timeout latch whose link is up again. Returns True when every
+        board addressed answered and reports no fault within `timeout` (s).
+        """
+        acts = self._acts if index is None else [self._acts[index]]
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            for a in acts:
+                if a.latched and a.link == LINK_UP:
+                    a.latched = False
+                a.clear_acked = False
+                self._outbox.append(p.make_config(a.node_id, p.ConfigKey.CLEAR_FAULTS, 1.0))
+            return self._changed.wait_for(
+                lambda: all(a.clear_acked and a.faults == 0 for a in acts),
+                max(deadline - time.monotonic(), 0.0))
+
+    # ------------------------------------------------------------------ reports
+
+    def link_state(self, index: int) -> str:
+        """Link state of actuator `index`: 'bus down', 'waiting for status', 'up', 'timeout'."""
+        with self._lock:
+            return self._acts[index].link
+
+    def link_stats(self, index: int) -> LinkStats:
+        """Return a copy of actuator `index`'s link counters."""
+        with self._lock:
+            return replace(self._acts[index].stats)
+
+    def bus_stats(self) -> BusStats:
+        """Return a copy of the bus counters."""
+        with self._lock:
+            return replace(self._bus_stats)
+
+    @property
+    def bus_state(self) -> str:
+        """'open', 'reopening' or 'closed'."""
+        return self._bus_state
+
+    def board_configured(self, index: int) -> bool:
+        """Tell whether actuator `index`'s board acknowledged all its settings."""
+        with self._lock:
+            return self._acts[index].configured
+
+    def diagnostics(self) -> List[Dict[str, str]]:
+        """Per-actuator key/values for /diagnostics: link, counters, device faults."""
+        now = time.monotonic()
+        out = []
+        with self._lock:
+            b = self._bus_stats
+            for a in self._acts:
+                s = a.stats
+                st = a.status
+                hb = a.heartbeat
+                faults = a.faults | (int(p.DeviceFault.COMM_TIMEOUT) if a.latched else 0)
+                out.append({
+                    "can interface": f"{self.interface} {self.channel}",
+                    "can node id": str(a.node_id),
+                    "can bus": self._bus_state,
+                    "can link": a.link + (" (latched)" if a.latched else ""),
+                    "status age (ms)": (f"{(now - a.last_rx) * 1e3:.1f}"
+                                        if math.isfinite(a.last_rx) else "never"),
+                    "status frames": str(s.status_frames),
+                    "status frames lost": str(s.status_lost),
+                    "malformed frames": str(s.malformed),
+                    "unknown frames (bus)": str(b.unknown),
+                    "bus reconnects": str(b.reconnects),
+                    "bus errors": str(b.errors),
+                    "last bus error": b.last_error,
+                    "tx errors (bus)": str(b.tx_errors),
+                    "link timeouts": str(s.timeouts),
+                    "board resets": str(s.board_resets),
+                    "board state": hb.state.name if hb is not None else "unknown",
+                    "board configured": str(a.configured).lower(),
+                    "board flags": p.flag_names(st.flags) if st is not None else "",
+                    "commands lost at board": str(s.commands_lost_at_board),
+                    "config pushes": str(s.config_pushes),
+                    "config error": a.config_error,
+                    "device faults": f"0x{faults:08X} {p.fault_names(faults)}".strip(),
+                    "last device fault": (f"0x{s.last_fault:08X} {p.fault_names(s.last_fault)}"
+                                          .strip()),
+                    "fault frames": str(s.fault_frames),
+                })
+        return out
+
+    # ------------------------------------------------------------------ internals
+
+    @staticmethod
+    def _to_wire(settings: Mapping[str, float]) -> Dict[int, float]:
+        return {int(k): v for k, v in (p.setting_to_wire(name, value)
+                                       for name, value in settings.items())}
+
+    def _duty_frames(self, duty: np.ndarray, enable: np.ndarray) -> List[p.CanFrame]:
+        """Duty frames of every group (call with the lock held)."""
+        slots = {g: ([0.0] * p.SLOTS_PER_GROUP, [False] * p.SLOTS_PER_GROUP)
+                 for g in self._groups}
+        for a in self._acts:
+            on = a.link == LINK_UP and not a.latched and bool(enable[a.index])
+            d = float(duty[a.index]) if on else 0.0
+            if not math.isfinite(d):
+                d, on = 0.0, False
+            a.duty, a.enable = d, on
+            slots[a.group][0][a.slot] = d
+            slots[a.group][1][a.slot] = on
+        frames = []
+        for g in self._groups:
+            frames.append(p.make_duty_command(g, slots[g][0], slots[g][1],
+                                              self._cmd_counter[g]))
+            self._cmd_counter[g] = (self._cmd_counter[g] + 1) & 0xFF
+        return frames
+
+    def _send(self, frames: Sequence[p.CanFrame]) -> None:
+        """Send frames; on a bus error, count it and have the I/O thread reopen the bus."""
+        if not frames:
+            return
+        with self._tx_lock:
+            bus = self._bus
+            if bus is None:
+                self._bus_stats.tx_dropped += len(frames)
+                return
+            try:
+                for f in frames:
+                    bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data,
+                                         is_extended_id=False), timeout=self.send_timeout)
+            except can.CanError as e:
+                self._bus_stats.tx_errors += 1
+                if self._failure is None:
+                    self._failure = f"send failed: {e}"
+
+    def _install(self, bus: can.BusABC, now: float) -> None:
+        """Adopt a freshly opened bus (lock held): every board gets its configuration."""
+        with self._tx_lock:
+            self._bus = bus
+            self._failure = None
+        b = self._bus_stats
+        if b.opens:
+            b.reconnects += 1
+        b.opens += 1
+        self._bus_state = "open"
+        self._next_state_check = now
+        for a in self._acts:
+            # A live link stays up: if its board does not answer on the new bus within
+            # the status timeout, it times out as after any other silence.
+            if a.link == LINK_DOWN:
+                a.link = LINK_WAITING
+            a.configured = False
+            self._push_config(a, now)
+
+    def _push_config(self, a: _Actuator, now: float,
+                     keys: Optional[Sequence[int]] = None) -> None:
+        """Queue settings `keys` (default: all) and a commit for board `a` (lock held)."""
+        keys = list(a.settings) if keys is None else list(keys)
+        for k in keys:
+            self._outbox.append(p.make_config(a.node_id, k, a.settings[k]))
+        self._outbox.append(p.make_config(a.node_id, p.ConfigKey.COMMIT, 1.0))
+        a.awaiting |= set(keys) | {int(p.ConfigKey.COMMIT)}
+        a.config_sent_at = now
+        a.stats.config_pushes += 1
+
+    def _expire(self, now: float) -> None:
+        """Latch the link of every board whose status is overdue (lock held)."""
+        for a in self._acts:
+            if a.link == LINK_UP and now - a.last_rx > self.status_timeout:
+                a.link = LINK_TIMEOUT
+                a.latched = True
+                a.counter = None
+                a.stats.timeouts += 1
+                _LOG.warning("node %d: no status for %.0f ms, duty forced to zero",
+                             a.node_id, (now - a.last_rx) * 1e3)
+
+    def _drop_bus(self, reason: str, now: float) -> None:
+        """Shut the failed bus down and schedule its reopening with back-off."""
+        with self._tx_lock:
+            bus, self._bus = self._bus, None
+            self._failure = None
+        if bus is not None:
+            self._shutdown_bus(bus)
+        _LOG.error("CAN bus %s %s failed (%s); reopening in %.2f s",
+                   self.interface, self.channel, reason, self._delay)
+        with self._lock:
+            self._bus_stats.errors += 1
+            self._bus_stats.last_error = reason
+            self._bus_state = "reopening"
+            self._outbox.clear()
+            for a in self._acts:
+                if a.link == LINK_WAITING:
+                    a.link = LINK_DOWN
+        self._next_open = now + self._delay
+        self._delay = min(self._delay * 2.0, self.reconnect_max_delay)
+
+    @staticmethod
+    def _shutdown_bus(bus: can.BusABC) -> None:
+        try:
+            bus.shutdown()
+        except (can.CanError, OSError) as e:
+            _LOG.warning("CAN bus shutdown failed: %s", e)
+
+    def _run(self) -> None:
+        """Run the I/O thread: receive, supervise, configure, reopen."""
+        poll = min(0.005, self.status_timeout / 4)
+        while not self._stop.is_set():
+            now = time.monotonic()
+            bus = self._bus
+            if bus is None:
+                if self._stop.wait(max(self._next_open - now, 0.0)):
+                    break
+                try:
+                    bus = self._bus_factory()
+                except (can.CanError, OSError, ValueError) as e:
+                    now = time.monotonic()
+                    _LOG.error("cannot reopen CAN bus: %s; next try in %.2f s", e, self._delay)
+                    with self._lock:
+                        self._bus_stats.errors += 1
+                        self._bus_stats.last_error = f"reopen failed: {e}"
+                    self._next_open = now + self._delay
+                    self._delay = min(self._delay * 2.0, self.reconnect_max_delay)
+                    continue
+                with self._lock:
+                    self._install(bus, time.monotonic())
+                _LOG.info("CAN bus %s %s reopened", self.interface, self.channel)
+                continue
+            try:
+                msg = bus.recv(timeout=poll)
+                handled = 0
+                while msg is not None:
+                    busoff = self._handle(msg)
+                    if busoff:
+                        raise can.CanOperationError("bus-off reported by an error frame")
+                    handled += 1
+                    msg = bus.recv(timeout=0.0) if handled < 256 else None
+                now = time.monotonic()
+                if now >= self._next_state_check:
+                    self._next_state_check = now + 0.05
+                    if bus.state == can.BusState.ERROR:
+                        raise can.CanOperationError("controller reports bus-off")
+                with self._lock:
+                    self._expire(now)
+                    self._retry_config(now)
+                    frames, self._outbox = self._outbox, []
+                self._send(frames)
+                if self._failure is not None:
+                    raise can.CanOperationError(self._failure)
+            except can.CanError as e:
+                self._drop_bus(str(e), time.monotonic())
+
+    def _retry_config(self, now: float) -> None:
+        for a in self._acts:
+            if a.awaiting and a.link == LINK_UP and now - a.config_sent_at > self.config_retry:
+                self._push_config(a, now)
+
+    def _handle(self, msg: can.Message) -> bool:
+        """Consume one received frame; True if it reports bus-off."""
+        now = time.monotonic()
+        with self._lock:
+            if msg.is_error_frame:
+                self._bus_stats.error_frames += 1
+                return bool(msg.arbitration_id & CAN_ERR_BUSOFF)
+            found = None if msg.is_extended_id else p.classify(msg.arbitration_id)
+            a = self._by_node.get(found[1]) if found is not None else None
+            if a is None or found[0] in (p.FrameKind.DUTY, p.FrameKind.CONFIG):
+                self._bus_stats.unknown += 1
+                return False
+            try:
+                frame = p.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id,
+                                 msg.is_remote_frame)
+            except p.MalformedFrameError:
+                a.stats.malformed += 1
+                return False
+            if isinstance(frame, p.Status):
+                self._on_status(a, frame, now)
+            elif isinstance(frame, p.Fault):
+                self._on_fault(a, frame)
+            elif isinstance(frame, p.Heartbeat):
+                self._on_heartbeat(a, frame, now)
+            elif isinstance(frame, p.ConfigAck):
+                self._on_config_ack(a, frame)
+            self._delay = self.reconnect_delay  # a board talks: the bus works
+            return False
+
+    def _on_status(self, a: _Actuator, st: p.Status, now: float) -> None:
+        lost_config = not (st.flags & p.StatusFlag.CONFIGURED)
+        if lost_config and a.configured:
+            _LOG.warning("node %d lost its configuration (reset); sending it again",
+                         a.node_id)
+            a.stats.board_resets += 1
+            a.configured = False
+            a.counter = None  # its counter restarted: no gap to count
+            self._push_config(a, now)
+        if a.counter is not None and a.link == LINK_UP:
+            gap = (st.counter - a.counter - 1) & 0xFF
+            if gap < 128:  # a larger one is a restart or a repeat, not frames lost
+                a.stats.status_lost += gap
+        a.counter = st.counter
+        a.stats.status_frames += 1
+        a.last_rx = now
+        a.status = st
+        i = a.index
+        self._load_cell_v[i] = st.load_cell_v
+        self._hall_angle[i] = st.hall_angle
+        self._current[i] = st.motor_current
+        if a.link != LINK_UP:
+            if a.link == LINK_TIMEOUT:
+                _LOG.info("node %d: status frames back", a.node_id)
+            a.link = LINK_UP
+            if not a.awaiting:
+                self._push_config(a, now)  # it may have reset while we did not hear it
+        if lost_config:
+            if not a.awaiting:
+                self._push_config(a, now)
+        elif not a.awaiting:
+            a.configured = True
+
+    def _on_fault(self, a: _Actuator, f: p.Fault) -> None:
+        a.stats.fault_frames += 1
+        if f.active and f.active != a.faults:
+            _LOG.error("node %d reports device fault 0x%08X %s", a.node_id, f.active,
+                       p.fault_names(f.active))
+        a.faults = f.active
+        if f.active:
+            a.stats.last_fault = f.active
+        self._changed.notify_all()
+
+    def _on_heartbeat(self, a: _Actuator, hb: p.Heartbeat, now: float) -> None:
+        prev = a.heartbeat
+        a.stats.heartbeats += 1
+        if prev is not None:
+            if hb.uptime_ms < prev.uptime_ms:  # rebooted: its counters restarted
+                a.stats.commands_lost_at_board += hb.cmd_lost
+                if not a.awaiting:  # the status flags normally tell first
+                    a.configured = False
+                    self._push_config(a, now)
+            else:
+                a.stats.commands_lost_at_board += (hb.cmd_lost - prev.cmd_lost) & 0xFFFF
+        a.heartbeat = hb
+
+    def _on_config_ack(self, a: _Actuator, ack: p.ConfigAck) -> None:
+        if ack.key == p.ConfigKey.CLEAR_FAULTS:
+            a.clear_acked = True
+        elif ack.result != p.ConfigResult.OK:
+            a.stats.config_rejected += 1
+            a.config_error = f"{_key_name(ack.key)} = {ack.value:g}: {ack.result.name}"
+            _LOG.error("node %d rejected configuration %s", a.node_id, a.config_error)
+        a.awaiting.discard(ack.key)
+        if not a.awaiting and a.status is not None and a.link == LINK_UP:
+            a.configured = True
+        self._changed.notify_all()
+
+
+# ---------------------------------------------------------------------- node parameters
+
+
+@dataclass(frozen=True)
+class CanParameter:
+    """A parameter a node declares for this backend (name, typed default, range)."""
+
+    name: str
+    default: Any
+    description: str
+    low: Optional[float] = None
+    high: Optional[float] = None
+
+
+BUS_PARAMETERS = (
+    CanParameter("can.interface", "socketcan",
+                 "python-can interface: socketcan, pcan, slcan, gs_usb, virtual, ..."),
+    CanParameter("can.channel", "can0",
+                 "interface channel: can0, PCAN_USBBUS1, /dev/ttyACM0, ..."),
+    CanParameter("can.bitrate", p.BITRATE,
+                 "bus bit rate (bit/s); socketcan takes it from 'ip link' instead",
+                 10_000, 1_000_000),
+    CanParameter("can.emulate", False,
+                 "emulate the boards on a private virtual bus: no hardware needed"),
+    CanParameter("can.status_timeout", 0.0,
+                 "board status older than this latches a comms fault (s); "
+                 "0: 0.1, or 0.5 when emulating", 0.0, 10.0),
+    CanParameter("can.reconnect_delay", 0.1,
+                 "first wait before reopening a failed bus (s)", 0.001, 10.0),
+    CanParameter("can.reconnect_max_delay", 5.0,
+                 "longest wait between attempts to reopen the bus (s)", 0.001, 60.0),
+)
+"""Bus-wide parameters, all read-only once the node is configured."""
+
+ACTUATOR_PARAMETERS = (
+    CanParameter("node_id", 0, "CAN node id of this actuator's board (1..63); "
+                 "0: its position in 'actuators' plus one", 0, p.MAX_NODE_ID),
+    CanParameter("board_watchdog_timeout", 0.0,
+                 "the board cuts the motor when duty commands stop this long (s); "
+                 "0: 0.1, or 0.5 when emulating", 0.0, 1.0),
+    CanParameter("board_current_limit", DEFAULT_SETTINGS["current_limit"],
+                 "the board latches OVERCURRENT above this motor current (A)", 0.1, 30.0),
+)
+"""Per-actuator parameters, declared as ``<actuator>.<name>``. The board also enforces
+the node's ``<actuator>.max_duty`` as its duty limit."""
+
+
+def from_parameters(names: Sequence[str], get: Callable[[str], Any]) -> CanBackend:
+    """Build an unopened CanBackend from a node's parameter values.
+
+    `get(name)` returns the value of a parameter of `BUS_PARAMETERS`, or of
+    ``<actuator>.<name>`` for `ACTUATOR_PARAMETERS` and ``<actuator>.max_duty``; this
+    keeps rclpy out of this module (pass ``lambda n: node.get_parameter(n).value``).
+    """
+    ids = [int(get(f"{a}.node_id")) or i + 1 for i, a in enumerate(names)]
+    emulate = bool(get("can.emulate"))
+    timeout = float(get("can.status_timeout")) or None
+    be = CanBackend(names, ids, interface=str(get("can.interface")),
+                    channel=get("can.channel"), bitrate=int(get("can.bitrate")),
+                    status_timeout=timeout, reconnect_delay=float(get("can.reconnect_delay")),
+                    reconnect_max_delay=float(get("can.reconnect_max_delay")),
+                    emulate=emulate)
+    for i, a in enumerate(names):
+        settings = {"current_limit": float(get(f"{a}.board_current_limit")),
+                    "duty_limit": min(abs(float(get(f"{a}.max_duty"))), 1.0)}
+        watchdog = float(get(f"{a}.board_watchdog_timeout"))
+        if watchdog > 0.0:
+            settings["watchdog_timeout"] = watchdog
+        be.configure_actuator(i, settings)
+    return be
+
+
+def _key_name(key: int) -> str:
+    try:
+        return p.ConfigKey(key).name
+    except ValueError:
+        return f"key 0x{key:02X}"

@@ -1,0 +1,46 @@
+"""`ros2 run tendon_actuator driver`: the actuator node over CAN (python-can).
+
+With `-p can.emulate:=true` the boards are emulated on a private virtual bus, backed by
+the plant model, so the whole driver runs end to end without hardware.
+"""
+
+from __future__ import annotations
+
+from typing import List
+
+from rcl_interfaces.msg import IntegerRange
+
+from . import can_backend
+from .node import make_main, parameter_descriptor
+
+
+class CanBackendFactory:
+    """Declares the CAN parameters and builds a CanBackend from them."""
+
+    kind = 'can'
+
+    def declare_parameters(self, node, names: List[str]) -> None:
+        for spec in can_backend.BUS_PARAMETERS:
+            self._declare(node, spec.name, spec)
+        for name in names:
+            for spec in can_backend.ACTUATOR_PARAMETERS:
+                self._declare(node, f'{name}.{spec.name}', spec)
+
+    @staticmethod
+    def _declare(node, full_name: str, spec) -> None:
+        is_int = isinstance(spec.default, int) and not isinstance(spec.default, bool)
+        d = parameter_descriptor(spec.description, None if is_int else spec.low,
+                                 None if is_int else spec.high, read_only=True)
+        if is_int and spec.low is not None:
+            d.integer_range = [IntegerRange(from_value=int(spec.low),
+                                            to_value=int(spec.high), step=1)]
+        node.declare_parameter(full_name, spec.default, d)
+
+    def create(self, node, names: List[str]) -> can_backend.CanBackend:
+        return can_backend.from_parameters(names, lambda n: node.get_parameter(n).value)
+
+
+main = make_main(CanBackendFactory)
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,314 @@
+"""The CAN codec: exact bytes, and agreement with an independent decoder of the DBC."""
+
+import math
+import struct
+from pathlib import Path
+
+import cantools
+import numpy as np
+import pytest
+
+from tendon_actuator_driver.core import protocol as p
+from tendon_actuator_driver.errors import ConfigurationError
+
+DBC = Path(__file__).resolve().parents[1] / "tendon_actuator_driver" / "data" / \
+    "tendon_actuator.dbc"
+DBC_NODES = range(1, 9)
+DBC_GROUPS = range(0, 2)
+
+
+@pytest.fixture(scope="module")
+def db():
+    return cantools.database.load_file(str(DBC), strict=True)
+
+
+# ------------------------------------------------------------------ exact bytes
+
+@pytest.mark.parametrize("frame, arbitration_id, data", [
+    (p.make_duty_command(0, [0.5, -0.25, 1.0, 0.0], [True, False, True, False], 0x2A),
+     0x100, "00 04 E0 FF 07 00 05 2A"),
+    (p.make_duty_command(1, [-1.0], [True], 0x1FF),  # counter wraps, missing slots off
+     0x101, "01 08 00 00 00 00 01 FF"),
+    (p.make_status(3, 0x1234, 0x2ABC, -1500, p.StatusFlag.ENABLED | p.StatusFlag.CONFIGURED,
+                   0xFE), 0x183, "34 12 BC 2A 24 FA 09 FE"),
+    (p.make_status(63, 0xFFFF, 0x3FFF, 32767, 0x1F, 0, hall_error=True),
+     0x1BF, "FF FF FF 7F FF 7F 1F 00"),
+    (p.make_fault(2, p.DeviceFault.OVERCURRENT | p.DeviceFault.HALL_SENSOR, 3),
+     0x082, "11 00 00 00 03 00 00 00"),
+    (p.make_heartbeat(4, p.BoardState.READY, 1, 0x0102, 0x01020304),
+     0x704, "02 01 02 01 04 03 02 01"),
+    (p.make_config(1, p.ConfigKey.DUTY_LIMIT, 0.5), 0x601, "02 00 00 00 00 00 00 3F"),
+    (p.make_config(5, p.ConfigKey.COMMIT, 1.0), 0x605, "7F 00 00 00 00 00 80 3F"),
+    (p.make_config_ack(1, p.ConfigKey.DUTY_LIMIT, p.ConfigResult.OUT_OF_RANGE, 1.0),
+     0x581, "02 02 00 00 00 00 80 3F"),
+])
+def test_exact_bytes(frame, arbitration_id, data):
+    assert frame.arbitration_id == arbitration_id
+    assert frame.data == bytes.fromhex(data)
+
+
+def test_duty_scaling_saturates_symmetrically():
+    assert p.duty_to_counts(1.0) == 2047
+    assert p.duty_to_counts(-1.0) == -2047
+    assert p.duty_to_counts(5.0) == 2047
+    assert p.duty_to_counts(math.nan) == 0
+    assert p.duty_to_counts(0.5) == 1024
+    assert p.counts_to_duty(1024) == 0.5
+
+
+@pytest.mark.parametrize("volts, counts", [(0.0, 0), (-0.3, 0), (2.5, 32768), (5.0, 65535),
+                                           (7.0, 65535), (0.5, 6553)])
+def test_load_cell_quantisation(volts, counts):
+    assert p.volts_to_load_cell_counts(volts) == counts
+    if 0.0 <= volts < 5.0:
+        assert abs(p.load_cell_counts_to_volts(counts) - volts) <= p.LOAD_CELL_V_PER_COUNT
+
+
+@pytest.mark.parametrize("angle, counts", [(0.0, 0), (math.pi, 8192), (2 * math.pi, 0),
+                                           (-p.HALL_RAD_PER_COUNT, 16383),
+                                           (5 * math.pi, 8192)])
+def test_hall_quantisation(angle, counts):
+    assert p.rad_to_hall_counts(angle) == counts
+
+
+def test_twelve_bit_hall_angles_map_exactly():
+    # The plant's 12-bit sensor: every level lands on a 14-bit count, none off by one.
+    levels = np.arange(4096)
+    angles = levels * (2 * math.pi / 4096)
+    assert [p.rad_to_hall_counts(a) for a in angles] == list(levels * 4)
+
+
+# ------------------------------------------------------------------ decoding
+
+def test_round_trip_every_frame():
+    frames = [
+        (p.make_duty_command(2, [0.1, -0.2, 0.3, -0.4], [True, True, False, True], 7),
+         p.DutyCommand),
+        (p.make_status(9, 100, 200, -300, p.StatusFlag.WATCHDOG, 9), p.Status),
+        (p.make_fault(9, 0x40, 1), p.Fault),
+        (p.make_heartbeat(9, p.BoardState.FAULT, 3, 65535, 2**32 - 1), p.Heartbeat),
+        (p.make_config(9, p.ConfigKey.WATCHDOG_TIMEOUT_MS, 20.0), p.ConfigWrite),
+        (p.make_config_ack(9, p.ConfigKey.COMMIT, p.ConfigResult.OK, 1.0), p.ConfigAck),
+    ]
+    for frame, cls in frames:
+        decoded = p.decode(frame.arbitration_id, frame.data)
+        assert isinstance(decoded, cls)
+    cmd = p.decode(frames[0][0].arbitration_id, frames[0][0].data)
+    assert cmd.group == 2 and cmd.counter == 7
+    assert cmd.enable == (True, True, False, True)
+    np.testing.assert_allclose(cmd.duty, [0.1, -0.2, 0.3, -0.4], atol=0.5 / 2048)
+    st = p.decode(frames[1][0].arbitration_id, frames[1][0].data)
+    assert (st.node_id, st.load_cell_counts, st.hall_counts, st.current_ma, st.counter) == \
+        (9, 100, 200, -300, 9)
+    assert st.flags == p.StatusFlag.WATCHDOG
+    assert st.motor_current == pytest.approx(-0.3)
+
+
+@pytest.mark.parametrize("arbitration_id, data, why", [
+    (0x181, bytes(7), "short"),
+    (0x181, bytes(8) + b"\0", "long"),
+    (0x181, bytes.fromhex("00 00 00 80 00 00 00 00"), "status reserved bit 31"),
+    (0x181, bytes.fromhex("00 00 00 00 00 00 20 00"), "status reserved flag"),
+    (0x100, bytes.fromhex("00 00 00 00 00 00 10 00"), "duty reserved bit 52"),
+    (0x100, bytes.fromhex("00 08 00 00 00 00 00 00"), "duty -2048"),
+    (0x081, bytes.fromhex("00 00 00 00 00 01 00 00"), "fault reserved"),
+    (0x701, bytes.fromhex("05 00 00 00 00 00 00 00"), "heartbeat state 5"),
+    (0x601, bytes.fromhex("01 01 00 00 00 00 00 00"), "config reserved"),
+    (0x581, bytes.fromhex("01 03 00 00 00 00 00 00"), "ack result 3"),
+    (0x581, bytes.fromhex("01 00 01 00 00 00 00 00"), "ack reserved"),
+])
+def test_malformed_frames_are_rejected(arbitration_id, data, why):
+    with pytest.raises(p.MalformedFrameError):
+        p.decode(arbitration_id, data)
+
+
+def test_remote_frame_on_our_id_is_malformed():
+    with pytest.raises(p.MalformedFrameError):
+        p.decode(0x181, b"", is_remote_frame=True)
+
+
+@pytest.mark.parametrize("arbitration_id, extended", [
+    (0x000, False), (0x7FF, False), (0x180, False), (0x1C0, False), (0x110, False),
+    (0x700, False), (0x181, True), (0x12345678, True)])
+def test_unknown_identifiers(arbitration_id, extended):
+    assert extended or p.classify(arbitration_id) is None
+    with pytest.raises(p.UnknownFrameError):
+        p.decode(arbitration_id, bytes(8), is_extended_id=extended)
+
+
+def test_addressing():
+    assert p.group_of(1) == (0, 0)
+    assert p.group_of(4) == (0, 3)
+    assert p.group_of(5) == (1, 0)
+    assert p.group_of(63) == (15, 2)
+    assert p.node_of(15, 2) == 63
+    assert p.groups_for([1, 2, 7, 9]) == [0, 1, 2]
+    for k in (0, 64, True, 1.5):
+        with pytest.raises(ValueError):
+            p.check_node_id(k)
+    ids = set()
+    for k in range(1, 64):
+        for base in (p.FAULT_BASE, p.STATUS_BASE, p.CONFIG_ACK_BASE, p.CONFIG_BASE,
+                     p.HEARTBEAT_BASE):
+            assert p.classify(base + k)[1] == k
+            ids.add(base + k)
+    ids |= {p.DUTY_BASE + g for g in range(16)}
+    assert len(ids) == 5 * 63 + 16  # no identifier serves two purposes
+
+
+def test_settings_translate_and_check():
+    assert p.setting_to_wire("watchdog_timeout", 0.02) == (p.ConfigKey.WATCHDOG_TIMEOUT_MS,
+                                                           pytest.approx(20.0))
+    assert p.setting_to_wire("status_period", 0.001)[1] == pytest.approx(1000.0)
+    for name, value in (("nonsense", 1.0), ("duty_limit", 1.5), ("duty_limit", math.nan),
+                        ("current_limit", 1e40), ("status_period", 1e-5),
+                        ("watchdog_timeout", "x")):
+        with pytest.raises(ConfigurationError):
+            p.setting_to_wire(name, value)
+    assert p.check_config_value(0x33, 1.0) == p.ConfigResult.UNKNOWN_KEY
+    assert p.check_config_value(p.ConfigKey.DUTY_LIMIT, 2.0) == p.ConfigResult.OUT_OF_RANGE
+    assert p.check_config_value(p.ConfigKey.COMMIT, math.nan) == p.ConfigResult.OK
+
+
+def test_fault_and_flag_names():
+    assert p.fault_names(0x11) == "OVERCURRENT|HALL_SENSOR"
+    assert p.fault_names(1 << 31 | 1 << 20) == "BIT20|COMM_TIMEOUT"
+    assert p.flag_names(0x09) == "ENABLED|CONFIGURED"
+
+
+# ------------------------------------------------------------------ bus budget
+
+def test_frame_bits():
+    assert p.frame_bits_worst_case(8) == 135
+    assert p.frame_bits_worst_case(0) == 55
+    assert p.frame_bits_nominal(8) == 111
+
+
+def test_bus_load_of_four_actuators_at_1khz():
+    # The figures of doc/can_protocol.md.
+    assert p.bus_load(4) == pytest.approx((1000 + 4 * 1010) * 135 / 1e6)
+    assert p.bus_load(4) == pytest.approx(0.6804)
+    assert p.bus_load(4, worst_case=False) == pytest.approx(0.5594, abs=1e-4)
+    assert p.bus_load(4, fault_rate_hz=10) == pytest.approx(0.6858)
+    assert p.bus_load(5) > 0.9  # the fifth needs a second group: over budget at 1 kHz
+    assert p.bus_load(8, control_rate_hz=500) == pytest.approx(0.6858)
+
+
+# ------------------------------------------------------------------ against the DBC
+
+def _raw(db, frame):
+    return db.decode_message(frame.arbitration_id, frame.data, decode_choices=False,
+                             scaling=False)
+
+
+def test_dbc_lists_every_message(db):
+    names = {m.name: m for m in db.messages}
+    for k in DBC_NODES:
+        for name, base, cycle in (("STATUS", 0x180, 1), ("FAULT", 0x080, None),
+                                  ("HEARTBEAT", 0x700, 100), ("CONFIG", 0x600, None),
+                                  ("CONFIG_ACK", 0x580, None)):
+            m = names[f"{name}_N{k}"]
+            assert m.frame_id == base + k and m.length == 8 and not m.is_extended_frame
+            assert m.cycle_time == cycle
+    for g in DBC_GROUPS:
+        m = names[f"DUTY_CMD_G{g}"]
+        assert m.frame_id == 0x100 + g and m.cycle_time == 1
+    assert len(db.messages) == 5 * len(DBC_NODES) + len(DBC_GROUPS)
+
+
+def test_duty_command_matches_dbc(db):
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        g = int(rng.choice(list(DBC_GROUPS)))
+        duty = rng.uniform(-1.05, 1.05, 4)
+        enable = rng.random(4) < 0.5
+        counter = int(rng.integers(0, 256))
+        frame = p.make_duty_command(g, duty, enable, counter)
+        raw = _raw(db, frame)
+        mine = p.decode(frame.arbitration_id, frame.data)
+        assert raw["Counter"] == mine.counter == counter
+        for s in range(4):
+            assert raw[f"Duty{s}"] == mine.duty_counts[s] == p.duty_to_counts(duty[s])
+            assert raw[f"Enable{s}"] == int(enable[s])
+        phys = db.decode_message(frame.arbitration_id, frame.data)
+        np.testing.assert_allclose([phys[f"Duty{s}"] for s in range(4)], mine.duty)
+        encoded = db.encode_message(frame.arbitration_id, raw, scaling=False)
+        assert encoded == frame.data
+
+
+def test_status_matches_dbc(db):
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        k = int(rng.choice(list(DBC_NODES)))
+        lc, hall = int(rng.integers(0, 65536)), int(rng.integers(0, 16384))
+        cur, flags = int(rng.integers(-32768, 32768)), int(rng.integers(0, 32))
+        counter, herr = int(rng.integers(0, 256)), bool(rng.random() < 0.5)
+        frame = p.make_status(k, lc, hall, cur, flags, counter, hall_error=herr)
+        raw = _raw(db, frame)
+        mine = p.decode(frame.arbitration_id, frame.data)
+        assert (raw["LoadCell"], raw["HallAngle"], raw["MotorCurrent"], raw["Counter"],
+                raw["HallError"]) == (lc, hall, cur, counter, int(herr))
+        bits = sum(raw[f"Flag{n}"] << i for i, n in enumerate(
+            ["Enabled", "Watchdog", "Fault", "Configured", "Limit"]))
+        assert bits == flags == int(mine.flags)
+        phys = db.decode_message(frame.arbitration_id, frame.data)
+        assert phys["LoadCell"] == pytest.approx(mine.load_cell_v, rel=1e-12)
+        assert phys["HallAngle"] == pytest.approx(mine.hall_angle, rel=1e-12, abs=1e-15)
+        assert phys["MotorCurrent"] == pytest.approx(mine.motor_current, rel=1e-12)
+        assert 0.0 <= mine.hall_angle < 2 * math.pi
+        assert db.encode_message(frame.arbitration_id, raw, scaling=False) == frame.data
+
+
+def test_fault_and_heartbeat_match_dbc(db):
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        k = int(rng.choice(list(DBC_NODES)))
+        active, count = int(rng.integers(0, 2**31)), int(rng.integers(0, 256))
+        frame = p.make_fault(k, active, count)
+        raw = _raw(db, frame)
+        assert (raw["ActiveFaults"], raw["FaultCount"]) == (active, count)
+        assert db.encode_message(frame.arbitration_id, raw, scaling=False) == frame.data
+        state = p.BoardState(int(rng.integers(0, 5)))
+        fw, lost, up = (int(rng.integers(0, 256)), int(rng.integers(0, 65536)),
+                        int(rng.integers(0, 2**32)))
+        frame = p.make_heartbeat(k, state, fw, lost, up)
+        raw = _raw(db, frame)
+        assert (raw["State"], raw["FwVersion"], raw["CmdLost"], raw["UptimeMs"]) == \
+            (state, fw, lost, up)
+        hb = p.decode(frame.arbitration_id, frame.data)
+        assert db.decode_message(frame.arbitration_id, frame.data)["State"] == hb.state.name
+        assert db.encode_message(frame.arbitration_id, raw, scaling=False) == frame.data
+
+
+def test_config_frames_match_dbc(db):
+    rng = np.random.default_rng(4)
+    keys = list(p.ConfigKey)
+    for _ in range(100):
+        k = int(rng.choice(list(DBC_NODES)))
+        key = keys[int(rng.integers(0, len(keys)))]
+        value = struct.unpack("<f", struct.pack("<f", float(rng.uniform(-1e4, 1e4))))[0]
+        frame = p.make_config(k, key, value)
+        raw = _raw(db, frame)
+        assert raw["Key"] == key and raw["Value"] == value
+        assert db.decode_message(frame.arbitration_id, frame.data)["Key"] == key.name
+        assert p.decode(frame.arbitration_id, frame.data).value == value
+        assert db.encode_message(frame.arbitration_id, raw, scaling=False) == frame.data
+        result = p.ConfigResult(int(rng.integers(0, 3)))
+        frame = p.make_config_ack(k, key, result, value)
+        raw = _raw(db, frame)
+        ack = p.decode(frame.arbitration_id, frame.data)
+        assert (raw["Key"], raw["Result"], raw["Value"]) == (key, result, value)
+        assert (ack.key, ack.result, ack.value) == (key, result, value)
+        assert db.encode_message(frame.arbitration_id, raw, scaling=False) == frame.data
+
+
+def test_dbc_value_tables_match_enums(db):
+    m = db.get_message_by_name("CONFIG_N1")
+    assert {int(v): str(n) for v, n in m.get_signal_by_name("Key").choices.items()} == \
+        {int(k): k.name for k in p.ConfigKey}
+    m = db.get_message_by_name("HEARTBEAT_N1")
+    assert {int(v): str(n) for v, n in m.get_signal_by_name("State").choices.items()} == \
+        {int(s): s.name for s in p.BoardState}
+    m = db.get_message_by_name("CONFIG_ACK_N1")
+    assert {int(v): str(n) for v, n in m.get_signal_by_name("Result").choices.items()} == \
+        {int(r): r.name for r in p.ConfigResult}
