@@ -201,7 +201,11 @@ class StateWatcher:
             if not self.diagnostics.get(name):
                 return False
             return predicate(*self.diag(name))
-        self.client.spin_until(ok, timeout, what)
+        try:
+            self.client.spin_until(ok, timeout, what)
+        except AssertionError as e:
+            last = self.diag(name) if self.diagnostics.get(name) else None
+            raise AssertionError(f'{e}; last diagnostics: {last}') from None
         return self.diag(name)
 
     def settled(self, name, target, tolerance, hold) -> bool:

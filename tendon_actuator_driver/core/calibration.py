@@ -33,7 +33,7 @@ class FeedforwardFit:
     """Steady-state tension of each step (N)."""
 
     def good(self, min_r_squared: float = 0.99) -> bool:
-        """True when the slope is positive and the fit explains enough of the variance."""
+        """Tell whether the slope is positive and the fit explains enough of the variance."""
         return bool(self.slope > 0.0 and np.isfinite(self.kff)
                     and self.r_squared >= min_r_squared)
 
@@ -45,7 +45,7 @@ def steady_state_value(t: np.ndarray, y: np.ndarray, window: Tuple[float, float]
     lo, hi = window
     sel = (t >= lo) & (t <= hi) & np.isfinite(y)
     if not sel.any():
-        raise ValueError(f"no samples in window [{lo}, {hi}]")
+        raise ValueError(f'no samples in window [{lo}, {hi}]')
     return float(np.mean(y[sel]))
 
 
@@ -54,9 +54,9 @@ def fit_feedforward(duties: Sequence[float], steady_tensions: Sequence[float]) -
     d = np.asarray(duties, dtype=float).ravel()
     f = np.asarray(steady_tensions, dtype=float).ravel()
     if d.shape != f.shape:
-        raise ValueError("duties and steady_tensions differ in length")
+        raise ValueError('duties and steady_tensions differ in length')
     if d.size < 2 or np.ptp(d) <= 0.0:
-        raise ValueError("need at least two distinct duties")
+        raise ValueError('need at least two distinct duties')
     slope, intercept = np.polyfit(d, f, 1)
     resid = f - (slope * d + intercept)
     ss_tot = float(np.sum((f - f.mean()) ** 2))
@@ -84,7 +84,7 @@ def sweep_steady_tensions(
     duty = np.asarray(duty, dtype=float)
     tension = np.asarray(tension, dtype=float)
     if not (t.shape == duty.shape == tension.shape):
-        raise ValueError("t, duty and tension differ in shape")
+        raise ValueError('t, duty and tension differ in shape')
     edges = np.flatnonzero(np.abs(np.diff(duty)) > min_change) + 1
     starts = np.concatenate(([0], edges))
     ends = np.concatenate((edges, [t.size]))

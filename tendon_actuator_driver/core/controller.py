@@ -11,8 +11,9 @@ reeling in), u: duty (signed fraction). The paper's controller is the first four
   derivative kick.
 * The integral is held in duty units, so changing Ki does not bump the output; it is
   clamped to +-`i_limit`, frozen while the output saturates in the error's direction
-  (anti-windup), and integrates only while |e| <= `i_band` (integral separation: no
-  windup while the tendon takes up slack).
+  (anti-windup), and softly separated: its rate is Ki*e / (1 + (e/i_band)^2), full for
+  small errors and falling off as i_band^2/e for large ones, so it barely winds up while
+  the tendon takes up slack yet never stops for a residual error larger than i_band.
 * Disabled actuators get exactly 0 and their state is cleared; on the enable edge the
   derivative filter starts from the current measurement (no kick from stale memory) and
   the integral from zero, or from the value that makes the first output equal `track`.
@@ -22,8 +23,8 @@ reeling in), u: duty (signed fraction). The paper's controller is the first four
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
+import math
 from typing import Optional, Sequence, Union
 
 import numpy as np
@@ -48,23 +49,36 @@ class ControllerGains:
     i_limit: float = 0.3
     """Clamp of the integral's contribution (duty)."""
     i_band: float = math.inf
-    """Integrate only while |error| <= i_band (N); inf: always."""
+    """Soft integral separation (N): rate Ki*e / (1 + (e/i_band)^2); inf: plain integral."""
 
 
-#: The paper's PID as our simulated bench reproduces it: Kp*526 N/duty ~ 2 and a modest
-#: integral, so an error of a few percent is still decaying 2.5-3 s after the step, and
-#: a derivative that damps the 1.3 Hz mode enough for ~0.6 s rises without ringing.
-PAPER_PID = ControllerGains(kp=0.004, ki=0.003, kd=0.0006, kff=0.0, kv=0.0,
-                            d_filter=0.02, i_limit=1.0)
-#: The same feedback with the feedforward of the open-loop fit (section 4.4, Fig. 11).
-PAPER_FF_PID = ControllerGains(kp=0.004, ki=0.003, kd=0.0006, kff=1.0 / 505.0, kv=0.0,
-                               d_filter=0.02, i_limit=1.0)
-#: Ours, the node's default: feedforward, tension feedback, velocity damping from the
-#: Hall angle for a near-critically damped mode, and a separated, clamped integral.
-TUNED = ControllerGains(kp=0.006, ki=0.02, kd=0.0, kff=1.0 / 505.0, kv=12.0,
-                        d_filter=0.01, i_limit=0.15, i_band=20.0)
+#: The paper's PID as our simulated bench reproduces it (doc/science.md): Kp*465 N/duty
+#: ~ 2.4 and a modest integral, so a few percent of error are still decaying 2.5-3 s after
+#: the step, and a derivative on the filtered load cell that damps the 1.3 Hz mode.
+PAPER_PID = ControllerGains(kp=0.0052, ki=0.0045, kd=0.00095, kff=0.0, kv=0.0,
+                            d_filter=0.005, i_limit=1.0)
+#: The same feedback plus the feedforward of the open-loop fit (section 4.4, Fig. 11):
+#: 1/465 duty per N is what the default plant's 8-48 % sweep from slack gives.
+PAPER_FF_PID = ControllerGains(kp=0.0052, ki=0.0045, kd=0.00095, kff=1.0 / 465.0, kv=0.0,
+                               d_filter=0.005, i_limit=1.0)
+#: Ours, the node's default: feedforward, tension feedback, velocity damping on the Hall
+#: angle's tendon velocity for a near-critically damped mode, and a softly separated,
+#: clamped integral for the friction's residual.
+TUNED = ControllerGains(kp=0.008, ki=0.03, kd=0.0, kff=1.0 / 465.0, kv=14.0,
+                        d_filter=0.01, i_limit=0.15, i_band=3.0)
 
 _GAIN_NAMES = tuple(f.name for f in fields(ControllerGains))
+
+
+def _check_gains(values: dict) -> None:
+    for name, value in values.items():
+        v = float(value)
+        if math.isnan(v) or v < 0.0:
+            raise ValueError(f'{name} must be a non-negative number, got {value}')
+        if name in ('i_band', 'duty_limit') and v == 0.0:
+            raise ValueError(f'{name} must be positive, got {value}')
+        if name != 'i_band' and math.isinf(v):
+            raise ValueError(f'{name} must be finite, got {value}')
 
 
 class TensionController:
@@ -77,15 +91,19 @@ class TensionController:
         duty_limit: Union[float, np.ndarray] = 1.0,
     ) -> None:
         if n < 1:
-            raise ValueError(f"n must be at least 1, got {n}")
+            raise ValueError(f'n must be at least 1, got {n}')
         self.n = int(n)
         glist = [gains] * n if isinstance(gains, ControllerGains) else list(gains)
         if len(glist) != n:
-            raise ValueError(f"got {len(glist)} ControllerGains for {n} actuators")
+            raise ValueError(f'got {len(glist)} ControllerGains for {n} actuators')
+        for g in glist:
+            _check_gains({name: getattr(g, name) for name in _GAIN_NAMES})
         for name in _GAIN_NAMES:
             setattr(self, name, np.array([float(getattr(g, name)) for g in glist]))
         self.duty_limit = np.broadcast_to(np.asarray(duty_limit, dtype=float),
                                           (n,)).copy()
+        if not np.all(self.duty_limit > 0.0):
+            raise ValueError(f'duty_limit must be positive, got {duty_limit}')
         z = np.zeros(n)
         self.p_term = z.copy()
         self.i_term = z.copy()
@@ -101,7 +119,7 @@ class TensionController:
         self._last_v = z.copy()
 
     def gains(self, index: int) -> ControllerGains:
-        """The gains of actuator `index`."""
+        """Return the gains of actuator `index`."""
         return ControllerGains(**{name: float(getattr(self, name)[index])
                                   for name in _GAIN_NAMES})
 
@@ -110,6 +128,7 @@ class TensionController:
         unknown = set(changes) - set(_GAIN_NAMES) - {'duty_limit'}
         if unknown:
             raise ValueError(f"unknown gain(s): {', '.join(sorted(unknown))}")
+        _check_gains(changes)
         j = int(index)
         before = (self.kp[j] * self._last_e[j] + self.kff[j] * self._last_r[j]
                   - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
@@ -134,7 +153,9 @@ class TensionController:
 
         The duty is saturated to +-duty_limit and exactly 0 where not `enabled`. `track`
         (optional) is the duty each actuator was getting before it was enabled: on the
-        enable edge the integral starts where the output continues from it.
+        enable edge the integral starts where the output continues from it (within the
+        integral's clamp). The term attributes hold this step's contributions, 0 where
+        not enabled.
         """
         r = np.asarray(setpoint, dtype=float)
         y = np.asarray(measured, dtype=float)
@@ -164,15 +185,18 @@ class TensionController:
         i_old = self.i_term
         u_old = rest + i_old
         windup = ((u_old >= lim) & (e > 0.0)) | ((u_old <= -lim) & (e < 0.0))
-        grow = np.where(windup | (np.abs(e) > self.i_band), 0.0, self.ki * e * dt)
+        # Soft integral separation: the rate falls off as (i_band / e)^2 for large errors.
+        q = e / self.i_band
+        grow = np.where(windup, 0.0, self.ki * dt * e / (1.0 + q * q))
         ilim = self.i_limit
         self.i_term = np.minimum(np.maximum(i_old + grow, -ilim), ilim)
         u = np.minimum(np.maximum(rest + self.i_term, -lim), lim)
         off = ~en
         if off.any():
             u[off] = 0.0
-            self.i_term[off] = 0.0
-            self._deriv[off] = 0.0
+            for arr in (self.i_term, self._deriv, self.p_term, self.ff_term, self.d_term,
+                        self.damping_term):
+                arr[off] = 0.0
         self._enabled = en.copy()
         self._last_e = e
         self._last_r = r.copy()

@@ -9,8 +9,8 @@ interpolated linearly between samples, so they do not depend on the sample grid.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import List, Optional, Tuple
 
 import numpy as np
@@ -91,7 +91,7 @@ def step_metrics(
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if t.shape != y.shape or t.ndim != 1:
-        raise ValueError("t and y must be 1-D arrays of equal length")
+        raise ValueError('t and y must be 1-D arrays of equal length')
     y = _smooth(t, y, smooth)
     t_end = float(t[-1]) if t_end is None else float(t_end)
     if initial is None:
@@ -100,7 +100,7 @@ def step_metrics(
     w0, w1 = steady_window
     sel = (t >= t_step + w0) & (t <= min(t_step + w1, t_end))
     if not sel.any():
-        raise ValueError(f"no samples in the steady window {t_step + w0}..{t_step + w1} s")
+        raise ValueError(f'no samples in the steady window {t_step + w0}..{t_step + w1} s')
     ss = float(np.mean(y[sel]))
     err = abs(ss - setpoint) / abs(setpoint) if setpoint != 0 else abs(ss - setpoint)
     span = ss - initial
@@ -145,7 +145,7 @@ def find_steps(
     t = np.asarray(t, dtype=float)
     r = np.asarray(setpoint, dtype=float)
     if t.shape != r.shape or t.ndim != 1:
-        raise ValueError("t and setpoint must be 1-D arrays of equal length")
+        raise ValueError('t and setpoint must be 1-D arrays of equal length')
     if t.size < 2:
         return []
     moves = np.flatnonzero(np.diff(r) != 0.0) + 1

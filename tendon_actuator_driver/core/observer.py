@@ -23,8 +23,8 @@ r(phi) = rs + a*phi, with ks_slope = a / (2*rs): the integral of r dphi.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Optional, Union
 
 import numpy as np
@@ -59,7 +59,7 @@ class LengthObserver:
         velocity_filter: ArrayOrFloat = 0.005,
     ) -> None:
         if n < 1:
-            raise ValueError(f"n must be at least 1, got {n}")
+            raise ValueError(f'n must be at least 1, got {n}')
         self.n = int(n)
 
         def arr(x: ArrayOrFloat) -> np.ndarray:
@@ -114,8 +114,8 @@ class LengthObserver:
         # Backward-Euler low-pass of the rate over the time since the last reading.
         tau = self.velocity_filter
         rate = step / np.maximum(elapsed, 1e-12)
-        gain = np.where(run, elapsed / (tau + elapsed), 0.0)
-        self.angular_velocity += gain * (rate - self.angular_velocity)
+        w = self.angular_velocity
+        self.angular_velocity = np.where(run, w + elapsed / (tau + elapsed) * (rate - w), w)
         self._prev = np.where(ok, a, self._prev)
         self._elapsed = np.where(ok, 0.0, elapsed)
         if first.any():
@@ -175,9 +175,9 @@ def calibrate_ks(
     phi = np.asarray(cumulative_angle, dtype=float).ravel()
     ref = np.asarray(reference_length, dtype=float).ravel()
     if phi.shape != ref.shape:
-        raise ValueError("cumulative_angle and reference_length differ in length")
+        raise ValueError('cumulative_angle and reference_length differ in length')
     if phi.size < 3 or np.ptp(phi) <= 0.0:
-        raise ValueError("need at least 3 samples spanning a range of angles")
+        raise ValueError('need at least 3 samples spanning a range of angles')
     cols = []
     y = ref.copy()
     if initial_length is None:
@@ -215,5 +215,5 @@ def calibrate_initial_length(
     phi = np.asarray(cumulative_angle, dtype=float).ravel()
     ref = np.asarray(reference_length, dtype=float).ravel()
     if phi.shape != ref.shape or phi.size == 0:
-        raise ValueError("need matching, non-empty angle and reference series")
+        raise ValueError('need matching, non-empty angle and reference series')
     return float(np.mean(ref - spool_radius * phi * (1.0 + ks_slope * phi)))

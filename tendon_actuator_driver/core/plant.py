@@ -42,8 +42,8 @@ mode period and needs no substeps. doc/science.md gives the measured error again
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
+import math
 from typing import List, Optional, Sequence, Union
 
 import numpy as np
@@ -99,9 +99,10 @@ class PlantParams:
     # --- friction and compliance: assumptions ------------------------------------------
     viscous_friction: float = 2.4e-5
     """Viscous friction at the motor shaft (N m s/rad), gearbox grease and bearings.
-    Assumed so that the taut open-loop mode has a damping ratio of ~0.15: lightly damped,
-    as SPEC.md says the bench is; it also sets how fast the spool free-runs in the slack
-    region (time constant (Im+Ig)/b ~ 0.4 s), and so the 100-500 ms delays."""
+    Assumed so that it alone gives the taut open-loop mode a damping ratio of 0.15 (0.17
+    with the structural damping): lightly damped, as SPEC.md says the bench is. It also
+    sets how fast the spool free-runs in the slack region (time constant (Im+Ig)/b ~ 0.4 s),
+    and so the 100-500 ms delays."""
     coulomb_friction: float = 1.0e-3
     """Coulomb friction at the motor shaft (N m). Assumed 1 mN m (~4 % of the torque at
     1 A): small slotless motor plus a planetary stage; it is a +-4.6 N dead band in
@@ -176,6 +177,30 @@ class PlantSensors:
     """Measured motor current (A)."""
 
 
+_POSITIVE = ('kt', 'rotor_inertia', 'gear_inertia', 'gear_ratio', 'gear_efficiency',
+             'spool_radius', 'spring_stiffness', 'supply_voltage', 'current_lag',
+             'current_gain', 'max_duty', 'winding_resistance', 'tendon_stiffness',
+             'creep_time', 'load_cell_gain')
+_NON_NEGATIVE = ('viscous_friction', 'coulomb_friction', 'routing_friction', 'tendon_damping',
+                 'creep_compliance', 'load_cell_offset_sigma', 'load_cell_noise',
+                 'hall_noise', 'current_noise', 'latency')
+
+
+def _validate(p: PlantParams) -> None:
+    for name in _POSITIVE:
+        if not getattr(p, name) > 0.0:
+            raise ValueError(f'PlantParams.{name} must be positive, got {getattr(p, name)}')
+    for name in _NON_NEGATIVE:
+        if not getattr(p, name) >= 0.0:
+            raise ValueError(f'PlantParams.{name} must be >= 0, got {getattr(p, name)}')
+    if p.gear_efficiency > 1.0:
+        raise ValueError(f'PlantParams.gear_efficiency must be <= 1, got {p.gear_efficiency}')
+    if int(p.hall_bits) != p.hall_bits or not 1 <= p.hall_bits <= 24:
+        raise ValueError(f'PlantParams.hall_bits must be an integer 1..24, got {p.hall_bits}')
+    if p.slack_max < p.slack_min:
+        raise ValueError('PlantParams.slack_max must be >= slack_min')
+
+
 def _column(plist: List[PlantParams], name: str) -> np.ndarray:
     return np.array([float(getattr(p, name)) for p in plist], dtype=float)
 
@@ -197,15 +222,17 @@ class Plant:
         slack: Union[np.ndarray, float, None] = None,
     ) -> None:
         if n < 1:
-            raise ValueError(f"n must be at least 1, got {n}")
+            raise ValueError(f'n must be at least 1, got {n}')
         if not dt > 0.0:
-            raise ValueError(f"dt must be positive, got {dt}")
+            raise ValueError(f'dt must be positive, got {dt}')
         if isinstance(params, PlantParams):
             plist = [params] * n
         else:
             plist = list(params)
             if len(plist) != n:
-                raise ValueError(f"got {len(plist)} PlantParams for {n} actuators")
+                raise ValueError(f'got {len(plist)} PlantParams for {n} actuators')
+        for p in plist:
+            _validate(p)
         self.n = int(n)
         self.dt = float(dt)
         self.params: List[PlantParams] = plist
@@ -262,7 +289,9 @@ class Plant:
         self._tension = z.copy()
         self._r_eff = self._r0.copy()
         self._lc_offset = col['load_cell_offset'].copy()
-        self._hall_zero = z.copy()
+        drawn = self._rng.random(self.n) * TWO_PI
+        self._hall_zero = np.array([drawn[j] if p.hall_zero is None else p.hall_zero % TWO_PI
+                                    for j, p in enumerate(plist)])
         self._buf_tension = np.zeros((self._depth, self.n))
         self._buf_phi = np.zeros((self._depth, self.n))
         self._buf_i = np.zeros((self._depth, self.n))
@@ -282,7 +311,7 @@ class Plant:
         """
         sel = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         if sel.shape != (self.n,):
-            raise ValueError(f"mask must have shape ({self.n},), got {sel.shape}")
+            raise ValueError(f'mask must have shape ({self.n},), got {sel.shape}')
         m = int(sel.sum())
         if slack is None:
             lo, hi = self._col['slack_min'][sel], self._col['slack_max'][sel]
@@ -298,12 +327,6 @@ class Plant:
         self._lc_offset[sel] = (self._col['load_cell_offset'][sel]
                                 + self._col['load_cell_offset_sigma'][sel]
                                 * self._rng.standard_normal(m))
-        if mask is None or not hasattr(self, '_hall_set'):
-            zeros = [p.hall_zero for p in self.params]
-            drawn = self._rng.random(self.n) * TWO_PI
-            self._hall_zero[:] = [drawn[j] if z is None else float(z) % TWO_PI
-                                  for j, z in enumerate(zeros)]
-            self._hall_set = True
         self._buf_tension[:, sel] = self._tension[sel]
         self._buf_phi[:, sel] = 0.0
         self._buf_i[:, sel] = 0.0
@@ -358,7 +381,7 @@ class Plant:
             self._refill_noise()
 
     def sensors(self) -> PlantSensors:
-        """What the sensors report now: delayed by `latency`, with noise and offsets."""
+        """Return what the sensors report now: delayed by `latency`, with noise and offsets."""
         rows = (self._k - self._lag_steps) % self._depth
         noise = self._noise[self._k % _NOISE_BLOCK]
         tension = self._buf_tension[rows, self._cols]
@@ -374,7 +397,7 @@ class Plant:
     # ------------------------------------------------------------------ true state
     @property
     def tension(self) -> np.ndarray:
-        """True tendon tension (N)."""
+        """Tendon tension as it truly is, without sensor effects (N)."""
         return self._tension.copy()
 
     @property
@@ -424,5 +447,5 @@ class Plant:
         return self._hall_zero.copy()
 
     def tension_per_ampere(self) -> np.ndarray:
-        """Static tension per ampere at the current radius, friction aside (N/A)."""
+        """Return the static tension per ampere at the current radius, friction aside (N/A)."""
         return self._kt / (self._r_eff * self._load_per_n)
