@@ -13,13 +13,15 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
 from .backend import COMMS_TIMEOUT_BIT, Backend, SensorSample
 from .core.controller import TUNED, ControllerGains, TensionController
 from .core.observer import LengthObserver
+from .length_store import StoredLength
+from .length_store import check as check_stored
 
 #: Hardware limit of the actuator (paper: maximum tension 350 N).
 HARDWARE_MAX_TENSION = 350.0
@@ -44,6 +46,7 @@ FAULT_NAMES = {
 }
 
 TIMEOUT_ACTIONS = ('hold', 'zero', 'disable')
+NO_REFERENCE = 'unreferenced: no reference set'
 
 
 def describe_faults(bits: int) -> str:
@@ -196,6 +199,9 @@ class ControlLoop:
             faults_latched=np.zeros(n, dtype=np.int64),
         )
         self._captures: List[tuple] = []
+        self._restore: Dict[int, tuple] = {}
+        self.length_status: List[str] = [NO_REFERENCE] * n
+        """Why each actuator's length is, or is not, referenced."""
 
         self._t = 0.0  # loop time since start (s): simulated, or monotonic on hardware
         self._t0_ns = time.time_ns() if start_time_ns is None else start_time_ns
@@ -329,7 +335,49 @@ class ControlLoop:
         with self._lock:
             self.observer.set_reference(index, float(length))
             self._referenced[index] = True
+            self._restore.pop(index, None)
+            self.length_status[index] = 'referenced by set_length_reference'
         return None
+
+    def restore_length(self, index: int, entry: StoredLength, tolerance: float) -> None:
+        """Restore a saved length reference at the first reading, if it is consistent."""
+        with self._lock:
+            self._restore[index] = (entry, tolerance)
+            if self.observer.initialised[index] and self._sample is not None:
+                self._apply_restore(index, float(self._sample.hall_angle[index]))
+
+    def refuse_length_store(self, reason: str) -> None:
+        """Say why no length could be restored (e.g. the store failed its checksum)."""
+        for i in range(self.n):
+            if not self._referenced[i]:
+                self.length_status[i] = f'unreferenced: {reason}'
+
+    def stored_lengths(self) -> Dict[str, StoredLength]:
+        """What to persist: every referenced actuator's angle, reading and length."""
+        with self._lock:
+            sample = self._sample
+            if sample is None:
+                return {}
+            ob = self.observer
+            return {self.names[i]: StoredLength(float(ob.cumulative_angle[i]),
+                                                float(sample.hall_angle[i]),
+                                                float(ob.length[i]))
+                    for i in range(self.n)
+                    if self._referenced[i] and ob.initialised[i]
+                    and 0.0 <= sample.hall_angle[i] < 2 * math.pi}
+
+    def _apply_restore(self, index: int, reading: float) -> None:
+        entry, tolerance = self._restore.pop(index)
+        ok, offset, reason = check_stored(entry, reading, tolerance)
+        if ok:
+            ob = self.observer
+            ob.cumulative_angle[index] = entry.cumulative_angle
+            ob.set_reference(index, entry.length)
+            ob.cumulative_angle[index] = entry.cumulative_angle + offset
+            self._referenced[index] = True
+            self.length_status[index] = reason
+        else:
+            self.length_status[index] = f'unreferenced: {reason}'
 
     def mean_load_cell_v(self, index: int, duration: float) -> float:
         """Average raw load-cell voltage of one actuator over `duration` of loop time."""
@@ -488,6 +536,9 @@ class ControlLoop:
             self._tension = np.where(valid, tension, self._tension)
             self._check_faults(sample, valid)
             self.observer.update(sample.hall_angle, valid, dt)
+            if self._restore:
+                for i in [i for i in self._restore if valid[i]]:
+                    self._apply_restore(i, float(sample.hall_angle[i]))
 
             self._watchdog()
             # Setpoint: the newest command, rate limited, never above the limit.

@@ -40,7 +40,8 @@ from tendon_actuator_msgs.msg import ActuatorState
 from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
 
 from .backend import Backend
-from .control_loop import (MODE_DISABLED, MODE_FAULT, ControlLoop, LoopSnapshot,
+from . import length_store
+from .control_loop import (MODE_DISABLED, MODE_FAULT, NO_REFERENCE, ControlLoop, LoopSnapshot,
                            describe_faults)
 from .core.calibration import fit_feedforward
 from .errors import ConfigurationError, TendonActuatorError
@@ -106,6 +107,16 @@ class ActuatorNode(LifecycleNode):
         self.declare_parameter('autostart', True, parameter_descriptor(
             'configure and activate at start-up, without a lifecycle manager',
             read_only=True))
+        self.declare_parameter('length_store', length_store.default_path(node_name),
+                               parameter_descriptor(
+            "file that keeps each actuator's length reference across restarts; '' disables",
+            read_only=True))
+        self.declare_parameter('length_store_period', 1.0, parameter_descriptor(
+            'how often the length store is written while running (s); it is also written '
+            'on every stop', 0.1, 3600.0, read_only=True))
+        self.declare_parameter('restore_tolerance', 0.05, parameter_descriptor(
+            'largest single-turn angle change accepted when restoring a stored length (rad)',
+            0.001, 1.0, read_only=True))
         names = list(self.get_parameter('actuators').value or [])
         self.names = self._check_names(names)
         for name in self.names:
@@ -123,6 +134,8 @@ class ActuatorNode(LifecycleNode):
         self._diag_pub = None
         self._clock_pub = None
         self._diag_timer = None
+        self._store_timer = None
+        self._store_path = ''
         self._state_msgs = [ActuatorState(name=n) for n in self.names]
         for msg, name in zip(self._state_msgs, self.names):
             msg.header.frame_id = name
@@ -202,6 +215,7 @@ class ActuatorNode(LifecycleNode):
                                 rate=rate,
                                 real_time_factor=getattr(backend, 'real_time_factor', 1.0))
         self.loop.on_state = self._on_state
+        self._restore_lengths()
         if getattr(backend, 'publish_clock', False):
             self._clock_pub = self.create_publisher(Clock, '/clock', 10)
             clock_rate = getattr(backend, 'clock_rate', rate)
@@ -236,6 +250,9 @@ class ActuatorNode(LifecycleNode):
                                      lambda rq, rs: self._estop_callback(None, rs)))
         self._diag_timer = self.create_timer(
             1.0 / self.get_parameter('diagnostics_rate').value, self._publish_diagnostics)
+        if self._store_path:
+            self._store_timer = self.create_timer(
+                self.get_parameter('length_store_period').value, self._save_lengths)
         self.get_logger().info(
             f"configured {len(self.names)} actuators ({', '.join(self.names)}) on the "
             f'{self._factory.kind} backend at {rate:g} Hz')
@@ -281,10 +298,39 @@ class ActuatorNode(LifecycleNode):
             if reason is not None:
                 self.get_logger().warning(f'{n}: not enabled on activation: {reason}')
 
+    def _restore_lengths(self) -> None:
+        path = self.get_parameter('length_store').value
+        self._store_path = path
+        if not path:
+            return
+        tolerance = self.get_parameter('restore_tolerance').value
+        try:
+            entries = length_store.load(path)
+        except length_store.StoreError as e:
+            self.get_logger().warning(f'length store refused, lengths unreferenced: {e}')
+            self.loop.refuse_length_store(f'length store refused: {e}')
+            return
+        for i, name in enumerate(self.names):
+            if name in entries:
+                self.loop.restore_length(i, entries[name], tolerance)
+
+    def _save_lengths(self) -> None:
+        if not self._store_path or self.loop is None:
+            return
+        entries = self.loop.stored_lengths()
+        if not entries:
+            return
+        try:
+            length_store.save(self._store_path, entries)
+        except OSError as e:
+            self.get_logger().error(f'cannot write the length store: {e}',
+                                    throttle_duration_sec=10.0)
+
     def _stop_driving(self) -> None:
         """Stop the loop with every motor unpowered, and the state publisher with it."""
         if self.loop is not None:
             self.loop.stop()
+            self._save_lengths()
         self._publishing = False
         with self._wake:
             self._wake.notify_all()
@@ -311,9 +357,10 @@ class ActuatorNode(LifecycleNode):
             if pub is not None:
                 self.destroy_publisher(pub)
         self._diag_pub = self._clock_pub = None
-        if self._diag_timer is not None:
-            self.destroy_timer(self._diag_timer)
-            self._diag_timer = None
+        for timer in (self._diag_timer, self._store_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._diag_timer = self._store_timer = None
         self.loop = None
 
     def destroy_node(self) -> None:
@@ -512,6 +559,9 @@ class ActuatorNode(LifecycleNode):
                 level, message = 'warn', 'command watchdog tripped: no tension command'
             elif snap is not None and not snap.measured[i]:
                 level, message = 'warn', 'no sensor reading yet'
+            elif loop.length_status[i].startswith('unreferenced: ') and \
+                    loop.length_status[i] != NO_REFERENCE:
+                level, message = 'warn', f'length {loop.length_status[i]}'
             else:
                 level, message = 'ok', ('enabled' if loop.modes[i] != MODE_DISABLED
                                         else 'disabled')
@@ -523,6 +573,7 @@ class ActuatorNode(LifecycleNode):
                 'last refusal': self._last_refusal[i],
                 'watchdog trips': str(int(c.watchdog_trips[i])),
                 'faults latched': str(int(c.faults_latched[i])),
+                'length': loop.length_status[i],
                 'control deadlines missed': str(c.deadlines_missed),
                 'control cycles': str(c.cycles),
                 'max cycle time (s)': f'{c.max_cycle_time:.6f}',
@@ -562,6 +613,10 @@ def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        # A signal shut the context down under a waiting executor thread.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

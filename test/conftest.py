@@ -130,10 +130,11 @@ _DOMAINS = iter(range(10_000))
 
 
 @pytest.fixture(autouse=True)
-def ros_domain(monkeypatch):
-    """A fresh ROS_DOMAIN_ID per test: no test sees a node (or its ghost) from another."""
+def ros_domain(monkeypatch, tmp_path):
+    """A fresh ROS_DOMAIN_ID and ROS_HOME per test: no test sees another's nodes or files."""
     domain = 1 + (os.getpid() * 7 + next(_DOMAINS)) % 100
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))
     return domain
 
 

@@ -1,0 +1,133 @@
+"""The tendon length across restarts: an atomic, checksummed store of each reference.
+
+The Hall sensor is single-turn, so the cumulative spool angle, and with it the tendon
+length, is lost when the node stops. The node saves, per referenced actuator, the
+cumulative angle, the single-turn reading and the length at that instant; on the next
+start it accepts an entry only if the new single-turn reading agrees with the saved one
+(the spool has not moved while the node was down), and otherwise says the length is
+unreferenced. A spool turned by whole turns while unpowered cannot be told apart from
+one that did not move: that is the limit of a single-turn sensor, stated in the README.
+
+Writes go to a temporary file in the same directory, are flushed to disk, then renamed
+over the store, so a crash leaves either the old store or the new one, never half of
+one. A SHA-256 of the content catches a damaged or hand-edited file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Dict, Tuple
+
+from .errors import TendonActuatorError
+
+FORMAT = 'tendon_actuator/length_store'
+VERSION = 1
+TWO_PI = 2.0 * math.pi
+
+
+class StoreError(TendonActuatorError):
+    """The store exists but cannot be trusted (unreadable, wrong format, bad checksum)."""
+
+
+@dataclass(frozen=True)
+class StoredLength:
+    """One actuator's length reference at the moment it was saved."""
+
+    cumulative_angle: float
+    """Cumulative spool angle (rad)."""
+    hall_angle: float
+    """Single-turn Hall reading at that angle, in [0, 2*pi) (rad)."""
+    length: float
+    """Observed tendon length at that angle (m)."""
+
+
+def _digest(payload: dict) -> str:
+    text = json.dumps(payload, sort_keys=True, separators=(',', ':'))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def save(path: Path, entries: Dict[str, StoredLength]) -> None:
+    """Write `entries` to `path` atomically, with a checksum."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {'format': FORMAT, 'version': VERSION, 'saved_at': time.time(),
+               'actuators': {name: asdict(e) for name, e in sorted(entries.items())}}
+    document = dict(payload, sha256=_digest(payload))
+    fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', dir=str(path.parent))
+    try:
+        with os.fdopen(fd, 'w') as f:
+            json.dump(document, f, indent=1, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    # The rename itself must reach the disk too.
+    dir_fd = os.open(str(path.parent), os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def load(path: Path) -> Dict[str, StoredLength]:
+    """Read the store; {} if there is none. Raises StoreError if it cannot be trusted."""
+    path = Path(path)
+    if not path.exists():
+        return {}
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise StoreError(f'{path}: unreadable ({e})') from None
+    if not isinstance(document, dict) or document.get('format') != FORMAT:
+        raise StoreError(f'{path}: not a tendon_actuator length store')
+    if document.get('version') != VERSION:
+        raise StoreError(f"{path}: version {document.get('version')} is not {VERSION}")
+    checksum = document.pop('sha256', None)
+    if checksum != _digest(document):
+        raise StoreError(f'{path}: checksum mismatch (damaged or edited)')
+    try:
+        entries = {name: StoredLength(**{k: float(v) for k, v in e.items()})
+                   for name, e in document['actuators'].items()}
+    except (KeyError, TypeError, ValueError) as e:
+        raise StoreError(f'{path}: malformed entry ({e})') from None
+    for name, e in entries.items():
+        if not all(math.isfinite(v) for v in asdict(e).values()) \
+                or not 0.0 <= e.hall_angle < TWO_PI:
+            raise StoreError(f'{path}: entry {name} holds impossible values')
+    return entries
+
+
+def angle_offset(saved: float, reading: float) -> float:
+    """Signed single-turn difference reading - saved, in [-pi, pi) (rad)."""
+    return (reading - saved + math.pi) % TWO_PI - math.pi
+
+
+def check(entry: StoredLength, reading: float, tolerance: float) -> Tuple[bool, float, str]:
+    """Is the saved entry consistent with today's single-turn `reading`?
+
+    Returns (accepted, offset, reason): when accepted, the cumulative angle now is
+    `entry.cumulative_angle + offset`.
+    """
+    offset = angle_offset(entry.hall_angle, reading)
+    if abs(offset) > tolerance:
+        return False, offset, (
+            f'stored single-turn angle {entry.hall_angle:.4f} rad disagrees with the '
+            f'reading {reading:.4f} rad by {offset:+.4f} rad (tolerance {tolerance:g}): '
+            'the spool moved while the node was down')
+    return True, offset, 'restored from the length store'
+
+
+def default_path(node_name: str) -> str:
+    """Where a node keeps its store by default: $ROS_HOME/tendon_actuator/<node>.json."""
+    home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
+    return os.path.join(home, 'tendon_actuator', f'{node_name}.json')

@@ -1,0 +1,81 @@
+"""The length store: atomic, checksummed, and honest about what a single-turn sensor knows."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from tendon_actuator_driver import length_store
+from tendon_actuator_driver.length_store import StoredLength, StoreError, check
+
+TWO_PI = 2 * math.pi
+
+
+def test_round_trip(tmp_path):
+    path = tmp_path / 'sub' / 'store.json'
+    entries = {'a': StoredLength(31.4, 1.25, 0.2), 'b': StoredLength(-3.0, 6.2, -0.01)}
+    length_store.save(path, entries)
+    assert length_store.load(path) == entries
+    assert list(path.parent.iterdir()) == [path]  # no temporary file left behind
+
+
+def test_missing_store_is_empty(tmp_path):
+    assert length_store.load(tmp_path / 'none.json') == {}
+
+
+@pytest.mark.parametrize('tamper', [
+    lambda d: d['actuators']['a'].__setitem__('length', 0.3),
+    lambda d: d['actuators'].pop('a'),
+    lambda d: d.__setitem__('sha256', '0' * 64),
+    lambda d: d.__setitem__('version', 2),
+])
+def test_tampered_store_is_refused(tmp_path, tamper):
+    path = tmp_path / 'store.json'
+    length_store.save(path, {'a': StoredLength(2.0, 2.0, 0.25)})
+    document = json.loads(path.read_text())
+    tamper(document)
+    path.write_text(json.dumps(document))
+    with pytest.raises(StoreError):
+        length_store.load(path)
+
+
+def test_garbage_is_refused(tmp_path):
+    path = tmp_path / 'store.json'
+    path.write_text('{"format": "tendon_actuator/length_store", "version": 1, ')
+    with pytest.raises(StoreError, match='unreadable'):
+        length_store.load(path)
+
+
+def test_failed_write_keeps_the_old_store(tmp_path, monkeypatch):
+    path = tmp_path / 'store.json'
+    old = {'a': StoredLength(1.0, 1.0, 0.1)}
+    length_store.save(path, old)
+
+    def crash(*args, **kwargs):
+        raise OSError('disk full')
+    monkeypatch.setattr(length_store.os, 'fsync', crash)
+    with pytest.raises(OSError):
+        length_store.save(path, {'a': StoredLength(9.0, 3.0, 0.9)})
+    monkeypatch.undo()
+    assert length_store.load(path) == old
+    assert list(tmp_path.iterdir()) == [path]
+
+
+@pytest.mark.parametrize('turns', [0, 3, -2, 40])
+@pytest.mark.parametrize('saved_raw, new_raw', [
+    (1.0, 1.01), (0.005, TWO_PI - 0.01), (TWO_PI - 0.004, 0.02),
+])
+def test_consistent_reading_restores_the_turn_count(turns, saved_raw, new_raw):
+    cumulative = turns * TWO_PI + saved_raw
+    ok, offset, reason = check(StoredLength(cumulative, saved_raw, 0.1), new_raw, 0.05)
+    assert ok and 'restored' in reason
+    restored = cumulative + offset
+    assert restored % TWO_PI == pytest.approx(new_raw % TWO_PI, abs=1e-12)
+    assert abs(restored - cumulative) < 0.05
+
+
+def test_moved_spool_is_refused():
+    ok, offset, reason = check(StoredLength(10.0, 1.0, 0.1), 1.3, 0.05)
+    assert not ok and offset == pytest.approx(0.3) and 'moved' in reason
