@@ -34,6 +34,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 from tendon_actuator_msgs.msg import ActuatorState
@@ -117,6 +118,18 @@ class ActuatorNode(LifecycleNode):
         self.declare_parameter('restore_tolerance', 0.05, parameter_descriptor(
             'largest single-turn angle change accepted when restoring a stored length (rad)',
             0.001, 1.0, read_only=True))
+        self.declare_parameter('joint_states_topic', 'robot_joint_states', parameter_descriptor(
+            'sensor_msgs/JointState of every actuator (position = tendon length m, velocity '
+            "m/s, effort = tension N), as topic_based_ros2_control reads it; '' disables",
+            read_only=True))
+        self.declare_parameter('joint_commands_topic', 'robot_joint_commands',
+                               parameter_descriptor(
+            'sensor_msgs/JointState effort commands (tension N) by joint name, as '
+            "topic_based_ros2_control writes them; '' disables", read_only=True))
+        self.declare_parameter('joint_state_rate', 100.0, parameter_descriptor(
+            'joint state publication rate (Hz)', 1.0, 1000.0, read_only=True))
+        self.declare_parameter('joint_prefix', '', parameter_descriptor(
+            'joint name = joint_prefix + actuator name', read_only=True))
         names = list(self.get_parameter('actuators').value or [])
         self.names = self._check_names(names)
         for name in self.names:
@@ -136,6 +149,7 @@ class ActuatorNode(LifecycleNode):
         self._diag_timer = None
         self._store_timer = None
         self._store_path = ''
+        self._joint_pub = None
         self._state_msgs = [ActuatorState(name=n) for n in self.names]
         for msg, name in zip(self._state_msgs, self.names):
             msg.header.frame_id = name
@@ -248,6 +262,18 @@ class ActuatorNode(LifecycleNode):
                 callback_group=self._slow_group))
         h.append(self.create_service(Trigger, 'emergency_stop',
                                      lambda rq, rs: self._estop_callback(None, rs)))
+        prefix = self.get_parameter('joint_prefix').value
+        self._joint_names = [prefix + n for n in self.names]
+        self._joint_index = {j: i for i, j in enumerate(self._joint_names)}
+        topic = self.get_parameter('joint_commands_topic').value
+        if topic:
+            h.append(self.create_subscription(JointState, topic, self._joint_command_callback,
+                                              COMMAND_QOS))
+        topic = self.get_parameter('joint_states_topic').value
+        if topic:
+            self._joint_pub = self.create_lifecycle_publisher(JointState, topic, STATE_QOS)
+            self._joint_period_ns = int(1e9 / self.get_parameter('joint_state_rate').value)
+            self._next_joint_ns = 0
         self._diag_timer = self.create_timer(
             1.0 / self.get_parameter('diagnostics_rate').value, self._publish_diagnostics)
         if self._store_path:
@@ -350,9 +376,10 @@ class ActuatorNode(LifecycleNode):
             else:
                 self.destroy_subscription(handle)
         self._handles = []
-        for pub in self._state_pubs:
+        for pub in self._state_pubs + ([self._joint_pub] if self._joint_pub else []):
             self.destroy_lifecycle_publisher(pub)
         self._state_pubs = []
+        self._joint_pub = None
         for pub in (self._diag_pub, self._clock_pub):
             if pub is not None:
                 self.destroy_publisher(pub)
@@ -377,6 +404,18 @@ class ActuatorNode(LifecycleNode):
             self._last_refusal[index] = reason
             self.get_logger().warning(f'{self.names[index]}: refused: {reason}',
                                       throttle_duration_sec=1.0)
+
+    def _joint_command_callback(self, msg: JointState) -> None:
+        """Effort commands by joint name; joints that are not ours are someone else's."""
+        if len(msg.effort) != len(msg.name):
+            self.get_logger().warning(
+                f'joint command refused: {len(msg.name)} names but {len(msg.effort)} efforts',
+                throttle_duration_sec=1.0)
+            return
+        for joint, effort in zip(msg.name, msg.effort):
+            index = self._joint_index.get(joint)
+            if index is not None:
+                self._command_callback(index, effort)
 
     def _enable_callback(self, index, request, response):
         reason = self.loop.enable(index, bool(request.data))
@@ -507,10 +546,22 @@ class ActuatorNode(LifecycleNode):
             try:
                 for i in np.flatnonzero(snap.due):
                     self._state_pubs[i].publish(self._fill_state(int(i), snap))
+                if self._joint_pub is not None and snap.stamp_ns >= self._next_joint_ns:
+                    self._next_joint_ns = max(self._next_joint_ns + self._joint_period_ns,
+                                              snap.stamp_ns)
+                    self._joint_pub.publish(self._joint_state(snap))
             except _rclpy.RCLError:
                 if self.context.ok():
                     raise
                 return  # shutting down: the context went first
+
+    def _joint_state(self, s: LoopSnapshot) -> JointState:
+        msg = JointState(name=self._joint_names)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(s.stamp_ns, 1_000_000_000)
+        msg.position = s.length.tolist()
+        msg.velocity = s.velocity.tolist()
+        msg.effort = s.tension.tolist()
+        return msg
 
     def _fill_state(self, i: int, s: LoopSnapshot) -> ActuatorState:
         msg = self._state_msgs[i]

@@ -281,3 +281,36 @@ def test_eight_actuators_from_one_yaml(node_process, client):
     # Per-actuator settings from the file took effect.
     assert get_params(client, NODE, ['wrist_flexor.max_duty'])[0] == 0.6
     assert proc.stop(signal.SIGTERM) == 0
+
+
+def test_joint_states_and_effort_commands(node_process, client):
+    """The topic shape of topic_based_ros2_control, from a separate process."""
+    from sensor_msgs.msg import JointState
+    node_process('sim', params={**TWO, 'joint_prefix': 'arm_', 'joint_state_rate': 50.0})
+    w = StateWatcher(client, ['a', 'b'])
+    joints = []
+    client.node.create_subscription(JointState, '/robot_joint_states', joints.append, 10)
+    w.wait_measured()
+    client.spin_until(lambda: len(joints) > 3, 5.0, 'joint states')
+    js = joints[-1]
+    assert list(js.name) == ['arm_a', 'arm_b']
+    state = w.last('a')
+    assert js.effort[0] == pytest.approx(state.tension, abs=5.0)
+    assert js.position[0] == pytest.approx(state.tendon_length, abs=1e-3)
+
+    pub = client.node.create_publisher(JointState, '/robot_joint_commands', 10)
+    client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'command subscriber')
+    # ros2_control sends every joint of the system; ours are picked by name.
+    command = JointState(name=['elbow', 'arm_b', 'arm_a'], effort=[1.0, 120.0, 60.0])
+
+    def taken():
+        pub.publish(command)
+        return w.last('a').tension_command == 60.0 and w.last('b').tension_command == 120.0
+    client.spin_until(taken, 5.0, 'effort commands taken')
+    client.spin_until(lambda: w.settled('b', 120.0, 2.4, 0.2), 10.0, 'b at 120 N')
+    client.spin_until(lambda: abs(joints[-1].effort[1] - 120.0) < 3.0, 2.0,
+                      'effort state follows')
+    # A malformed command (efforts missing) is refused whole.
+    pub.publish(JointState(name=['arm_a'], effort=[]))
+    client.spin_for(0.2)
+    assert w.last('a').tension_command == 60.0
