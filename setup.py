@@ -33,6 +33,7 @@ setup(
             'sim = tendon_actuator_sim.main:main',
             'demo = tendon_actuator_sim.demo:main',
             'reproduce = tendon_actuator_sim.reproduce:main',
+            'slack_study = tendon_actuator_sim.slack_study:main',
             'recorder = tendon_actuator_driver.recorder:main',
         ],
     },

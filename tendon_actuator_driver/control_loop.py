@@ -30,6 +30,7 @@ MODE_DISABLED = 0
 MODE_TENSION = 1
 MODE_OPEN_LOOP = 2
 MODE_FAULT = 3
+MODE_PRETENSION = 4
 
 FAULT_OVER_TENSION = 1
 FAULT_SENSOR_RANGE = 2
@@ -46,6 +47,14 @@ FAULT_NAMES = {
 }
 
 TIMEOUT_ACTIONS = ('hold', 'zero', 'disable')
+
+# Slack take-up: a velocity loop on the observed tendon speed. The reflected mass is
+# large (the paper's inertias give ~240 kg at the tendon), so a gentle proportional
+# gain with an integral for the friction, and a small duty ceiling so a tendon that
+# never goes taut cannot be hauled hard.
+PRETENSION_KP = 4.0     # duty per m/s
+PRETENSION_KI = 20.0    # duty per m
+PRETENSION_DUTY = 0.1   # largest duty while reeling in
 NO_REFERENCE = 'unreferenced: no reference set'
 
 
@@ -82,6 +91,14 @@ class ActuatorSettings:
     """What the watchdog does: 'hold' the last setpoint, ramp to 'zero' N, or 'disable'."""
     state_rate: float = 100.0
     """State publication rate (Hz, loop time)."""
+    pretension_tension: float = 5.0
+    """Tension at which slack counts as taken up (N)."""
+    pretension_speed: float = 0.005
+    """Tendon speed while reeling in slack (m/s); the jolt on going taut grows with it."""
+    pretension_timeout: float = 10.0
+    """Give up taking up slack after this long (s)."""
+    pretension_on_enable: bool = False
+    """Take up slack before closed-loop control every time the actuator is enabled."""
 
 
 @dataclass
@@ -181,7 +198,6 @@ class ControlLoop:
         self._faults = np.zeros(n, dtype=np.uint32)
         self._command = np.zeros(n)
         self._command_time = np.full(n, -math.inf)
-        self._commanded = np.zeros(n, dtype=bool)
         self._setpoint = np.zeros(n)
         self._open_loop_duty = np.zeros(n)
         self._open_loop_target = np.zeros(n)
@@ -200,6 +216,10 @@ class ControlLoop:
         )
         self._captures: List[tuple] = []
         self._restore: Dict[int, tuple] = {}
+        self._pt_start = np.zeros(n)
+        self._pt_integral = np.zeros(n)
+        self._pt_speed = np.zeros(n)
+        self._pt_result: List[Optional[str]] = [None] * n
         self.length_status: List[str] = [NO_REFERENCE] * n
         """Why each actuator's length is, or is not, referenced."""
 
@@ -236,6 +256,7 @@ class ControlLoop:
             self._timeout[index] = s.command_timeout
             self._timeout_action[index] = s.timeout_action
             self._state_period[index] = 1.0 / s.state_rate if s.state_rate > 0 else math.inf
+            self._pt_speed[index] = s.pretension_speed
             self.observer.spool_radius[index] = s.spool_radius
             self.observer.ks_slope[index] = s.ks_slope
             if not self._referenced[index]:
@@ -264,7 +285,6 @@ class ControlLoop:
             return reason
         self._command[index] = float(value)
         self._command_time[index] = self._t
-        self._commanded[index] = True
         if self._tripped[index]:
             self._tripped[index] = False
             if self._timeout_action[index] == 'disable' and self._mode[index] == MODE_DISABLED \
@@ -281,15 +301,75 @@ class ControlLoop:
                             f'{describe_faults(int(self._faults[index]))}; call clear_fault')
                 if not self._measured[index]:
                     return 'cannot enable before the first sensor reading'
-                if not self._commanded[index]:
-                    # Enabled before any command: hold the tension there is.
-                    self._command[index] = max(float(self._tension[index]), 0.0)
+                if self._mode[index] != MODE_TENSION:
+                    # Enabling never resumes an old command: nothing moves until told to.
+                    self._command[index] = 0.0
                 self._command_time[index] = self._t
                 self._tripped[index] = False
-                self._set_mode(index, MODE_TENSION)
+                if self.settings[index].pretension_on_enable \
+                        and self._mode[index] != MODE_TENSION:
+                    self._begin_pretension(index)
+                else:
+                    self._set_mode(index, MODE_TENSION)
             else:
                 self._set_mode(index, MODE_DISABLED)
         return None
+
+    def start_pretension(self, index: int) -> Optional[str]:
+        """Reel in slack gently until the load cell sees pretension_tension, then hold it.
+
+        On going taut the length reference is set to the actuator's `initial_length` and
+        closed-loop control holds the pretension. Returns why not, if it cannot start;
+        `pretension_result(index)` tells how it ended.
+        """
+        with self._lock:
+            if self._faults[index]:
+                return f'latched fault: {describe_faults(int(self._faults[index]))}'
+            if not self._measured[index] or not self.observer.initialised[index]:
+                return 'no sensor reading yet'
+            self._begin_pretension(index)
+        return None
+
+    def _begin_pretension(self, index: int) -> None:
+        self._pt_start[index] = self._t
+        self._pt_integral[index] = 0.0
+        self._pt_result[index] = None
+        self._set_mode(index, MODE_PRETENSION)
+
+    def pretension_result(self, index: int) -> Optional[str]:
+        """None while taking up slack (or never asked); else 'ok: ...' or the failure."""
+        return self._pt_result[index]
+
+    def _pretension(self, duty: np.ndarray, dt: float) -> np.ndarray:
+        """Velocity control at pretension_speed for actuators taking up slack."""
+        active = self._mode == MODE_PRETENSION
+        if not active.any():
+            return duty
+        for i in np.flatnonzero(active):
+            i = int(i)
+            s = self.settings[i]
+            if self._tension[i] >= s.pretension_tension:
+                self.observer.set_reference(i, s.initial_length)
+                self._referenced[i] = True
+                self._restore.pop(i, None)
+                self.length_status[i] = (f'referenced by pretension at '
+                                         f'{self._tension[i]:.1f} N')
+                self._pt_result[i] = (f'ok: taut at {self._tension[i]:.1f} N after '
+                                      f'{self._t - self._pt_start[i]:.2f} s; length set to '
+                                      f'{s.initial_length:.4f} m')
+                self._command[i] = s.pretension_tension
+                self._command_time[i] = self._t
+                self._set_mode(i, MODE_TENSION)
+            elif self._t - self._pt_start[i] > s.pretension_timeout:
+                self._pt_result[i] = (f'failed: no tension after {s.pretension_timeout:g} s '
+                                      'of reeling in')
+                self._set_mode(i, MODE_DISABLED)
+        active = self._mode == MODE_PRETENSION
+        error = self._pt_speed - self.observer.velocity
+        self._pt_integral = np.where(active, self._pt_integral + PRETENSION_KI * error * dt, 0.0)
+        self._pt_integral = np.clip(self._pt_integral, 0.0, PRETENSION_DUTY)
+        reel = np.clip(PRETENSION_KP * error + self._pt_integral, 0.0, PRETENSION_DUTY)
+        return np.where(active, reel, duty)
 
     def set_open_loop(self, index: int, duty: float, ramp_rate: float = math.inf) -> None:
         """Drive actuator `index` open loop towards `duty`, at most `ramp_rate` per second.
@@ -560,6 +640,7 @@ class ControlLoop:
             self._open_loop_duty += np.clip(self._open_loop_target - self._open_loop_duty,
                                             -ramp, ramp)
             duty = np.where(self._mode == MODE_OPEN_LOOP, self._open_loop_duty, duty)
+            duty = self._pretension(duty, dt)
             self._duty = self._limit_duty(duty)
             self._t = self._next_time(dt)
             self._serve_captures(sample)
@@ -574,8 +655,8 @@ class ControlLoop:
 
     def _driving(self) -> np.ndarray:
         """Which motors may be powered: in tension or open-loop mode, with no fault."""
-        return ((self._mode == MODE_TENSION) | (self._mode == MODE_OPEN_LOOP)) \
-            & (self._faults == 0)
+        return ((self._mode == MODE_TENSION) | (self._mode == MODE_OPEN_LOOP)
+                | (self._mode == MODE_PRETENSION)) & (self._faults == 0)
 
     def _limit_duty(self, duty: np.ndarray) -> np.ndarray:
         """The last word on what reaches a motor: finite, within max_duty, 0 unless driving."""

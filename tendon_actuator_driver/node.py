@@ -42,8 +42,8 @@ from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
 
 from .backend import Backend
 from . import length_store
-from .control_loop import (MODE_DISABLED, MODE_FAULT, NO_REFERENCE, ControlLoop, LoopSnapshot,
-                           describe_faults)
+from .control_loop import (MODE_DISABLED, MODE_FAULT, MODE_PRETENSION, NO_REFERENCE,
+                           ControlLoop, LoopSnapshot, describe_faults)
 from .core.calibration import fit_feedforward
 from .errors import ConfigurationError, TendonActuatorError
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
@@ -254,6 +254,9 @@ class ActuatorNode(LifecycleNode):
                 Trigger, f'{n}/tare', lambda rq, rs, i=i: self._tare_callback(i, rs),
                 callback_group=self._slow_group))
             h.append(self.create_service(
+                Trigger, f'{n}/pretension', lambda rq, rs, i=i: self._pretension_callback(i, rs),
+                callback_group=self._slow_group))
+            h.append(self.create_service(
                 SetLengthReference, f'{n}/set_length_reference',
                 lambda rq, rs, i=i: self._length_callback(i, rq, rs)))
             h.append(self.create_service(
@@ -445,7 +448,8 @@ class ActuatorNode(LifecycleNode):
         name = self.names[index]
         if self.loop.modes[index] not in (MODE_DISABLED, MODE_FAULT):
             response.success = False
-            response.message = 'disable the actuator first: tare needs the tendon unloaded'
+            response.message = ('disable the actuator first: tare needs the tendon unloaded '
+                                f'(mode {int(self.loop.modes[index])})')
             return response
         try:
             offset = self.loop.mean_load_cell_v(index, 0.2)
@@ -457,6 +461,28 @@ class ActuatorNode(LifecycleNode):
         response.success = result.successful
         response.message = (f'load_cell_offset = {offset:.6f} V' if result.successful
                             else f'tare refused: {result.reason}')
+        return response
+
+    def _pretension_callback(self, index, response):
+        """Take up slack, set the length reference at the taut point, hold the pretension."""
+        loop = self.loop
+        reason = loop.start_pretension(index)
+        if reason is not None:
+            response.message = f'pretension refused: {reason}'
+            return response
+        timeout = loop.settings[index].pretension_timeout
+        done = threading.Event()
+        wall = 2.0 + timeout / max(loop.real_time_factor or 1.0, 0.01)
+        waited = 0.0
+        while loop.pretension_result(index) is None and waited < wall:
+            if loop.modes[index] != MODE_PRETENSION:
+                break
+            done.wait(0.01)
+            waited += 0.01
+        result = loop.pretension_result(index) or 'interrupted (mode changed)'
+        response.success = result.startswith('ok')
+        response.message = result
+        self.get_logger().info(f'{self.names[index]}: pretension {result}')
         return response
 
     def _length_callback(self, index, request, response):

@@ -65,6 +65,14 @@ ACTUATOR_PARAMS = (
     _spec('timeout_action', 'hold',
           "on watchdog: 'hold' the setpoint, ramp to 'zero' N, or 'disable' the motor"),
     _spec('state_rate', 100.0, 'state publication rate (Hz)', (0.1, 1000.0)),
+    _spec('pretension_tension', 5.0, 'tension at which slack counts as taken up (N)',
+          (0.5, 50.0)),
+    _spec('pretension_speed', 0.005, 'tendon speed while reeling in slack (m/s)',
+          (0.0005, 0.05)),
+    _spec('pretension_timeout', 10.0, 'give up taking up slack after this long (s)',
+          (0.1, 120.0)),
+    _spec('pretension_on_enable', False,
+          'take up slack (and set the length reference) on every enable'),
 )
 
 SPECS: Dict[str, ParamSpec] = {s.name: s for s in ACTUATOR_PARAMS}
@@ -74,6 +82,8 @@ GAIN_NAMES = ('kp', 'ki', 'kd', 'kff', 'kv', 'd_filter')
 def check_value(name: str, value: Value) -> Optional[str]:
     """Return why `value` is not acceptable for parameter `name`, or None."""
     spec = SPECS[name]
+    if isinstance(spec.default, bool):
+        return None if isinstance(value, bool) else f'{name} must be true or false'
     if isinstance(spec.default, str):
         if not isinstance(value, str):
             return f'{name} must be a string'
@@ -96,7 +106,7 @@ def settings_from(values: Dict[str, Value], base: Optional[ActuatorSettings] = N
     """Build ActuatorSettings from parameter values (missing ones keep `base`'s)."""
     base = base or ActuatorSettings()
     gains = {k: float(values[k]) for k in GAIN_NAMES if k in values}
-    others = {k: (v if isinstance(v, str) else float(v))
+    others = {k: (v if isinstance(v, (str, bool)) else float(v))
               for k, v in values.items() if k not in GAIN_NAMES and k in SPECS}
     return replace(base, gains=replace(base.gains, **gains), **others)
 

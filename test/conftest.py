@@ -112,13 +112,34 @@ class Client:
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.01)
 
-    def call(self, srv_type, name: str, request, timeout: float = 10.0):
+    def call(self, srv_type, name: str, request, timeout: float = 10.0, resend: float = 3.0):
+        """Call a service; resend after `resend` s without an answer.
+
+        A server that has just been discovered may not yet have matched our response
+        reader, and DDS then drops its first answer; every service of the node is safe
+        to repeat. `resend=0` sends once (for long-running calls).
+        """
         cli = self.node.create_client(srv_type, name)
         self.spin_until(lambda: cli.service_is_ready(), 15.0, f'service {name}')
-        future = cli.call_async(request)
-        self.spin_until(future.done, timeout, f'response of {name}')
-        self.node.destroy_client(cli)
-        return future.result()
+        deadline = time.monotonic() + timeout
+        try:
+            while True:
+                future = cli.call_async(request)
+                left = deadline - time.monotonic()
+                self._spin_for_future(future, min(resend, left) if resend > 0 else left)
+                if future.done():
+                    return future.result()
+                if time.monotonic() >= deadline:
+                    raise AssertionError(f'timed out after {timeout} s waiting for a '
+                                         f'response of {name}')
+                cli.remove_pending_request(future)
+        finally:
+            self.node.destroy_client(cli)
+
+    def _spin_for_future(self, future, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while not future.done() and time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
 
     def close(self) -> None:
         self.executor.shutdown()

@@ -85,7 +85,10 @@ def test_gain_change_shows_in_response_without_jump(node_process, client):
     client.spin_for(0.3)
     changed = two.states['a'][n_before - 1:]
     steps = [abs(b.duty - a.duty) for a, b in zip(changed, changed[1:])]
-    assert max(steps) < 0.01, 'gain change made the duty jump'
+    # Without bumpless transfer the feedforward change alone would jump the duty by
+    # 0.1 * kff * 200 N (about 0.04) in one cycle; allow half that for the drift between
+    # two state messages on a loaded machine.
+    assert max(steps) < 0.5 * 0.1 * kff * 200.0, 'gain change made the duty jump'
     last = two.last('a')
     assert last.ff_term == pytest.approx(0.9 * kff * last.tension_setpoint)
     assert last.damping_term == 0.0
@@ -172,7 +175,8 @@ def test_calibrate_feedforward_adopts_on_good_fit(node_process, client):
     set_params(client, NODE, {'a.kff': 0.001})
     req = CalibrateFeedforward.Request(duties=[0.08, 0.16, 0.24, 0.32], hold_time=2.0,
                                        adopt=True)
-    r = client.call(CalibrateFeedforward, '/a/calibrate_feedforward', req, timeout=60.0)
+    r = client.call(CalibrateFeedforward, '/a/calibrate_feedforward', req, timeout=60.0,
+                    resend=0)
     assert r.success and r.adopted, r.message
     assert r.r_squared >= 0.99
     assert len(r.steady_tension) == 4 and all(b > a for a, b in

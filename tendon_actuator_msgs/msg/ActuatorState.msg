@@ -6,6 +6,7 @@ uint8 MODE_DISABLED = 0      # motor unpowered, duty 0
 uint8 MODE_TENSION = 1       # closed-loop tension control on tension_setpoint
 uint8 MODE_OPEN_LOOP = 2     # duty set directly (feedforward calibration sweep)
 uint8 MODE_FAULT = 3         # latched fault: duty 0 until clear_fault
+uint8 MODE_PRETENSION = 4    # reeling in slack until the load cell sees the pretension
 
 uint32 FAULT_OVER_TENSION = 1     # measured tension above max_tension
 uint32 FAULT_SENSOR_RANGE = 2     # a sensor reading outside its physical range
