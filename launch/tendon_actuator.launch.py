@@ -1,0 +1,33 @@
+"""Bring up every actuator of a YAML file on the sim or the driver, and the recorder if asked.
+
+    ros2 launch tendon_actuator tendon_actuator.launch.py backend:=sim
+    ros2 launch tendon_actuator tendon_actuator.launch.py backend:=driver \
+        config:=/path/to/robot.yaml record:=true
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument(
+            'backend', default_value='sim', choices=['sim', 'driver'],
+            description='sim: the plant model; driver: the actuators over CAN'),
+        DeclareLaunchArgument(
+            'config', description='YAML file naming the actuators and their parameters',
+            default_value=PathJoinSubstitution(
+                [FindPackageShare('tendon_actuator'), 'config', 'two_actuators.yaml'])),
+        DeclareLaunchArgument(
+            'record', default_value='false',
+            description='also record every actuator topic and /diagnostics to a bag'),
+        Node(package='tendon_actuator', executable=LaunchConfiguration('backend'),
+             name='tendon_actuator', parameters=[LaunchConfiguration('config')],
+             output='screen', emulate_tty=True),
+        Node(package='tendon_actuator', executable='recorder', name='tendon_actuator_recorder',
+             condition=IfCondition(LaunchConfiguration('record')), output='screen'),
+    ])
