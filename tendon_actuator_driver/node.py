@@ -47,6 +47,7 @@ from .control_loop import (MODE_DISABLED, MODE_FAULT, MODE_PRETENSION, NO_REFERE
 from .core.calibration import fit_feedforward
 from .errors import ConfigurationError, TendonActuatorError
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
+from .state_cdr import ActuatorStateEncoder
 
 #: Commands: only the newest matters (a stale setpoint is worth nothing), and best
 #: effort matches every publisher, reliable or not.
@@ -150,9 +151,7 @@ class ActuatorNode(LifecycleNode):
         self._store_timer = None
         self._store_path = ''
         self._joint_pub = None
-        self._state_msgs = [ActuatorState(name=n) for n in self.names]
-        for msg, name in zip(self._state_msgs, self.names):
-            msg.header.frame_id = name
+        self._encoders = [ActuatorStateEncoder(n, n) for n in self.names]
         self._last_refusal: List[str] = [''] * len(self.names)
         self._pending: Optional[LoopSnapshot] = None
         self._wake = threading.Condition()
@@ -570,8 +569,7 @@ class ActuatorNode(LifecycleNode):
             if snap is None:
                 continue
             try:
-                for i in np.flatnonzero(snap.due):
-                    self._state_pubs[i].publish(self._fill_state(int(i), snap))
+                self._publish_states(snap)
                 if self._joint_pub is not None and snap.stamp_ns >= self._next_joint_ns:
                     self._next_joint_ns = max(self._next_joint_ns + self._joint_period_ns,
                                               snap.stamp_ns)
@@ -589,29 +587,22 @@ class ActuatorNode(LifecycleNode):
         msg.effort = s.tension.tolist()
         return msg
 
-    def _fill_state(self, i: int, s: LoopSnapshot) -> ActuatorState:
-        msg = self._state_msgs[i]
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(s.stamp_ns, 1_000_000_000)
-        msg.measured = bool(s.measured[i])
-        msg.mode = int(s.mode[i])
-        msg.faults = int(s.faults[i])
-        msg.watchdog_tripped = bool(s.watchdog_tripped[i])
-        msg.tension = float(s.tension[i])
-        msg.tension_setpoint = float(s.setpoint[i])
-        msg.tension_command = float(s.command[i])
-        msg.duty = float(s.duty[i])
-        msg.motor_current = float(s.motor_current[i])
-        msg.spool_angle = float(s.spool_angle[i])
-        msg.spool_angle_raw = float(s.spool_angle_raw[i])
-        msg.tendon_length = float(s.length[i])
-        msg.tendon_velocity = float(s.velocity[i])
-        msg.length_referenced = bool(s.length_referenced[i])
-        msg.p_term = float(s.p_term[i])
-        msg.i_term = float(s.i_term[i])
-        msg.d_term = float(s.d_term[i])
-        msg.ff_term = float(s.ff_term[i])
-        msg.damping_term = float(s.damping_term[i])
-        return msg
+    def _publish_states(self, s: LoopSnapshot) -> None:
+        """Publish the state of every actuator due, as CDR bytes packed in one go."""
+        due = np.flatnonzero(s.due)
+        sec, nanosec = divmod(s.stamp_ns, 1_000_000_000)
+        middle = np.stack([s.tension, s.setpoint, s.command, s.duty, s.motor_current,
+                           s.spool_angle, s.spool_angle_raw, s.length, s.velocity],
+                          axis=1)[due].tolist()
+        terms = np.stack([s.p_term, s.i_term, s.d_term, s.ff_term, s.damping_term],
+                         axis=1)[due].tolist()
+        flags = zip(s.measured[due].tolist(), s.mode[due].tolist(), s.faults[due].tolist(),
+                    s.watchdog_tripped[due].tolist(), s.length_referenced[due].tolist())
+        for k, (i, (measured, mode, faults, tripped, referenced)) in enumerate(
+                zip(due.tolist(), flags)):
+            self._state_pubs[i].publish(self._encoders[i].encode(
+                sec, nanosec, measured, mode, faults, tripped, middle[k], referenced,
+                terms[k]))
 
     def _publish_diagnostics(self) -> None:
         loop = self.loop

@@ -237,8 +237,9 @@ def test_watchdog_and_diagnostics(node_process, client):
     m = w.wait_state('a', lambda m: m.watchdog_tripped, 3.0, 'watchdog trip')
     m = w.wait_state('a', lambda m: m.mode == ActuatorState.MODE_DISABLED, 1.0, 'disabled')
     assert m.duty == 0.0
-    st, v = w.wait_diag('a', lambda st, v: v['watchdog trips'] == '1', 3.0, 'trip counted')
-    assert st.level == DiagnosticStatus.WARN and 'watchdog' in st.message
+    # (A resent command that arrives late restarts the watchdog: it trips once more.)
+    w.wait_diag('a', lambda st, v: int(v['watchdog trips']) >= 1 and 'watchdog' in st.message
+                and st.level == DiagnosticStatus.WARN, 3.0, 'trip counted and reported')
     assert w.diag('b')[0].level == DiagnosticStatus.OK
 
     # Refused setpoints: counted, reasoned, never forwarded.
