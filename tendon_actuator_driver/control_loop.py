@@ -226,7 +226,6 @@ class ControlLoop:
         self._t = 0.0  # loop time since start (s): simulated, or monotonic on hardware
         self._t0_ns = time.time_ns() if start_time_ns is None else start_time_ns
         self._mono0 = time.monotonic()
-        self._snapshot: Optional[LoopSnapshot] = None
         self._thread: Optional[threading.Thread] = None
         self._stop = threading.Event()
         self.error: Optional[BaseException] = None
@@ -507,7 +506,10 @@ class ControlLoop:
 
     def snapshot(self) -> Optional[LoopSnapshot]:
         """The state after the latest cycle (None before the first)."""
-        return self._snapshot
+        with self._lock:
+            if self._sample is None:
+                return None
+            return self._make_snapshot(self._sample, np.zeros(self.n, dtype=bool))
 
     @property
     def faults(self) -> np.ndarray:
@@ -644,12 +646,14 @@ class ControlLoop:
             self._duty = self._limit_duty(duty)
             self._t = self._next_time(dt)
             self._serve_captures(sample)
-            snap = self._make_snapshot(sample) if self.on_state is not None else None
+            snap = None
+            if self.on_state is not None:
+                due = self._due()
+                if due.any():
+                    snap = self._make_snapshot(sample, due)
         self.backend.write(self._duty, self._driving())
         if snap is not None:
-            self._snapshot = snap
-            if snap.due.any():
-                self.on_state(snap)
+            self.on_state(snap)
         if self.on_cycle is not None:
             self.on_cycle(self.stamp_ns)
 
@@ -741,12 +745,16 @@ class ControlLoop:
                 self._captures.remove(entry)
                 done.set()
 
-    def _make_snapshot(self, sample: SensorSample) -> LoopSnapshot:
+    def _due(self) -> np.ndarray:
+        """Which actuators' state is due for publication now (and schedule the next)."""
         due = self._t + 1e-9 >= self._next_publish
         if due.any():
             self._next_publish = np.where(
                 due, np.maximum(self._next_publish + self._state_period, self._t),
                 self._next_publish)
+        return due
+
+    def _make_snapshot(self, sample: SensorSample, due: np.ndarray) -> LoopSnapshot:
         m = self._measured
         nan = math.nan
         c = self.controller
