@@ -23,6 +23,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <!-- mcap has no rosdep key on every platform; setup installs it from PyPI -->
 
   <test_depend>python3-pytest</test_depend>

@@ -35,6 +35,9 @@ setup(
             'reproduce = tendon_actuator_sim.reproduce:main',
             'slack_study = tendon_actuator_sim.slack_study:main',
             'recorder = tendon_actuator_driver.recorder:main',
+            'experiment = tendon_actuator_driver.experiment:main',
+            'analyze = tendon_actuator_driver.analyze:main',
+            'autotune = tendon_actuator_driver.autotune:main',
         ],
     },
 )

@@ -242,8 +242,7 @@ class ControlLoop:
             else:
                 self.settings.append(s)
             g = s.gains
-            self.controller.set_gains(
-                index, kp=g.kp, ki=g.ki, kd=g.kd, kff=g.kff, kv=g.kv, d_filter=g.d_filter)
+            self.controller.set_gains(index, **vars(g))
             self.controller.duty_limit[index] = s.max_duty
             self._max_tension[index] = min(s.max_tension, HARDWARE_MAX_TENSION)
             self._fault_tension[index] = self._max_tension[index] + s.tension_fault_margin
@@ -634,7 +633,9 @@ class ControlLoop:
                                       np.where(np.isfinite(self._tension), self._tension, 0.0)
                                       .clip(0.0, None))
 
-            closed = (self._mode == MODE_TENSION) & valid
+            # A zero setpoint means relax: no duty, and no integral winding up against a
+            # slack tendon whose load cell reads a hair below zero.
+            closed = (self._mode == MODE_TENSION) & valid & (self._setpoint > 0.0)
             measured = np.where(valid, self._tension, self._setpoint)
             duty = self.controller.update(
                 self._setpoint, measured, self.observer.velocity, closed, dt)

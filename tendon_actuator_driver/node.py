@@ -16,11 +16,12 @@ and emergency_stop (all actuators), /diagnostics, and /clock from a sim that ask
 
 from __future__ import annotations
 
+import collections
 import functools
 import re
 import sys
 import threading
-from typing import Callable, List, Optional, Protocol
+from typing import Callable, Deque, List, Optional, Protocol
 
 import numpy as np
 import rclpy
@@ -54,12 +55,16 @@ from .state_cdr import ActuatorStateEncoder
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.VOLATILE)
-#: State: reliable so that any subscriber (echo, recorder, a controller) matches it.
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+#: State: reliable so that any subscriber (echo, recorder, a controller) matches it, and a
+#: deep history so that a recorder descheduled for a moment gets every message resent
+#: (10 deep lost messages whenever a process stalled > 20 ms at 500 Hz; 1000 never did).
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
 PAPER_SWEEP = (0.08, 0.16, 0.24, 0.32, 0.40, 0.48)
+#: Snapshots waiting for the state publisher: 0.25 s at a 1 kHz loop.
+STATE_BACKLOG = 250
 #: Duty ramp of the calibration sweep (1/s): no step excites the spring mode.
 SWEEP_RAMP_RATE = 1.0
 NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
@@ -153,7 +158,8 @@ class ActuatorNode(LifecycleNode):
         self._joint_pub = None
         self._encoders = [ActuatorStateEncoder(n, n) for n in self.names]
         self._last_refusal: List[str] = [''] * len(self.names)
-        self._pending: Optional[LoopSnapshot] = None
+        self._pending: Deque[LoopSnapshot] = collections.deque(maxlen=STATE_BACKLOG)
+        self._states_dropped = 0
         self._wake = threading.Condition()
         self._publishing = False
         self._publisher_thread: Optional[threading.Thread] = None
@@ -542,8 +548,15 @@ class ActuatorNode(LifecycleNode):
 
     # ------------------------------------------------------------- state out
     def _on_state(self, snap: LoopSnapshot) -> None:
-        """Called by the loop thread: hand over the newest state, never block."""
-        self._pending = snap
+        """Called by the loop thread: queue the state for publication, never block.
+
+        The queue holds STATE_BACKLOG snapshots: a publisher that falls behind for a
+        moment catches up without a gap in the record; one that cannot keep up at all
+        loses the oldest states, counted in diagnostics.
+        """
+        if len(self._pending) == self._pending.maxlen:
+            self._states_dropped += 1
+        self._pending.append(snap)
         if self._wake.acquire(blocking=False):
             self._wake.notify()
             self._wake.release()
@@ -563,10 +576,11 @@ class ActuatorNode(LifecycleNode):
     def _publisher_run(self) -> None:
         while self._publishing:
             with self._wake:
-                if self._pending is None:
+                if not self._pending:
                     self._wake.wait(0.1)
-            snap, self._pending = self._pending, None
-            if snap is None:
+            try:
+                snap = self._pending.popleft()
+            except IndexError:
                 continue
             try:
                 self._publish_states(snap)
@@ -643,6 +657,7 @@ class ActuatorNode(LifecycleNode):
                 'faults latched': str(int(c.faults_latched[i])),
                 'length': loop.length_status[i],
                 'control deadlines missed': str(c.deadlines_missed),
+                'state messages dropped': str(self._states_dropped),
                 'control cycles': str(c.cycles),
                 'max cycle time (s)': f'{c.max_cycle_time:.6f}',
             }

@@ -45,6 +45,10 @@ ACTUATOR_PARAMS = (
     _spec('kff', TUNED.kff, 'feedforward coefficient (duty per N of setpoint)', (0.0, 0.1)),
     _spec('kv', TUNED.kv, 'velocity damping on tendon velocity (duty per m/s)', (0.0, 1000.0)),
     _spec('d_filter', TUNED.d_filter, 'derivative filter time constant (s)', (0.0, 1.0)),
+    _spec('i_limit', TUNED.i_limit, 'largest integral contribution (duty)', (0.0, 1.0)),
+    _spec('i_band', TUNED.i_band,
+          'integral separation: the integral rate falls off for errors beyond this (N)',
+          (0.1, 1.0e6)),
     _spec('max_tension', 300.0, 'largest tension setpoint accepted (N)',
           (0.0, HARDWARE_MAX_TENSION)),
     _spec('tension_fault_margin', 20.0,
@@ -76,7 +80,7 @@ ACTUATOR_PARAMS = (
 )
 
 SPECS: Dict[str, ParamSpec] = {s.name: s for s in ACTUATOR_PARAMS}
-GAIN_NAMES = ('kp', 'ki', 'kd', 'kff', 'kv', 'd_filter')
+GAIN_NAMES = ('kp', 'ki', 'kd', 'kff', 'kv', 'd_filter', 'i_limit', 'i_band')
 
 
 def check_value(name: str, value: Value) -> Optional[str]:

@@ -31,7 +31,7 @@ def executable(name: str) -> List[str]:
         exe = Path(get_package_prefix('tendon_actuator')) / 'lib' / 'tendon_actuator' / name
         if exe.exists():
             return [str(exe)]
-    except (ImportError, LookupError):
+    except (ImportError, LookupError, OSError):
         pass
     module = {'sim': 'tendon_actuator_sim.main', 'driver': 'tendon_actuator_driver.main',
               'recorder': 'tendon_actuator_driver.recorder'}[name]
@@ -112,7 +112,7 @@ class Client:
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.01)
 
-    def call(self, srv_type, name: str, request, timeout: float = 10.0, resend: float = 3.0):
+    def call(self, srv_type, name: str, request, timeout: float = 20.0, resend: float = 3.0):
         """Call a service; resend after `resend` s without an answer.
 
         A server that has just been discovered may not yet have matched our response

@@ -1,0 +1,366 @@
+"""`ros2 run tendon_actuator analyze BAG [BAG2]`: step-response tables and plots from bags.
+
+    analyze BAG [BAG2] [--out DIR] [--actuator A] [--format md|csv|both]
+            [--labels L1 L2] [--steady-window START END] [--setpoint auto|state|command]
+
+Reads a rosbag2 MCAP bag, ours (`recorder`, `experiment --record`) or one from
+`ros2 bag record -s mcap` of the same topics: a bag directory (metadata.yaml and its
+.mcap files) or a single .mcap file. Every topic of type tendon_actuator_msgs/msg/
+ActuatorState is one actuator, named by its topic without `/state`; its sibling
+`tension_command` topic is read too. Finds each setpoint step and reports rise time,
+overshoot, settling time and steady-state error per step and per actuator, like the
+paper's Tables 4-5, plus the feedforward fit of any open-loop duty sweep. Prints the
+tables and writes report.md and/or report.csv and the PNG plots tension.png (tension
+against setpoint), steps.png (each step from its start) and length.png (tendon length)
+into --out. With two bags: one comparison table, BAG against BAG2, and overlaid plots.
+
+Messages are decoded with the installed message classes (rclpy.serialization); the
+pure work is in tendon_actuator_driver.core.report. Exit status: 0 on a report, 1 when
+no step or sweep was found, 2 when a bag cannot be read.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+import importlib
+from pathlib import Path
+import struct
+import sys
+from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader, NonSeekingReader
+import numpy as np
+from tendon_actuator_driver.core import report
+import yaml
+
+STATE_TYPE = 'tendon_actuator_msgs/msg/ActuatorState'
+COMMAND_TYPE = 'std_msgs/msg/Float64'
+COMMAND_NAME = 'tension_command'
+
+
+class BagError(Exception):
+    """A bag that cannot be read: missing, not MCAP, no actuator state in it."""
+
+
+@dataclass
+class BagData:
+    """What `read_bag` found in a bag: topics, counts, and each actuator's samples."""
+
+    path: Path
+    files: List[Path]
+    topics: Dict[str, str]
+    """Topic name -> type name, for every channel in the files."""
+    message_counts: Dict[str, int]
+    """Messages read per topic."""
+    series: Dict[str, report.ActuatorSeries]
+    """Actuator name (state topic without '/state') -> its samples."""
+    start_ns: int = 0
+    """Earliest log time (ns)."""
+    end_ns: int = 0
+    """Latest log time (ns)."""
+    truncated: List[str] = field(default_factory=list)
+    """Files cut short (a recording killed); read up to their last intact record."""
+
+
+def bag_files(path: Path) -> List[Path]:
+    """Return the MCAP files of a bag directory (in metadata order), or the file itself."""
+    if path.is_file():
+        if path.name == 'metadata.yaml':
+            return bag_files(path.parent)
+        return [path]
+    if not path.is_dir():
+        raise BagError(f'{path}: no such bag directory or file')
+    metadata = path / 'metadata.yaml'
+    if metadata.exists():
+        try:
+            info = yaml.safe_load(metadata.read_text(encoding='utf-8'))
+            info = info['rosbag2_bagfile_information']
+        except (yaml.YAMLError, KeyError, TypeError) as e:
+            raise BagError(f'{metadata}: not rosbag2 metadata ({e})') from None
+        storage = info.get('storage_identifier', 'mcap')
+        if storage != 'mcap':
+            raise BagError(f'{path}: storage {storage!r}; only MCAP bags are read '
+                           '(record with `ros2 bag record -s mcap`, or convert the bag)')
+        files = [path / f for f in info.get('relative_file_paths') or []]
+        files = [f for f in files if f.exists()] or sorted(path.glob('*.mcap'))
+    else:
+        files = sorted(path.glob('*.mcap'))
+    if not files:
+        raise BagError(f'{path}: no .mcap file in the bag directory')
+    return files
+
+
+def metadata_types(path: Path) -> Dict[str, str]:
+    """Topic -> type from a bag directory's metadata.yaml (empty without one)."""
+    metadata = (path.parent if path.is_file() else path) / 'metadata.yaml'
+    if not metadata.exists():
+        return {}
+    try:
+        info = yaml.safe_load(metadata.read_text(encoding='utf-8'))
+        return {t['topic_metadata']['name']: t['topic_metadata']['type']
+                for t in info['rosbag2_bagfile_information']['topics_with_message_count']}
+    except (yaml.YAMLError, KeyError, TypeError):
+        return {}
+
+
+def _records(path: Path, truncated: List[str]) -> Iterator[Tuple[Any, Any, Any]]:
+    """Yield (schema, channel, message) of one MCAP file, also one cut short by a crash."""
+    with open(path, 'rb') as stream:
+        try:
+            reader = make_reader(stream)
+            summary = reader.get_summary()
+        except (McapError, EOFError, struct.error, ValueError):
+            summary = None
+        if summary is not None:
+            yield from reader.iter_messages(log_time_order=False)
+            return
+        stream.seek(0)
+        try:
+            yield from NonSeekingReader(stream).iter_messages(log_time_order=False)
+        except (McapError, EOFError, struct.error, ValueError, RuntimeError):
+            truncated.append(str(path))
+
+
+def _message_class(type_name: str):
+    package, kind, name = type_name.split('/')
+    try:
+        return getattr(importlib.import_module(f'{package}.{kind}'), name)
+    except (ImportError, AttributeError) as e:
+        raise BagError(f'message type {type_name} is not installed for Python ({e}); '
+                       'source the workspace that builds it') from None
+
+
+def actuator_name(state_topic: str) -> str:
+    """'/arm/biceps/state' -> 'arm/biceps'."""
+    name = state_topic[:-len('/state')] if state_topic.endswith('/state') else state_topic
+    return name.strip('/') or state_topic
+
+
+def series_from_states(name: str, states: Sequence[Any], log_ns: Optional[Iterable[int]] = None,
+                       topic: str = '', command_log_ns: Iterable[int] = (),
+                       command: Iterable[float] = ()) -> report.ActuatorSeries:
+    """Make an ActuatorSeries from ActuatorState messages (as decoded or as received)."""
+    return report.ActuatorSeries(
+        name=name,
+        stamp_ns=np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                           for m in states], dtype=np.int64),
+        tension=[m.tension for m in states],
+        setpoint=[m.tension_setpoint for m in states],
+        length=[m.tendon_length for m in states],
+        duty=[m.duty for m in states],
+        mode=[m.mode for m in states],
+        measured=[m.measured for m in states],
+        topic=topic,
+        log_ns=None if log_ns is None else np.fromiter(log_ns, np.int64),
+        command_log_ns=np.fromiter(command_log_ns, np.int64),
+        command=np.fromiter(command, float))
+
+
+def read_bag(path, actuators: Sequence[str] = ()) -> BagData:
+    """Read every actuator state and tension command of a bag.
+
+    :param actuators: keep only these actuators (by name, or by the message's `name`
+        field); empty: all of them.
+    """
+    from rclpy.serialization import deserialize_message
+
+    path = Path(path)
+    files = bag_files(path)
+    # A channel without a schema is typed by metadata.yaml, as rosbag2 itself does.
+    known = metadata_types(path) if path.is_dir() or path.name == 'metadata.yaml' else {}
+    topics: Dict[str, str] = {}
+    counts: Dict[str, int] = {}
+    raw: Dict[str, List[Tuple[int, bytes]]] = {}
+    truncated: List[str] = []
+    start = end = None
+    for f in files:
+        for schema, channel, message in _records(f, truncated):
+            type_name = schema.name if schema is not None and schema.name else \
+                known.get(channel.topic, '')
+            topics.setdefault(channel.topic, type_name)
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            start = message.log_time if start is None else min(start, message.log_time)
+            end = message.log_time if end is None else max(end, message.log_time)
+            if type_name in (STATE_TYPE, COMMAND_TYPE):
+                raw.setdefault(channel.topic, []).append((message.log_time, message.data))
+    state_topics = [t for t, ty in topics.items() if ty == STATE_TYPE]
+    if not state_topics:
+        raise BagError(f'{path}: no topic of type {STATE_TYPE} '
+                       f'(topics: {", ".join(sorted(topics)) or "none"})')
+    state_cls = _message_class(STATE_TYPE)
+    command_cls = _message_class(COMMAND_TYPE)
+    series: Dict[str, report.ActuatorSeries] = {}
+    for topic in sorted(state_topics):
+        name = actuator_name(topic)
+        rows = sorted(raw.get(topic, []), key=lambda r: r[0])
+        msgs = [deserialize_message(data, state_cls) for _, data in rows]
+        if actuators and name not in actuators and not any(m.name in actuators
+                                                           for m in msgs[:1]):
+            continue
+        command_topic = topic.rsplit('/', 1)[0] + '/' + COMMAND_NAME
+        commands = sorted(raw.get(command_topic, []), key=lambda r: r[0]) \
+            if topics.get(command_topic) == COMMAND_TYPE else []
+        series[name] = series_from_states(
+            name, msgs, [t for t, _ in rows], topic, [t for t, _ in commands],
+            [deserialize_message(d, command_cls).data for _, d in commands])
+    return BagData(path, files, topics, counts, series, start or 0, end or 0, truncated)
+
+
+def _origin(bag: BagData) -> int:
+    stamps = [s.stamp_ns[s.measured] for s in bag.series.values() if s.measured.any()]
+    return int(min(int(x.min()) for x in stamps)) if stamps else bag.start_ns
+
+
+def run_report(bag: BagData, label: str, options: argparse.Namespace) -> report.RunReport:
+    """Find the steps and sweeps of every actuator of one bag."""
+    t0 = _origin(bag)
+    steps: Dict[str, List[report.StepResult]] = {}
+    sweeps: List[report.SweepResult] = []
+    notes: List[str] = []
+    for name, s in bag.series.items():
+        found = report.analyze_steps(
+            s, t0, steady_window=tuple(options.steady_window) if options.steady_window
+            else None, min_change=options.min_step, include_release=options.include_release,
+            settling_band=options.band, smooth=options.smooth,
+            setpoint_source=options.setpoint)
+        steps[name] = found.steps
+        notes += found.skipped
+        if found.setpoint_source == 'command':
+            notes.append(f'{name}: setpoint taken from the {COMMAND_NAME} topic')
+        sweep = report.analyze_sweep(s)
+        if sweep is not None:
+            sweeps.append(sweep)
+        if not s.measured.any():
+            notes.append(f'{name}: no measured sample')
+    notes += [f'{f}: cut short (recording killed?); read up to its last intact record'
+              for f in bag.truncated]
+    duration = (bag.end_ns - bag.start_ns) * 1e-9
+    n_state = sum(len(s) for s in bag.series.values())
+    source = (f'`{bag.path}`: {duration:.1f} s, {n_state} state messages of '
+              f'{len(bag.series)} actuator(s) ({", ".join(bag.series)})')
+    return report.RunReport(label, source, steps, sweeps, notes)
+
+
+def _labels(paths: Sequence[Path], given: Optional[Sequence[str]]) -> List[str]:
+    if given:
+        return list(given)
+    labels = [p.stem if p.is_file() else p.name for p in paths]
+    if len(labels) == 2 and labels[0] == labels[1]:
+        labels = [f'{labels[0]} (1)', f'{labels[1]} (2)']
+    return labels
+
+
+def _panels(bags: Sequence[BagData], runs: Sequence[report.RunReport]
+            ) -> List[List[report.Trace]]:
+    if len(bags) == 1:
+        t0 = _origin(bags[0])
+        return [[report.traces_for(runs[0].label, s, t0, runs[0].steps.get(n, []))]
+                for n, s in bags[0].series.items()]
+    panels = []
+    for a, b in report.pair_actuators(list(bags[0].series), list(bags[1].series)):
+        panel = []
+        for bag, run, name in ((bags[0], runs[0], a), (bags[1], runs[1], b)):
+            if name is not None:
+                panel.append(report.traces_for(run.label, bag.series[name], _origin(bag),
+                                               run.steps.get(name, []),
+                                               align_on_first_step=True))
+        panels.append(panel)
+    return panels
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog='analyze', description='Step-response tables and plots from rosbag2 MCAP bags.',
+    )
+    parser.add_argument('bag', type=Path, metavar='BAG', help='bag directory or .mcap file')
+    parser.add_argument('bag2', type=Path, nargs='?', metavar='BAG2',
+                        help='a second bag: one comparison table, BAG against BAG2')
+    parser.add_argument('--out', type=Path, metavar='DIR',
+                        help='directory for report.md, report.csv and the plots '
+                             '(default: ./<bag>_report or ./<bag>_vs_<bag2>)')
+    parser.add_argument('--actuator', action='append', default=[], metavar='A',
+                        help='analyze only this actuator; repeat for more (default: all)')
+    parser.add_argument('--format', choices=('md', 'csv', 'both'), default='both',
+                        help='report file(s) to write (default: both)')
+    parser.add_argument('--labels', nargs='+', metavar='LABEL',
+                        help='names of the runs in the tables (default: bag names)')
+    parser.add_argument('--steady-window', nargs=2, type=float, metavar=('START', 'END'),
+                        help='steady-state window relative to each step (s); default: the '
+                             "last 0.5 s before the next change (paper's protocol: 2.5 3.0)")
+    parser.add_argument('--setpoint', choices=('auto', 'state', 'command'), default='auto',
+                        help="setpoint from the state's tension_setpoint or the "
+                             'tension_command topic (default: auto, the state if it has one)')
+    parser.add_argument('--min-step', type=float, default=1.0, metavar='N',
+                        help='smallest setpoint change that counts as a step (N; default 1)')
+    parser.add_argument('--band', type=float, default=0.05, metavar='F',
+                        help='settling band, fraction of the step (default 0.05)')
+    parser.add_argument('--smooth', type=float, default=0.0, metavar='S',
+                        help='moving average on tension before the metrics (s; default 0: '
+                             'none)')
+    parser.add_argument('--include-release', action='store_true',
+                        help='also report the steps back to 0 N')
+    parser.add_argument('--no-plots', action='store_true', help='write no PNG')
+    parser.add_argument('--no-paper', action='store_true',
+                        help="leave out the paper's Table 4-5 values")
+    options = parser.parse_args(list(argv))
+    options.bags = [options.bag] + ([options.bag2] if options.bag2 is not None else [])
+    if options.labels and len(options.labels) != len(options.bags):
+        parser.error('give one label per bag')
+    if options.steady_window and options.steady_window[0] >= options.steady_window[1]:
+        parser.error('--steady-window START must be before END')
+    return options
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    from rclpy.utilities import remove_ros_args
+    argv = list(sys.argv if argv is None else argv)
+    options = parse_args(remove_ros_args(argv)[1:])
+    try:
+        bags = [read_bag(p, options.actuator) for p in options.bags]
+    except BagError as e:
+        print(f'analyze: {e}', file=sys.stderr)
+        return 2
+    for bag in bags:
+        if not bag.series:
+            present = [actuator_name(t) for t, ty in bag.topics.items() if ty == STATE_TYPE]
+            print(f'analyze: {bag.path}: no actuator named {" ".join(options.actuator)} '
+                  f'(the bag has {", ".join(present)})', file=sys.stderr)
+            return 2
+    labels = _labels(options.bags, options.labels)
+    runs = [run_report(b, lab, options) for b, lab in zip(bags, labels)]
+    out = options.out or Path(f'{labels[0]}_report' if len(labels) == 1
+                              else f'{labels[0]}_vs_{labels[1]}'.replace(' ', '_'))
+    out.mkdir(parents=True, exist_ok=True)
+    paper = not options.no_paper
+    plots: List[str] = []
+    if not options.no_plots:
+        panels = _panels(bags, runs)
+        for name, plot in (('tension.png', report.plot_tension),
+                           ('steps.png', report.plot_steps),
+                           ('length.png', report.plot_length)):
+            if name == 'steps.png' and not any(r.all_steps() for r in runs):
+                continue
+            plot(panels, out / name)
+            plots.append(name)
+    written = []
+    if options.format in ('md', 'both'):
+        (out / 'report.md').write_text(report.markdown_report(runs, plots, paper),
+                                       encoding='utf-8')
+        written.append('report.md')
+    if options.format in ('csv', 'both'):
+        (out / 'report.csv').write_text(report.steps_csv([(r.label, r.all_steps())
+                                                          for r in runs]), encoding='utf-8')
+        written.append('report.csv')
+    sys.stdout.write(report.terminal_report(runs, paper))
+    print(f'\nwrote {", ".join(written + plots)} into {out}')
+    if not any(r.all_steps() or r.sweeps for r in runs):
+        print('analyze: no tension step and no open-loop sweep found '
+              f'(smallest step counted: {options.min_step:g} N)', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
