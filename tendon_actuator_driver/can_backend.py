@@ -764,12 +764,15 @@ ACTUATOR_PARAMETERS = (
 the node's ``<actuator>.max_duty`` as its duty limit."""
 
 
-def from_parameters(names: Sequence[str], get: Callable[[str], Any]) -> CanBackend:
+def from_parameters(names: Sequence[str], get: Callable[[str], Any],
+                    **extra: Any) -> CanBackend:
     """Build an unopened CanBackend from a node's parameter values.
 
     `get(name)` returns the value of a parameter of `BUS_PARAMETERS`, or of
     ``<actuator>.<name>`` for `ACTUATOR_PARAMETERS` and ``<actuator>.max_duty``; this
     keeps rclpy out of this module (pass ``lambda n: node.get_parameter(n).value``).
+    `extra` are further `CanBackend` keyword arguments that no parameter sets
+    (``emulator_options``, ``bus_factory``), for tools and tests.
     """
     ids = [int(get(f"{a}.node_id")) or i + 1 for i, a in enumerate(names)]
     emulate = bool(get("can.emulate"))
@@ -778,7 +781,7 @@ def from_parameters(names: Sequence[str], get: Callable[[str], Any]) -> CanBacke
                     channel=get("can.channel"), bitrate=int(get("can.bitrate")),
                     status_timeout=timeout, reconnect_delay=float(get("can.reconnect_delay")),
                     reconnect_max_delay=float(get("can.reconnect_max_delay")),
-                    emulate=emulate)
+                    emulate=emulate, **extra)
     for i, a in enumerate(names):
         settings = {"current_limit": float(get(f"{a}.board_current_limit")),
                     "duty_limit": min(abs(float(get(f"{a}.max_duty"))), 1.0)}

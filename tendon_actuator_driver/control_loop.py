@@ -226,6 +226,7 @@ class ControlLoop:
         self._t = 0.0  # loop time since start (s): simulated, or monotonic on hardware
         self._t0_ns = time.time_ns() if start_time_ns is None else start_time_ns
         self._mono0 = time.monotonic()
+        self._cycle_start: Optional[float] = None
         self._thread: Optional[threading.Thread] = None
         self._stop = threading.Event()
         self.error: Optional[BaseException] = None
@@ -497,12 +498,6 @@ class ControlLoop:
         """Loop time as nanoseconds since the epoch (the sim's clock, or the wall clock)."""
         return self._t0_ns + int(round(self._t * 1e9))
 
-    def restart_clock(self) -> None:
-        """Re-anchor loop time to the wall clock (hardware: after a pause in the loop)."""
-        if not self.backend.simulated:
-            self._t0_ns = time.time_ns() - int(round(self._t * 1e9))
-            self._mono0 = time.monotonic() - self._t
-
     def snapshot(self) -> Optional[LoopSnapshot]:
         """The state after the latest cycle (None before the first)."""
         with self._lock:
@@ -595,14 +590,21 @@ class ControlLoop:
     def _next_time(self, dt: float) -> float:
         if self.backend.simulated:
             return self._t + dt
-        return time.monotonic() - self._mono0
+        return self._cycle_start
 
     def _cycle_dt(self) -> float:
-        """The time step of this cycle: nominal in simulation, as measured on hardware."""
-        if self.backend.simulated or self._t == 0.0:
+        """The time step of this cycle: nominal in simulation, as measured on hardware.
+
+        On hardware it is the time from the previous cycle's start to this one's, the
+        same instant of each cycle, so the steps add up to the time that passed.
+        """
+        if self.backend.simulated:
             return self.period
-        elapsed = time.monotonic() - self._mono0 - self._t
-        return min(max(elapsed, 0.2 * self.period), 5.0 * self.period)
+        now = time.monotonic() - self._mono0
+        previous, self._cycle_start = self._cycle_start, now
+        if previous is None:
+            return self.period
+        return min(max(now - previous, 0.2 * self.period), 5.0 * self.period)
 
     def step(self) -> None:
         """Run one control cycle: read, check, observe, control, limit, write."""

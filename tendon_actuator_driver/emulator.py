@@ -29,8 +29,9 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence
 
 import can
 import numpy as np
@@ -69,6 +70,18 @@ class BoardSnapshot:
     watchdog_trips: int
     resets: int
     uptime_ms: int
+
+
+@dataclass(frozen=True)
+class CommandChange:
+    """A board's commanded duty or enable changed: one entry of `command_log()`."""
+
+    timestamp: float
+    """Time the duty frame went on the bus, as python-can stamps it (s since the epoch:
+    the send time on ``virtual``, the kernel's receive time on ``socketcan``)."""
+    node_id: int
+    duty: float
+    enable: bool
 
 
 @dataclass
@@ -152,6 +165,9 @@ class ActuatorBoardEmulator:
         ``Plant(n, params, dt, seed, slack)``.
     :param dt: plant step and emulator tick (s).
     :param overcurrent_time: current above the limit this long latches OVERCURRENT (s).
+    :param record_commands: keep the last this many changes of the boards' commanded duty
+        or enable, with the bus time of the frame that made them (`command_log()`); 0: none.
+        Benchmarks use it to see when a setpoint reached the bus.
     """
 
     def __init__(
@@ -169,6 +185,7 @@ class ActuatorBoardEmulator:
         dt: float = 1e-3,
         fw_version: int = 1,
         overcurrent_time: float = 0.01,
+        record_commands: int = 0,
     ) -> None:
         ids = [p.check_node_id(int(k)) for k in node_ids]
         if not ids or len(set(ids)) != len(ids):
@@ -208,6 +225,8 @@ class ActuatorBoardEmulator:
         self.unknown_frames = 0
         self.tx_errors = 0
         self.ticks = 0
+        self._commands: Optional[Deque[CommandChange]] = (
+            deque(maxlen=int(record_commands)) if record_commands > 0 else None)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -230,7 +249,11 @@ class ActuatorBoardEmulator:
         return self
 
     def close(self) -> None:
-        """Stop the thread and shut the bus down; idempotent."""
+        """Stop the thread and shut the bus down; idempotent.
+
+        Frames already on the bus are taken first, as boards would have taken them: the
+        zero-duty command a driver sends as it closes is the boards' last command.
+        """
         if self._closed:
             return
         self._closed = True
@@ -239,6 +262,11 @@ class ActuatorBoardEmulator:
             self._thread.join(timeout=2.0)
             self._thread = None
         if self._bus is not None:
+            with self._lock:
+                now = time.monotonic()
+                self._receive(now)
+                for b in self._boards.values():
+                    self._drive(b, now)
             self._bus.shutdown()
             self._bus = None
 
@@ -320,6 +348,14 @@ class ActuatorBoardEmulator:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
+    def command_log(self) -> List[CommandChange]:
+        """Return the recorded changes of commanded duty or enable, oldest first.
+
+        Empty unless the emulator was made with ``record_commands``.
+        """
+        with self._lock:
+            return list(self._commands) if self._commands is not None else []
+
     # ------------------------------------------------------------------ the boards
 
     def _run(self) -> None:
@@ -336,7 +372,8 @@ class ActuatorBoardEmulator:
             elif late < 0:
                 self._stop.wait(-late)
 
-    def _tick(self, now: float) -> None:
+    def _receive(self, now: float) -> None:
+        """Take the frames waiting on the bus (at most 512)."""
         bus = self._bus
         for _ in range(512):
             try:
@@ -348,6 +385,8 @@ class ActuatorBoardEmulator:
                 break
             self._on_frame(msg, now)
 
+    def _tick(self, now: float) -> None:
+        self._receive(now)
         boards = list(self._boards.values())
         duty = np.zeros(len(boards))
         for b in boards:
@@ -472,8 +511,12 @@ class ActuatorBoardEmulator:
             if gap < 128:
                 b.commands_lost += gap
         b.cmd_counter = cmd.counter
-        b.cmd_duty = cmd.duty[b.slot]
-        b.cmd_enable = cmd.enable[b.slot]
+        duty, enable = cmd.duty[b.slot], cmd.enable[b.slot]
+        if self._commands is not None and (duty != b.cmd_duty or enable != b.cmd_enable
+                                           or b.commands == 0):
+            self._commands.append(CommandChange(msg.timestamp, b.node_id, duty, enable))
+        b.cmd_duty = duty
+        b.cmd_enable = enable
         b.last_cmd = now
         b.commands += 1
 

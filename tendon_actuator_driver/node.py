@@ -444,6 +444,8 @@ class ActuatorNode(LifecycleNode):
             response.success = False
             response.message = 'the device did not clear its faults'
             return response
+        # Judge the causes on readings taken after the device answered, not before.
+        self.loop.capture(index, 2 * self.loop.period)
         reason = self.loop.clear_fault(index)
         response.success = reason is None
         response.message = reason or 'faults cleared; actuator disabled, enable to drive'

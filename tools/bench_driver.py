@@ -1,0 +1,436 @@
+#!/usr/bin/env python3
+"""The CAN driver's timing: control-loop jitter at 1 kHz, and setpoint-to-bus latency.
+
+1. Jitter. For 1, 4 and 8 actuators, runs the driver's `ControlLoop` over a `CanBackend`
+   with emulated boards, in this process: the same loop thread, the same CAN I/O thread
+   and the same emulated boards as `driver -p can.emulate:=true`, without the ROS
+   executor. Every actuator holds 80 N under closed-loop control. Reports the wake-up
+   lateness of each cycle (its start minus its deadline: p50, p99, max), the deadlines
+   missed (a cycle that starts more than one period late; the loop then skips ahead), the
+   cycles run per second and the longest cycle.
+2. Latency. Starts the driver node in a process of its own (the driver executable's entry
+   point, `node.run`, with its own backend factory; 4 emulated actuators), and publishes
+   setpoint steps from this process, in turn to each actuator. The latency of a step runs
+   from just before `publish()` here to the first duty frame on the bus that carries the
+   step, as python-can stamped it when the driver sent it (both `time.time()`, one host
+   clock). The emulated board that received the frame records it. The same run also
+   gives the full driver process's loop jitter (with the ROS executor and state
+   publication at 100 Hz per actuator). For comparison, the same publications go to a
+   plain subscriber process with the node's QoS and executor: what DDS and rclpy alone
+   take on this host.
+3. Host stalls. A probe process that sleeps 1 ms at a time and notes how late it wakes
+   runs alone first, then beside every measurement: the machine's own stalls, with and
+   without our load, so the figures above can be read against them.
+
+    tools/setup.sh python tools/bench_driver.py [--counts 1 4 8] [--seconds 10]
+        [--latency-actuators 4] [--latency-steps 400]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Dict, List
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RATE = 1000.0
+HOLD = 80.0
+LOW, HIGH = 100.0, 150.0
+"""Latency steps alternate each actuator between these setpoints (N)."""
+JUMP = 0.2
+"""A step of 50 N moves the duty by (kp + kff) * 50 = 0.5 in one cycle; noise moves it by
+about 0.01. The first frame after the publication whose duty moved by more than this, in
+the step's direction, is the one that carries the step."""
+
+
+def percentiles_ms(x: np.ndarray) -> Dict[str, float]:
+    x = np.asarray(x, dtype=float) * 1e3
+    if x.size == 0:
+        return {'p50': float('nan'), 'p99': float('nan'), 'max': float('nan')}
+    return {'p50': float(np.percentile(x, 50)), 'p99': float(np.percentile(x, 99)),
+            'max': float(x.max())}
+
+
+# ------------------------------------------------------------------ stall probe (child)
+
+def probe(seconds: float) -> int:
+    """Sleep 1 ms at a time for `seconds`; print how late the wake-ups were (JSON)."""
+    late = []
+    t = time.perf_counter()
+    end = t + seconds
+    while t < end:
+        time.sleep(0.001)
+        now = time.perf_counter()
+        late.append(now - t - 0.001)
+        t = now
+    late = np.array(late)
+    big = late[late > 0.010]
+    print(json.dumps({'wakeups': int(late.size), 'p99_ms': float(np.percentile(late, 99) * 1e3),
+                      'stalls': int(big.size), 'longest_ms': float(late.max() * 1e3),
+                      'stalled_s': float(big.sum())}))
+    return 0
+
+
+class Probe:
+    """The stall probe in its own process, for `seconds`."""
+
+    def __init__(self, seconds: float) -> None:
+        self.proc = subprocess.Popen([sys.executable, __file__, '--probe', str(seconds)],
+                                     stdout=subprocess.PIPE, text=True)
+
+    def result(self) -> dict:
+        out, _ = self.proc.communicate(timeout=120)
+        return json.loads(out)
+
+
+def probe_text(r: dict) -> str:
+    return (f"{r['stalls']} stalls > 10 ms (longest {r['longest_ms']:.0f} ms, "
+            f"{r['stalled_s']:.2f} s in all), wake-up lateness p99 {r['p99_ms']:.2f} ms")
+
+
+# ------------------------------------------------------------------ DDS floor (child)
+
+def dds_sink(seconds: float) -> int:
+    """Receive time stamps on /bench_driver_floor as the node receives commands; print
+    their delivery delays (JSON)."""
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+    from std_msgs.msg import Float64
+    from tendon_actuator_driver.node import COMMAND_QOS
+
+    rclpy.init()
+    node = rclpy.create_node('bench_driver_floor_sink')
+    delays: List[float] = []
+    node.create_subscription(Float64, '/bench_driver_floor',
+                             lambda m: delays.append(time.time() - m.data), COMMAND_QOS)
+    executor = MultiThreadedExecutor(num_threads=2)  # as the node's
+    executor.add_node(node)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    print(json.dumps({'received': len(delays), **percentiles_ms(np.array(delays))}))
+    return 0
+
+
+def dds_floor(count: int, spacing: float) -> dict:
+    """Publish `count` stamps to a plain subscriber process: DDS and rclpy alone."""
+    import rclpy
+    from std_msgs.msg import Float64
+
+    seconds = count * spacing + 10.0
+    sink = subprocess.Popen([sys.executable, __file__, '--dds-sink', str(seconds)],
+                            stdout=subprocess.PIPE, text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('bench_driver_floor_source', context=context)
+    pub = node.create_publisher(Float64, '/bench_driver_floor', 10)
+    try:
+        deadline = time.monotonic() + 8.0
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.5)  # the subscriber's side of the match, too
+        next_at = time.monotonic()
+        for _ in range(count):
+            next_at += spacing
+            time.sleep(max(next_at - time.monotonic(), 0.0))
+            pub.publish(Float64(data=time.time()))
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    out, _ = sink.communicate(timeout=seconds + 30)
+    return {'sent': count, **json.loads(out)}
+
+
+# ------------------------------------------------------------------ 1. loop jitter
+
+def loop_jitter(n: int, seconds: float) -> dict:
+    from tendon_actuator_driver.can_backend import CanBackend
+    from tendon_actuator_driver.control_loop import ControlLoop
+    from tendon_actuator_driver.params import default_settings
+
+    names = [f'act{i}' for i in range(n)]
+    be = CanBackend(names, list(range(1, n + 1)), emulate=True, emulator_options={'seed': n})
+    with be:
+        loop = ControlLoop(be, [default_settings() for _ in names], rate=RATE)
+        loop.start()
+        try:
+            deadline = time.monotonic() + 10.0
+            while not (loop.last_sample is not None and loop.last_sample.valid.all()):
+                if time.monotonic() > deadline:
+                    raise RuntimeError('the emulated boards did not report')
+                time.sleep(0.01)
+            for i in range(n):
+                reason = loop.enable(i, True)
+                if reason is not None:
+                    raise RuntimeError(f'{names[i]}: {reason}')
+                loop.command(i, HOLD)
+            time.sleep(1.0)  # warm-up: slack taken up, tension at the setpoint
+            c = loop.counters
+            cycles0, missed0 = c.cycles, c.deadlines_missed
+            c.max_cycle_time = 0.0
+            probe_run = Probe(seconds)
+            t0 = time.monotonic()
+            time.sleep(seconds)
+            wall = time.monotonic() - t0
+            cycles, missed = c.cycles - cycles0, c.deadlines_missed - missed0
+            late = c.lateness()[-cycles:]
+            max_cycle = c.max_cycle_time
+            faults = int((loop.faults != 0).sum())
+        finally:
+            loop.stop()
+    return {'n': n, 'cycles': cycles, 'rate': cycles / wall, 'late': percentiles_ms(late),
+            'missed': missed, 'max_cycle_ms': max_cycle * 1e3, 'faults': faults,
+            'probe': probe_run.result()}
+
+
+# ------------------------------------------------------------------ 2. the driver (child)
+
+def driver_child(report: str) -> int:
+    """Run the driver as its executable does; on exit, write what the boards received."""
+    from tendon_actuator_driver import can_backend
+    from tendon_actuator_driver.main import CanBackendFactory
+    from tendon_actuator_driver.node import run
+
+    made: dict = {}
+
+    class Factory(CanBackendFactory):
+        def create(self, node, names):
+            be = can_backend.from_parameters(names, lambda k: node.get_parameter(k).value,
+                                             emulator_options={'record_commands': 2_000_000})
+            made['node'], made['backend'] = node, be
+            return be
+
+    def keep_loop() -> None:
+        # The node drops its loop when it is destroyed: keep it for the figures.
+        while 'loop' not in made:
+            node = made.get('node')
+            if node is not None and node.loop is not None:
+                made['loop'] = node.loop
+            time.sleep(0.01)
+
+    threading.Thread(target=keep_loop, daemon=True).start()
+    code = run(Factory(), [sys.argv[0]] + sys.argv[sys.argv.index('--ros-args'):])
+    out: dict = {'code': code}
+    if 'backend' in made:
+        log = made['backend'].emulator.command_log()
+        out['commands'] = {'t': [c.timestamp for c in log], 'node': [c.node_id for c in log],
+                           'duty': [c.duty for c in log]}
+    if 'loop' in made:
+        c = made['loop'].counters
+        out['loop'] = {'cycles': c.cycles, 'missed': c.deadlines_missed,
+                       'late': c.lateness().tolist(), 'max_cycle_ms': c.max_cycle_time * 1e3,
+                       'faults_latched': c.faults_latched.tolist()}
+    Path(report).write_text(json.dumps(out))
+    return code
+
+
+def yaml_params(n: int, path: Path) -> List[str]:
+    import yaml
+    names = [f'act{i}' for i in range(n)]
+    params = {'actuators': names, 'control_rate': RATE, 'can.emulate': True,
+              'diagnostics_rate': 1.0}
+    for name in names:
+        params[f'{name}.max_setpoint_rate'] = 1.0e6  # a step shows in one cycle's duty
+        params[f'{name}.state_rate'] = 100.0
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
+    return names
+
+
+def latency(n: int, steps: int, spacing: float) -> dict:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64
+    from tendon_actuator_msgs.msg import ActuatorState
+
+    tmp = Path(tempfile.mkdtemp(prefix='bench_driver_'))
+    names = yaml_params(n, tmp / 'params.yaml')
+    report = tmp / 'report.json'
+    log = open(tmp / 'driver.log', 'w')
+    proc = subprocess.Popen([sys.executable, __file__, '--driver-child', str(report),
+                             '--ros-args', '--params-file', str(tmp / 'params.yaml'),
+                             '--log-level', 'warn'], stdout=log, stderr=subprocess.STDOUT,
+                            cwd=str(ROOT))
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('bench_driver', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    seen: Dict[str, ActuatorState] = {}
+    subs = [node.create_subscription(ActuatorState, f'/{a}/state',
+                                     lambda m, a=a: seen.__setitem__(a, m), 10) for a in names]
+    pubs = [node.create_publisher(Float64, f'/{a}/tension_command', 10) for a in names]
+    sent = []
+    try:
+        def spin_until(predicate, timeout: float, what: str) -> None:
+            deadline = time.monotonic() + timeout
+            while not predicate():
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise RuntimeError(f'driver: no {what} (log: {tmp / "driver.log"})')
+                executor.spin_once(timeout_sec=0.02)
+
+        spin_until(lambda: len(seen) == n and all(
+            m.measured and m.mode == ActuatorState.MODE_TENSION for m in seen.values()), 30.0,
+            'measured state in tension mode')
+        spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs), 10.0,
+                   'command subscribers')
+        for i, p in enumerate(pubs):  # start from LOW, until each actuator took it
+            spin_until(lambda: (p.publish(Float64(data=LOW)) or
+                                seen[names[i]].tension_command == LOW), 5.0, 'first command')
+        for s in subs:
+            node.destroy_subscription(s)
+        time.sleep(1.0)  # let the tensions settle near LOW before the steps start
+        level = [LOW] * n
+        probe_run = Probe(steps * spacing + 1.0)
+        next_at = time.monotonic()
+        for k in range(steps):
+            i = k % n
+            level[i] = HIGH if level[i] == LOW else LOW
+            next_at += spacing
+            time.sleep(max(next_at - time.monotonic(), 0.0))
+            before = time.time()
+            pubs[i].publish(Float64(data=level[i]))
+            sent.append((before, time.time(), i + 1, level[i]))
+        time.sleep(0.2)
+        probe_result = probe_run.result()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        log.close()
+    data = json.loads(report.read_text())
+    t = np.array(data['commands']['t'])
+    board = np.array(data['commands']['node'])
+    duty = np.array(data['commands']['duty'])
+    lat, missing = [], 0
+    for before, _, k, value in sent:
+        idx = np.flatnonzero(board == k)
+        tk, dk = t[idx], duty[idx]
+        jump = np.diff(dk) * (1.0 if value == HIGH else -1.0)
+        hit = np.flatnonzero((tk[1:] > before) & (jump > JUMP))
+        if hit.size == 0 or tk[1 + hit[0]] - before > 0.5:
+            missing += 1
+            continue
+        lat.append(tk[1 + hit[0]] - before)
+    publish = np.array([after - before for before, after, _, _ in sent])
+    loop = data.get('loop', {})
+    late = np.array(loop.get('late', []))
+    return {'n': n, 'steps': len(sent), 'latency': percentiles_ms(np.array(lat)),
+            'missing': missing, 'publish': percentiles_ms(publish), 'probe': probe_result,
+            'loop': {'cycles': loop.get('cycles', 0), 'missed': loop.get('missed', 0),
+                     'late': percentiles_ms(late), 'max_cycle_ms': loop.get('max_cycle_ms'),
+                     'faults_latched': sum(loop.get('faults_latched', []))},
+            'log': str(tmp / 'driver.log')}
+
+
+# ------------------------------------------------------------------ report
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--counts', type=int, nargs='+', default=[1, 4, 8],
+                        help='actuator counts of the jitter runs')
+    parser.add_argument('--seconds', type=float, default=10.0, help='length of each jitter run')
+    parser.add_argument('--latency-actuators', type=int, default=4)
+    parser.add_argument('--latency-steps', type=int, default=400)
+    parser.add_argument('--spacing', type=float, default=0.05,
+                        help='time between setpoint publications (s)')
+    parser.add_argument('--probe', type=float, help=argparse.SUPPRESS)
+    parser.add_argument('--driver-child', help=argparse.SUPPRESS)
+    parser.add_argument('--dds-sink', type=float, help=argparse.SUPPRESS)
+    args, _ = parser.parse_known_args()
+    if args.probe is not None:
+        return probe(args.probe)
+    if args.dds_sink is not None:
+        return dds_sink(args.dds_sink)
+    if args.driver_child is not None:
+        return driver_child(args.driver_child)
+
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(101 + os.getpid() % 100))
+    # As the driver's entry point does: the loop thread gets the interpreter back promptly.
+    sys.setswitchinterval(1e-4)
+    load = ' '.join(f'{x:.2f}' for x in os.getloadavg())
+    print(f'host: {os.cpu_count()} CPUs, load average {load} (other users\' work included)')
+    alone = Probe(5.0).result()
+    print(f'stall probe alone, 5 s (a process sleeping 1 ms at a time): {probe_text(alone)}')
+    print()
+    print(f'1. Control-loop jitter at {RATE:g} Hz: ControlLoop + CanBackend + emulated boards '
+          f'in one process,\n   no ROS executor; every actuator at {HOLD:g} N; '
+          f'{args.seconds:g} s per run after 1 s of warm-up')
+    print(f'{"actuators":>9} {"cycles/s":>9} {"late p50":>9} {"p99":>7} {"max":>7} '
+          f'{"missed":>7} {"missed %":>8} {"max cycle":>9}  stall probe beside it')
+    print(f'{"":>9} {"":>9} {"ms":>9} {"ms":>7} {"ms":>7} {"":>7} {"":>8} {"ms":>9}')
+    jitter = {}
+    for n in args.counts:
+        r = jitter[n] = loop_jitter(n, args.seconds)
+        j = r['late']
+        faults = f', {r["faults"]} actuators faulted' if r['faults'] else ''
+        print(f'{n:9d} {r["rate"]:9.0f} {j["p50"]:9.3f} {j["p99"]:7.2f} {j["max"]:7.1f} '
+              f'{r["missed"]:7d} {100 * r["missed"] / max(r["cycles"], 1):8.2f} '
+              f'{r["max_cycle_ms"]:9.2f}  {probe_text(r["probe"])}{faults}')
+    print()
+    n = args.latency_actuators
+    print(f'2. Setpoint-to-bus latency: the driver node in its own process ({n} emulated '
+          f'actuators), setpoints\n   published by this process, {args.latency_steps} steps '
+          f'{LOW:g} <-> {HIGH:g} N, one every {args.spacing * 1e3:g} ms, to each actuator '
+          'in turn')
+    r = latency(n, args.latency_steps, args.spacing)
+    lat, loop = r['latency'], r['loop']
+    print(f'   latency, publish() -> duty frame on the bus: p50 {lat["p50"]:.2f} ms, '
+          f'p99 {lat["p99"]:.2f} ms, max {lat["max"]:.1f} ms '
+          f'({r["steps"] - r["missing"]} of {r["steps"]} steps found on the bus)')
+    print(f'   publish() itself took p99 {r["publish"]["p99"]:.3f} ms, max '
+          f'{r["publish"]["max"]:.2f} ms')
+    lj = loop['late']
+    print(f'   the driver process\'s loop over the run: {loop["cycles"]} cycles, wake-up '
+          f'lateness p50 {lj["p50"]:.3f} ms, p99 {lj["p99"]:.2f} ms, max {lj["max"]:.1f} ms, '
+          f'{loop["missed"]} deadlines missed, longest cycle {loop["max_cycle_ms"]:.2f} ms')
+    if loop['faults_latched']:
+        print(f'   {loop["faults_latched"]} faults latched during the run (a latched actuator '
+              'sends zero duty: its steps\n   do not reach the bus; see the driver log '
+              f'{r["log"]})')
+    print(f'   stall probe beside it: {probe_text(r["probe"])}')
+    floor = dds_floor(min(args.latency_steps, 200), args.spacing)
+    print(f'   for comparison, DDS and rclpy alone (a plain subscriber process, the node\'s '
+          f'QoS and executor):\n   p50 {floor["p50"]:.2f} ms, p99 {floor["p99"]:.2f} ms, max '
+          f'{floor["max"]:.1f} ms ({floor["received"]} of {floor["sent"]} received)')
+    print('   How it is measured: the setpoint is stamped with time.time() just before '
+          'publish(); the duty\n   frame with python-can\'s own stamp, time.time() in the '
+          'driver as it sent the frame on the\n   virtual bus, as recorded by the emulated '
+          'board that received it. On a real 1 Mbit/s bus add\n   the frame\'s transmission '
+          '(at most 0.135 ms, and up to one frame ahead of it). max_setpoint_rate\n   is raised '
+          'to 1e6 N/s so that a step shows in the duty of the first cycle that sees it.')
+    print()
+    verdict = []
+    if 4 in jitter:
+        p99 = jitter[4]['late']['p99']
+        verdict.append(f'p99 jitter {p99:.2f} ms with 4 actuators (goal < 0.5 ms): '
+                       + ('met' if p99 < 0.5 else 'NOT met'))
+    if n == 4:
+        verdict.append(f'p99 latency {lat["p99"]:.2f} ms (goal < 3 ms): '
+                       + ('met' if lat['p99'] < 3.0 else 'NOT met'))
+    for line in verdict:
+        print(line)
+    load = ' '.join(f'{x:.2f}' for x in os.getloadavg())
+    print(f'host load average at the end: {load}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
