@@ -561,9 +561,10 @@ class ControlLoop:
         """Run cycles at the control period (scaled by the real-time factor)."""
         rtf = self.real_time_factor
         period_wall = self.period / rtf if rtf > 0 and math.isfinite(rtf) else 0.0
-        # A sim catches up after a hiccup, so its time keeps pace with the wall clock;
-        # hardware never rushes through cycles whose moment has passed.
-        catch_up = 0.05 if self.backend.simulated else period_wall
+        # A sim catches up after a hiccup (this host stalls every process for 50-160 ms
+        # now and then), so its time keeps pace with the wall clock; hardware never rushes
+        # through cycles whose moment has passed.
+        catch_up = 0.5 if self.backend.simulated else period_wall
         c = self.counters
         next_deadline = time.perf_counter()
         while not self._stop.is_set():

@@ -160,6 +160,7 @@ class ActuatorNode(LifecycleNode):
         self._last_refusal: List[str] = [''] * len(self.names)
         self._pending: Deque[LoopSnapshot] = collections.deque(maxlen=STATE_BACKLOG)
         self._states_dropped = 0
+        self._states_published = 0
         self._wake = threading.Condition()
         self._publishing = False
         self._publisher_thread: Optional[threading.Thread] = None
@@ -619,6 +620,7 @@ class ActuatorNode(LifecycleNode):
             self._state_pubs[i].publish(self._encoders[i].encode(
                 sec, nanosec, measured, mode, faults, tripped, middle[k], referenced,
                 terms[k]))
+        self._states_published += len(due)
 
     def _publish_diagnostics(self) -> None:
         loop = self.loop
@@ -659,6 +661,7 @@ class ActuatorNode(LifecycleNode):
                 'faults latched': str(int(c.faults_latched[i])),
                 'length': loop.length_status[i],
                 'control deadlines missed': str(c.deadlines_missed),
+                'state messages published': str(self._states_published),
                 'state messages dropped': str(self._states_dropped),
                 'control cycles': str(c.cycles),
                 'max cycle time (s)': f'{c.max_cycle_time:.6f}',
