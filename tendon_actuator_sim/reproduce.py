@@ -36,17 +36,10 @@ from tendon_actuator_driver.core.controller import (ControllerGains, PAPER_FF_PI
 from tendon_actuator_driver.core.metrics import step_metrics, StepMetrics
 from tendon_actuator_driver.core.observer import calibrate_ks, KsFit, LengthObserver
 from tendon_actuator_driver.core.plant import Plant, PlantParams
+from tendon_actuator_driver.core.report import PAPER_RISE_MS, PAPER_SSE_PCT
 
 DT = 1e-3
 SETPOINTS: Tuple[float, ...] = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0)
-#: Paper Table 4: rise times (ms), (PID, FF-PID).
-PAPER_RISE_MS: Dict[float, Tuple[float, float]] = {
-    50.0: (580, 620), 100.0: (600, 450), 150.0: (580, 500),
-    200.0: (580, 530), 250.0: (800, 650), 300.0: (760, 680)}
-#: Paper Table 5: steady-state errors (%), (PID, FF-PID).
-PAPER_SSE_PCT: Dict[float, Tuple[float, float]] = {
-    50.0: (2.0, 2.0), 100.0: (4.4, 1.1), 150.0: (6.7, 1.3),
-    200.0: (8.0, 1.5), 250.0: (7.2, 1.7), 300.0: (7.1, 3.1)}
 
 OPEN_LOOP_STEP = 2.5      # s, paper section 4.2
 OPEN_LOOP_END = 8.0       # s; steady state: mean over the last second
