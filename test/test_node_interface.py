@@ -319,3 +319,27 @@ def test_joint_states_and_effort_commands(node_process, client):
     pub.publish(JointState(name=['arm_a'], effort=[]))
     client.spin_for(0.2)
     assert w.last('a').tension_command == 60.0
+
+
+def test_sim_clock_at_a_real_time_factor(node_process, client):
+    """With sim.publish_clock the sim's time goes out on /clock, at its real-time factor."""
+    from rosgraph_msgs.msg import Clock
+    node_process('sim', params={**TWO, 'sim.publish_clock': True, 'sim.real_time_factor': 2.0,
+                                'sim.clock_rate': 100.0})
+    ticks = []
+    client.node.create_subscription(Clock, '/clock',
+                                    lambda m: ticks.append((time.monotonic(), m)), 100)
+    client.spin_until(lambda: len(ticks) > 20, 10.0, '/clock')
+    first_wall, first = ticks[-1]
+    client.spin_for(2.0)
+    last_wall, last = ticks[-1]
+    sim = (last.clock.sec - first.clock.sec) + (last.clock.nanosec - first.clock.nanosec) * 1e-9
+    assert sim / (last_wall - first_wall) == pytest.approx(2.0, rel=0.1)
+    rate = len([t for t, _ in ticks if t >= first_wall]) / (last_wall - first_wall)
+    assert rate == pytest.approx(200.0, rel=0.2)  # 100 Hz of sim time at twice real time
+    # State stamps are on the same clock.
+    w = StateWatcher(client, ['a'])
+    w.wait_measured()
+    stamp = w.last('a').header.stamp
+    newest = ticks[-1][1].clock
+    assert abs((stamp.sec + stamp.nanosec * 1e-9) - (newest.sec + newest.nanosec * 1e-9)) < 0.5
