@@ -1,8 +1,7 @@
 """Bring up every actuator of a YAML file on the sim or the driver, and the recorder if asked.
 
-    ros2 launch tendon_actuator tendon_actuator.launch.py backend:=sim
-    ros2 launch tendon_actuator tendon_actuator.launch.py backend:=driver \
-        config:=/path/to/robot.yaml record:=true
+For example `ros2 launch tendon_actuator tendon_actuator.launch.py backend:=driver
+config:=/path/to/robot.yaml record:=true`.
 """
 
 from launch import LaunchDescription

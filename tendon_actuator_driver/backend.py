@@ -84,5 +84,5 @@ class Backend(abc.ABC):
         return True
 
     def diagnostics(self) -> List[Dict[str, str]]:
-        """Per-actuator key/value details for /diagnostics (counters, link state)."""
+        """Return key/value details per actuator for the diagnostics topic: counters, link."""
         return [{} for _ in self.names]

@@ -113,7 +113,7 @@ def angle_offset(saved: float, reading: float) -> float:
 
 
 def check(entry: StoredLength, reading: float, tolerance: float) -> Tuple[bool, float, str]:
-    """Is the saved entry consistent with today's single-turn `reading`?
+    """Check a saved entry against today's single-turn `reading`.
 
     Returns (accepted, offset, reason): when accepted, the cumulative angle now is
     `entry.cumulative_angle + offset`.

@@ -87,7 +87,7 @@ class BackendFactory(Protocol):
 
 def parameter_descriptor(description: str, low: Optional[float] = None,
                          high: Optional[float] = None,
-                read_only: bool = False) -> ParameterDescriptor:
+                         read_only: bool = False) -> ParameterDescriptor:
     d = ParameterDescriptor(description=description, read_only=read_only)
     if low is not None and high is not None:
         d.floating_point_range = [FloatingPointRange(from_value=float(low),
@@ -128,10 +128,10 @@ class ActuatorNode(LifecycleNode):
             'sensor_msgs/JointState of every actuator (position = tendon length m, velocity '
             "m/s, effort = tension N), as topic_based_ros2_control reads it; '' disables",
             read_only=True))
-        self.declare_parameter('joint_commands_topic', 'robot_joint_commands',
-                               parameter_descriptor(
-            'sensor_msgs/JointState effort commands (tension N) by joint name, as '
-            "topic_based_ros2_control writes them; '' disables", read_only=True))
+        self.declare_parameter(
+            'joint_commands_topic', 'robot_joint_commands', parameter_descriptor(
+                'sensor_msgs/JointState effort commands (tension N) by joint name, as '
+                "topic_based_ros2_control writes them; '' disables", read_only=True))
         self.declare_parameter('joint_state_rate', 100.0, parameter_descriptor(
             'joint state publication rate (Hz)', 1.0, 1000.0, read_only=True))
         self.declare_parameter('joint_prefix', '', parameter_descriptor(
@@ -719,4 +719,5 @@ def make_main(factory_builder: Callable[[], BackendFactory]) -> Callable[[], int
     return main
 
 
-__all__ = ['ActuatorNode', 'BackendFactory', 'COMMAND_QOS', 'STATE_QOS', 'make_main', 'parameter_descriptor', 'run']
+__all__ = ['ActuatorNode', 'BackendFactory', 'COMMAND_QOS', 'STATE_QOS', 'make_main',
+           'parameter_descriptor', 'run']

@@ -141,4 +141,3 @@ def test_no_node_exits_1(client):
     code, output = autotune(client, '--actuator', 'a', '--rise-time', '0.2',
                             '--overshoot', '0.05', '--wait', '1')
     assert code == 1 and 'timed out' in output
-

@@ -132,7 +132,7 @@ def recorded(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def analyzed(recorded):
-    """analyze run on the bag; its report directory and output."""
+    """Run analyze on the bag; its report directory and output."""
     out = recorded['out'] / 'report'
     done = run(tool('analyze') + [str(recorded['bag']), '--out', str(out)], timeout=60)
     return {'out': out, 'done': done}

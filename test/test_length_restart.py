@@ -24,8 +24,8 @@ def start(node_process, client, store, seed=5):
     return proc, w
 
 
-def test_restart_restores_then_refuses_tampered_and_inconsistent(node_process, client,
-                                                                  tmp_path):
+def test_restart_restores_then_refuses_tampered_and_inconsistent(
+        node_process, client, tmp_path):
     store = tmp_path / 'lengths.json'
     proc, w = start(node_process, client, store)
     assert not w.last('a').length_referenced

@@ -179,8 +179,8 @@ def test_calibrate_feedforward_adopts_on_good_fit(node_process, client):
                     resend=0)
     assert r.success and r.adopted, r.message
     assert r.r_squared >= 0.99
-    assert len(r.steady_tension) == 4 and all(b > a for a, b in
-                                               zip(r.steady_tension, r.steady_tension[1:]))
+    steady = list(r.steady_tension)
+    assert len(steady) == 4 and all(b > a for a, b in zip(steady, steady[1:]))
     new = get_params(client, NODE, ['a.kff'])[0]
     assert new == pytest.approx(r.kff) and new == pytest.approx(old, rel=0.15)
     # A sweep that asks for more duty than the limit is refused before it starts.

@@ -101,8 +101,10 @@ def probe_text(r: dict) -> str:
 # ------------------------------------------------------------------ DDS floor (child)
 
 def dds_sink(seconds: float) -> int:
-    """Receive time stamps on /bench_driver_floor as the node receives commands; print
-    their delivery delays (JSON)."""
+    """Receive time stamps on /bench_driver_floor as the node receives commands.
+
+    Prints their delivery delays (JSON).
+    """
     import rclpy
     from rclpy.executors import MultiThreadedExecutor
     from std_msgs.msg import Float64

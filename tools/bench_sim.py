@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""How many actuators does the sim node keep at a 1 kHz control rate in real time?
+"""Measure how many actuators the sim node keeps at a 1 kHz control rate in real time.
 
 For each actuator count, starts the sim node pinned to one core (state published at
 200 Hz per actuator, every actuator under closed-loop control at a 100 N setpoint),
@@ -108,7 +108,8 @@ def run_one(n: int, seconds: float, state_rate: float, core: int) -> dict:
     span = end_diag['arrived'] - start_diag['arrived']
     published = (int(end_diag['state messages published'])
                  - int(start_diag['state messages published']))
-    missed = int(end_diag['control deadlines missed']) - int(start_diag['control deadlines missed'])
+    missed = (int(end_diag['control deadlines missed'])
+              - int(start_diag['control deadlines missed']))
     wall = t1 - t0
     return {
         'n': n, 'wall': wall, 'cpu': (c1 - c0) / wall,

@@ -93,7 +93,7 @@ class PlantFit:
 
     @property
     def damping_ratio(self) -> float:
-        """zeta = c / (2 sqrt(k M)) of the open-loop mode."""
+        """Damping ratio zeta = c / (2 sqrt(k M)) of the open-loop mode."""
         return self.damping / (2.0 * math.sqrt(self.stiffness * self.mass))
 
     @property
@@ -267,8 +267,11 @@ class FittedPlantSim:
     def __init__(self, fit: PlantFit, n: int, dt: float, tension: float = 0.0,
                  duty: Optional[float] = None,
                  friction: Optional[np.ndarray] = None) -> None:
-        """Start at rest at `tension` (N), `duty` in the delay line (default: the duty
-        that holds that tension); `friction` (N) per copy replaces the fit's."""
+        """Start at rest at `tension` (N), with `duty` in the delay line.
+
+        `duty` defaults to the duty that holds that tension; `friction` (N) per copy
+        replaces the fit's.
+        """
         self.fit = fit
         self.n = int(n)
         self.dt = float(dt)
