@@ -24,16 +24,7 @@ from std_msgs.msg import Float64
 from tendon_actuator_msgs.msg import ActuatorState
 
 from tendon_actuator_driver.core.metrics import step_metrics
-
-
-def default_config() -> Path:
-    """The two-actuator configuration, installed or in the source tree."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        path = Path(get_package_share_directory('tendon_actuator')) / 'config'
-    except (ImportError, LookupError):
-        path = Path(__file__).resolve().parents[1] / 'config'
-    return path / 'two_actuators.yaml'
+from tendon_actuator_driver.experiment import default_sim_config
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -44,7 +35,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='tension setpoints (N)')
     parser.add_argument('--hold', type=float, default=2.0, help='time per setpoint (s)')
     args = parser.parse_args(rclpy.utilities.remove_ros_args(argv or sys.argv)[1:])
-    config = args.config or default_config()
+    config = args.config or default_sim_config()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
     sim = subprocess.Popen([sys.executable, '-m', 'tendon_actuator_sim.main',

@@ -49,7 +49,7 @@ class NodeProcess:
         if params_file is not None:
             cmd += ['--params-file', str(params_file)]
         for key, value in (params or {}).items():
-            cmd += ['-p', f'{key}:={_ros_value(value)}']
+            cmd += ['-p', f'{key}:={ros_value(value)}']
         self.cmd = cmd
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
                                      cwd=str(ROOT), env=os.environ.copy())
@@ -77,11 +77,12 @@ class NodeProcess:
             print(f'--- output of {" ".join(self.cmd)}:\n{self.output()}')
 
 
-def _ros_value(value) -> str:
+def ros_value(value) -> str:
+    """A Python value as a `-p name:=value` argument spells it."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, (list, tuple)):
-        return '[' + ','.join(_ros_value(v) for v in value) + ']'
+        return '[' + ','.join(ros_value(v) for v in value) + ']'
     return str(value)
 
 
