@@ -321,13 +321,14 @@ class ActuatorNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _enable_all_when_measured(self, timeout: float = 2.0) -> None:
+        """Enable every actuator once its first reading is in (at most `timeout` s each)."""
         loop = self.loop
-        deadline = threading.Event()
+        pause = threading.Event()
         for i, n in enumerate(self.names):
             reason = loop.enable(i, True)
             waited = 0.0
             while reason == 'cannot enable before the first sensor reading' and waited < timeout:
-                deadline.wait(0.005)
+                pause.wait(0.005)
                 waited += 0.005
                 reason = loop.enable(i, True)
             if reason is not None:
