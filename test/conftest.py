@@ -59,14 +59,7 @@ class NodeProcess:
         return Path(self.log.name).read_text()
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        return self.proc.returncode
+        return stop_process(self.proc, sig, timeout)
 
     def __enter__(self) -> 'NodeProcess':
         return self
@@ -75,6 +68,19 @@ class NodeProcess:
         self.stop()
         if exc[0] is not None:
             print(f'--- output of {" ".join(self.cmd)}:\n{self.output()}')
+
+
+def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT,
+                 timeout: float = 10.0) -> int:
+    """Signal a process and wait for it (SIGKILL after `timeout` s); its exit code."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return proc.returncode
 
 
 def ros_value(value) -> str:

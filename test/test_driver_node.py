@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, StateWatcher, ros_value
+from conftest import ROOT, StateWatcher, ros_value, stop_process
 
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
@@ -154,16 +154,10 @@ class Driver:
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
         """Signal the driver, wait for it to end; returns its exit code."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+        code = stop_process(self.proc, sig, timeout)
         self._reader.join(5.0)  # its last line is the final report
         self.proc.stdin.close()
-        return self.proc.returncode
+        return code
 
     def output(self) -> str:
         self.log.flush()
