@@ -10,6 +10,7 @@ place that enforces each actuator's duty limit, enable and fault state.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -164,6 +165,7 @@ class ControlLoop:
         rate: float = 1000.0,
         real_time_factor: float = 1.0,
         start_time_ns: Optional[int] = None,
+        priority: int = 0,
     ) -> None:
         if rate <= 0 or not math.isfinite(rate):
             raise ValueError(f'control rate must be positive and finite, got {rate}')
@@ -174,6 +176,10 @@ class ControlLoop:
         self.n = n = backend.n
         self.period = 1.0 / rate
         self.real_time_factor = real_time_factor
+        self.priority = priority
+        """SCHED_FIFO priority of the loop thread (1-99), 0 for normal scheduling."""
+        self.priority_error: Optional[str] = None
+        """Why the loop thread could not get its real-time priority, if it could not."""
         self.on_state: Optional[Callable[[LoopSnapshot], None]] = None
         self.on_cycle: Optional[Callable[[int], None]] = None
         """Called after every cycle with the loop time (ns), e.g. to publish /clock."""
@@ -548,6 +554,13 @@ class ControlLoop:
         return self._thread is not None and self._thread.is_alive()
 
     def _run(self) -> None:
+        if self.priority > 0:
+            try:
+                # pid 0: this thread. On a PREEMPT_RT kernel this is what keeps the loop
+                # on time under load; it needs CAP_SYS_NICE or an rtprio limit.
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+            except (OSError, AttributeError) as e:
+                self.priority_error = f'SCHED_FIFO {self.priority} refused: {e}'
         try:
             self._pace()
         except BaseException as e:  # noqa: B902 - whatever killed the loop, stop the motors

@@ -17,8 +17,10 @@ and emergency_stop (all actuators), /diagnostics, and /clock from a sim that ask
 from __future__ import annotations
 
 import collections
+import faulthandler
 import functools
 import re
+import signal
 import sys
 import threading
 from typing import Callable, Deque, List, Optional, Protocol
@@ -107,6 +109,9 @@ class ActuatorNode(LifecycleNode):
             read_only=True))
         self.declare_parameter('control_rate', 1000.0, parameter_descriptor(
             'control loop rate (Hz)', 10.0, 5000.0, read_only=True))
+        self.declare_parameter('realtime_priority', 0, parameter_descriptor(
+            'SCHED_FIFO priority (1-99) of the control loop thread; 0: normal scheduling',
+            read_only=True))
         self.declare_parameter('diagnostics_rate', 1.0, parameter_descriptor(
             '/diagnostics publication rate (Hz)', 0.1, 50.0, read_only=True))
         self.declare_parameter('enable_on_activate', True, parameter_descriptor(
@@ -233,7 +238,8 @@ class ActuatorNode(LifecycleNode):
         rate = self.get_parameter('control_rate').value
         self.loop = ControlLoop(backend, [self._settings(i) for i in range(len(self.names))],
                                 rate=rate,
-                                real_time_factor=getattr(backend, 'real_time_factor', 1.0))
+                                real_time_factor=getattr(backend, 'real_time_factor', 1.0),
+                                priority=self.get_parameter('realtime_priority').value)
         self.loop.on_state = self._on_state
         self._restore_lengths()
         if getattr(backend, 'publish_clock', False):
@@ -302,6 +308,8 @@ class ActuatorNode(LifecycleNode):
         self.loop.start()
         if self.get_parameter('enable_on_activate').value:
             self._enable_all_when_measured()
+        if self.loop.priority_error:
+            self.get_logger().warning(f'control loop: {self.loop.priority_error}')
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -662,6 +670,8 @@ class ActuatorNode(LifecycleNode):
                 'faults latched': str(int(c.faults_latched[i])),
                 'length': loop.length_status[i],
                 'control deadlines missed': str(c.deadlines_missed),
+                'control loop scheduling': loop.priority_error or (
+                    f'SCHED_FIFO {loop.priority}' if loop.priority else 'normal'),
                 'state messages published': str(self._states_published),
                 'state messages dropped': str(self._states_dropped),
                 'control cycles': str(c.cycles),
@@ -684,6 +694,8 @@ def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
     # The control loop thread must get the interpreter promptly after each sleep, even
     # while the executor or the state publisher is busy: hand the GIL over every 0.1 ms.
     sys.setswitchinterval(1e-4)
+    # `kill -USR1 <pid>` prints every thread's stack: the first thing to ask of a hang.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     node = None
     try:

@@ -72,12 +72,18 @@ class NodeProcess:
 
 def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT,
                  timeout: float = 10.0) -> int:
-    """Signal a process and wait for it (SIGKILL after `timeout` s); its exit code."""
+    """Signal a process and wait for it (SIGKILL after `timeout` s); its exit code.
+
+    A process that hangs is first asked for its threads' stacks (SIGUSR1, which our
+    nodes answer through faulthandler), so the test's output shows where it hung.
+    """
     if proc.poll() is None:
         proc.send_signal(sig)
         try:
             proc.wait(timeout)
         except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)
+            time.sleep(1.0)
             proc.kill()
             proc.wait(5)
     return proc.returncode

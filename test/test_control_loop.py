@@ -232,3 +232,21 @@ def test_settings_reject_beyond_hardware():
 def test_actuator_settings_defaults_are_safe():
     s = ActuatorSettings()
     assert s.max_tension <= 350.0 and 0.0 < s.max_duty <= 1.0
+
+
+def test_loop_thread_takes_its_realtime_priority():
+    import os
+    import time
+    backend = ScriptedBackend()
+    loop = ControlLoop(backend, [default_settings()], priority=10)
+    loop.start()
+    try:
+        deadline = time.monotonic() + 2.0
+        while loop.counters.cycles < 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if loop.priority_error is not None:
+            pytest.skip(loop.priority_error)  # not allowed here: said, not silently ignored
+        assert os.sched_getscheduler(loop._thread.native_id) == os.SCHED_FIFO
+        assert os.sched_getparam(loop._thread.native_id).sched_priority == 10
+    finally:
+        loop.stop()
