@@ -245,13 +245,18 @@ def test_watchdog_and_diagnostics(node_process, client):
     # Refused setpoints: counted, reasoned, never forwarded.
     cmd(50.0)
     w.wait_state('a', lambda m: m.mode == ActuatorState.MODE_TENSION, 2.0, 're-enabled')
-    # Commands never queue (depth 1): send each only once the previous one was counted.
-    for k, (bad, words) in enumerate([(math.nan, 'not a finite number'), (-5.0, 'negative'),
-                                      (400.0, 'above max_tension'),
-                                      (math.inf, 'not a finite number')], start=1):
-        cmd(bad, taken=False)
-        st, v = w.wait_diag('a', lambda st, v: v['setpoints refused'] == str(k), 3.0,
-                            f'refusal {k} counted')
+    # Commands never queue (depth 1): send each only once the previous one was counted
+    # (again if best effort lost it: each copy is refused and counted alike).
+    refused = int(w.diag('a')[1]['setpoints refused'])
+    for bad, words in [(math.nan, 'not a finite number'), (-5.0, 'negative'),
+                       (400.0, 'above max_tension'), (math.inf, 'not a finite number')]:
+        def counted():
+            cmd(bad, taken=False)
+            client.spin_for(0.2)
+            return int(w.diag('a')[1]['setpoints refused']) > refused
+        client.spin_until(counted, 5.0, f'refusal of {bad} counted')
+        st, v = w.diag('a')
+        refused = int(v['setpoints refused'])
         assert words in v['last refusal']
     assert w.last('a').tension_command == 50.0
 

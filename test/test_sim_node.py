@@ -43,9 +43,14 @@ def test_setpoint_settles_and_other_actuator_stays(node_process, client):
     before = states['triceps'][-1].tension
     pub = client.node.create_publisher(Float64, '/biceps/tension_command', 10)
     client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'command subscriber')
-    pub.publish(Float64(data=100.0))
-    client.spin_until(lambda: states['biceps'][-1].tension_command == 100.0, 5.0,
-                      'command accepted')
+
+    def taken():
+        # Best effort, depth 1: a command sent before the node matched us may be lost,
+        # so send it until the state shows it (as a node streaming setpoints would).
+        pub.publish(Float64(data=100.0))
+        client.spin_for(0.05)
+        return states['biceps'][-1].tension_command == 100.0
+    client.spin_until(taken, 5.0, 'command accepted')
     client.spin_until(lambda: settled(states, 'biceps', 100.0, 2.0, 0.5), 10.0,
                       'biceps within 2 % of 100 N for 0.5 s')
 
