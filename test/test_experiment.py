@@ -156,12 +156,11 @@ def test_analyze_reports_each_step(recorded, analyzed):
     assert 'Steps' in done.stdout and 'rise (ms)' in done.stdout
     rows = list(csv.DictReader((out / 'report.csv').open()))
     assert [float(r['setpoint_N']) for r in rows] == list(SETPOINTS), rows
-    for k, r in enumerate(rows):
+    for r in rows:
         assert r['actuator'] == 'a'
-        # The first step may start with the integrator wound up by the rest at 0 N with
-        # a slack tendon (measured tension a little below 0): it then settles a few % high
-        # and needs longer than this short hold to come down.
-        assert float(r['steady_state_error_pct']) < (5.0 if k == 0 else 2.0), r
+        # Every step, the first too: a rest at 0 N no longer winds the integral up against
+        # a slack tendon (the node relaxes at a zero setpoint).
+        assert float(r['steady_state_error_pct']) < 2.0, r
         assert 30.0 < float(r['rise_time_ms']) < 1000.0, r
         assert float(r['overshoot_pct']) < 30.0, r
         # the steady window: the last 0.5 s before the release, HOLD after the step
