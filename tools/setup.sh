@@ -36,7 +36,8 @@ if [ -f /opt/ros/jazzy/setup.bash ]; then
   # shellcheck disable=SC1091
   set +u; source /opt/ros/jazzy/setup.bash; set -u
   PYTHON=python3
-  REQS=("${PY_REQS[@]}")
+  # colcon is not part of /opt/ros; take it from PyPI like the rest.
+  REQS=("${PY_REQS[@]}" colcon-common-extensions)
   VENV_ARGS=(--system-site-packages)
 else
   MODE=wheels
