@@ -108,6 +108,9 @@ def recorded(tmp_path_factory):
     published = []
     try:
         client.node.create_subscription(ActuatorState, '/a/state', published.append, 1000)
+        # Start only once this client hears the sim: under load discovery takes seconds,
+        # and what the recorder got before then this client would never have seen.
+        client.spin_until(lambda: bool(published), 30.0, 'the first state')
         proc = subprocess.Popen(
             tool('experiment') + ['--actuators', 'a', '--setpoints', *map(str, SETPOINTS),
                                   '--hold', str(HOLD), '--rest', str(REST),
@@ -163,10 +166,12 @@ def test_analyze_reports_each_step(recorded, analyzed):
         assert float(r['steady_state_error_pct']) < 2.0, r
         assert 30.0 < float(r['rise_time_ms']) < 1000.0, r
         assert float(r['overshoot_pct']) < 30.0, r
-        # the steady window: the last 0.5 s before the release, HOLD after the step
-        np.testing.assert_allclose([float(r['steady_window_start_s']),
-                                    float(r['steady_window_end_s'])],
-                                   [HOLD - 0.5, HOLD], atol=0.05)
+        # The steady window: the last 0.5 s before the release, which comes HOLD after the
+        # step, or later by the command's and the state's latency (a stalled host): never
+        # earlier, as below for the step times.
+        start, end = float(r['steady_window_start_s']), float(r['steady_window_end_s'])
+        assert end - start == pytest.approx(0.5, abs=0.011), r
+        assert HOLD - 0.05 <= end <= HOLD + 0.25, r
     # Phases count from when the state shows the new setpoint: never shorter, later by
     # the command's and the state's latency at most.
     step_times = [float(r['step_time_s']) for r in rows]
