@@ -49,6 +49,7 @@ import numpy as np
 from .backend import Backend, SensorSample
 from .core import protocol as p
 from .errors import BusError, ConfigurationError
+from .params import ParamSpec
 
 _LOG = logging.getLogger(__name__)
 
@@ -720,45 +721,34 @@ class CanBackend(Backend):
 # ---------------------------------------------------------------------- node parameters
 
 
-@dataclass(frozen=True)
-class CanParameter:
-    """A parameter a node declares for this backend (name, typed default, range)."""
-
-    name: str
-    default: Any
-    description: str
-    low: Optional[float] = None
-    high: Optional[float] = None
-
-
 BUS_PARAMETERS = (
-    CanParameter("can.interface", "socketcan",
-                 "python-can interface: socketcan, pcan, slcan, gs_usb, virtual, ..."),
-    CanParameter("can.channel", "can0",
-                 "interface channel: can0, PCAN_USBBUS1, /dev/ttyACM0, ..."),
-    CanParameter("can.bitrate", p.BITRATE,
-                 "bus bit rate (bit/s); socketcan takes it from 'ip link' instead",
-                 10_000, 1_000_000),
-    CanParameter("can.emulate", False,
-                 "emulate the boards on a private virtual bus: no hardware needed"),
-    CanParameter("can.status_timeout", 0.0,
-                 "board status older than this latches a comms fault (s); "
-                 "0: 0.1, or 0.5 when emulating", 0.0, 10.0),
-    CanParameter("can.reconnect_delay", 0.1,
-                 "first wait before reopening a failed bus (s)", 0.001, 10.0),
-    CanParameter("can.reconnect_max_delay", 5.0,
-                 "longest wait between attempts to reopen the bus (s)", 0.001, 60.0),
+    ParamSpec("can.interface", "socketcan",
+              "python-can interface: socketcan, pcan, slcan, gs_usb, virtual, ..."),
+    ParamSpec("can.channel", "can0",
+              "interface channel: can0, PCAN_USBBUS1, /dev/ttyACM0, ..."),
+    ParamSpec("can.bitrate", p.BITRATE,
+              "bus bit rate (bit/s); socketcan takes it from 'ip link' instead",
+              10_000, 1_000_000),
+    ParamSpec("can.emulate", False,
+              "emulate the boards on a private virtual bus: no hardware needed"),
+    ParamSpec("can.status_timeout", 0.0,
+              "board status older than this latches a comms fault (s); "
+              "0: 0.1, or 0.5 when emulating", 0.0, 10.0),
+    ParamSpec("can.reconnect_delay", 0.1,
+              "first wait before reopening a failed bus (s)", 0.001, 10.0),
+    ParamSpec("can.reconnect_max_delay", 5.0,
+              "longest wait between attempts to reopen the bus (s)", 0.001, 60.0),
 )
 """Bus-wide parameters, all read-only once the node is configured."""
 
 ACTUATOR_PARAMETERS = (
-    CanParameter("node_id", 0, "CAN node id of this actuator's board (1..63); "
-                 "0: its position in 'actuators' plus one", 0, p.MAX_NODE_ID),
-    CanParameter("board_watchdog_timeout", 0.0,
-                 "the board cuts the motor when duty commands stop this long (s); "
-                 "0: 0.1, or 0.5 when emulating", 0.0, 1.0),
-    CanParameter("board_current_limit", DEFAULT_SETTINGS["current_limit"],
-                 "the board latches OVERCURRENT above this motor current (A)", 0.1, 30.0),
+    ParamSpec("node_id", 0, "CAN node id of this actuator's board (1..63); "
+              "0: its position in 'actuators' plus one", 0, p.MAX_NODE_ID),
+    ParamSpec("board_watchdog_timeout", 0.0,
+              "the board cuts the motor when duty commands stop this long (s); "
+              "0: 0.1, or 0.5 when emulating", 0.0, 1.0),
+    ParamSpec("board_current_limit", DEFAULT_SETTINGS["current_limit"],
+              "the board latches OVERCURRENT above this motor current (A)", 0.1, 30.0),
 )
 """Per-actuator parameters, declared as ``<actuator>.<name>``. The board also enforces
 the node's ``<actuator>.max_duty`` as its duty limit."""

@@ -15,14 +15,14 @@ from .control_loop import HARDWARE_MAX_TENSION, TIMEOUT_ACTIONS, ActuatorSetting
 from .core.controller import TUNED
 from .core.plant import PlantParams
 
-Value = Union[float, str]
+Value = Union[bool, int, float, str]
 
 _NOMINAL = PlantParams()
 
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One per-actuator parameter."""
+    """One parameter a node declares: name, typed default, description, range."""
 
     name: str
     default: Value
