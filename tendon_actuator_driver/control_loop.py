@@ -198,6 +198,7 @@ class ControlLoop:
         self._lc_max = np.zeros(n)
         self._timeout = np.zeros(n)
         self._timeout_action = [''] * n
+        self._zero_on_timeout = np.zeros(n, dtype=bool)
         self._state_period = np.zeros(n)
 
         self._mode = np.full(n, MODE_DISABLED, dtype=np.uint8)
@@ -260,6 +261,7 @@ class ControlLoop:
             self._lc_min[index], self._lc_max[index] = s.load_cell_range
             self._timeout[index] = s.command_timeout
             self._timeout_action[index] = s.timeout_action
+            self._zero_on_timeout[index] = s.timeout_action == 'zero'
             self._state_period[index] = 1.0 / s.state_rate if s.state_rate > 0 else math.inf
             self._pt_speed[index] = s.pretension_speed
             self.observer.spool_radius[index] = s.spool_radius
@@ -640,7 +642,7 @@ class ControlLoop:
             self._watchdog()
             # Setpoint: the newest command, rate limited, never above the limit.
             target = np.where(self._mode == MODE_TENSION, self._command, 0.0)
-            zero = self._tripped & np.array([a == 'zero' for a in self._timeout_action])
+            zero = self._tripped & self._zero_on_timeout
             target = np.where(zero, 0.0, target)
             target = np.minimum(target, self._max_tension)
             step_max = self._rate_limit * dt
