@@ -698,6 +698,7 @@ def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     node = None
+    executor = None
     try:
         try:
             node = ActuatorNode(factory)
@@ -721,6 +722,14 @@ def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
     finally:
         if node is not None:
             node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+            # Jazzy's MultiThreadedExecutor never shuts its thread pool down; an idle
+            # worker then kept the interpreter from exiting after Ctrl-C now and then
+            # (faulthandler: main thread in threading._shutdown, a worker in _worker).
+            pool = getattr(executor, '_executor', None)
+            if pool is not None:
+                pool.shutdown(wait=False, cancel_futures=True)
         rclpy.try_shutdown()
     return 0
 
