@@ -40,7 +40,9 @@ def test_setpoint_settles_and_other_actuator_stays(node_process, client):
     states = subscribe_states(client, ['biceps', 'triceps'])
     client.spin_until(lambda: all(states[n] and states[n][-1].measured
                                   for n in ('biceps', 'triceps')), 20.0, 'first states')
-    before = states['triceps'][-1].tension
+    # The load cell reads 0.5 N RMS of noise: compare windows' means, not single samples.
+    client.spin_for(0.3)
+    before = np.mean([m.tension for m in states['triceps']])
     pub = client.node.create_publisher(Float64, '/biceps/tension_command', 10)
     client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'command subscriber')
 
@@ -59,5 +61,6 @@ def test_setpoint_settles_and_other_actuator_stays(node_process, client):
     assert last.mode == ActuatorState.MODE_TENSION and last.faults == 0
     assert np.isfinite(last.tendon_length) and last.tendon_length > 0.0
     other = states['triceps'][-1]
-    assert other.tension_command != 100.0
-    assert abs(other.tension - before) < 2.0
+    assert other.tension_command != 100.0 and other.tension_setpoint != 100.0
+    after = np.mean([m.tension for m in states['triceps'][-20:]])
+    assert abs(after - before) < 1.0
