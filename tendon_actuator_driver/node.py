@@ -6,6 +6,7 @@ model (`tendon_actuator_sim`). What a user sees is therefore identical by constr
 
 Per actuator `<a>` (relative names, so a namespace applies):
   <a>/tension_command  std_msgs/Float64 (N)           subscribed, best effort, depth 1
+                       (by the hidden node _<node>_commands: see CommandIntake)
   <a>/state            tendon_actuator_msgs/ActuatorState  published at <a>.state_rate
   <a>/enable           std_srvs/SetBool
   <a>/emergency_stop, <a>/clear_fault, <a>/tare      std_srvs/Trigger
@@ -30,7 +31,8 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
+                             SingleThreadedExecutor)
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
@@ -72,6 +74,49 @@ SWEEP_RAMP_RATE = 1.0
 NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 _LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
            'error': DiagnosticStatus.ERROR}
+
+
+class CommandIntake:
+    """The tension commands' own small node, spun by its own executor thread.
+
+    A setpoint's way from DDS to the control loop is the driver's latency. rclpy's
+    MultiThreadedExecutor, which the node needs so that a slow service (a calibration
+    sweep, a tare) never blocks an emergency stop, adds 0.5-5 ms to it here (p50-p90)
+    against 0.2-0.4 ms for a SingleThreadedExecutor over a wait set of a few
+    subscriptions. So the command subscriptions live here, on a hidden node (its name
+    starts with '_', as tf2_ros's listener node does) in the parent's namespace. It takes
+    no global arguments: the parent resolves each topic, remaps included, and this node
+    subscribes to the result, so a remap or namespace given to the parent applies.
+    """
+
+    def __init__(self, parent: Node) -> None:
+        self._parent = parent
+        self.node = rclpy.create_node(
+            f'_{parent.get_name()}_commands', namespace=parent.get_namespace(),
+            context=parent.context, use_global_arguments=False, enable_rosout=False,
+            start_parameter_services=False)
+        self._executor = SingleThreadedExecutor(context=parent.context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name='command_intake',
+                                        daemon=True)
+        self._thread.start()
+
+    def subscribe(self, msg_type, topic: str, callback) -> None:
+        """Subscribe to the parent's `topic`, as the parent resolves it, with COMMAND_QOS."""
+        self.node.create_subscription(msg_type, self._parent.resolve_topic_name(topic),
+                                      callback, COMMAND_QOS)
+
+    def _spin(self) -> None:
+        try:
+            self._executor.spin()
+        except (ExternalShutdownException, _rclpy.RCLError):
+            pass  # the context went down under the wait: shutting down
+
+    def close(self) -> None:
+        """Stop taking commands: the executor, its thread and the node go."""
+        self._executor.shutdown(timeout_sec=1.0)
+        self._thread.join(timeout=1.0)
+        self.node.destroy_node()
 
 
 class BackendFactory(Protocol):
@@ -154,6 +199,7 @@ class ActuatorNode(LifecycleNode):
         self.loop: Optional[ControlLoop] = None
         self._backend: Optional[Backend] = None
         self._handles: list = []
+        self._intake: Optional[CommandIntake] = None
         self._state_pubs: list = []
         self._diag_pub = None
         self._clock_pub = None
@@ -252,10 +298,10 @@ class ActuatorNode(LifecycleNode):
                             for n in self.names]
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         h = self._handles
+        self._intake = CommandIntake(self)
         for i, n in enumerate(self.names):
-            h.append(self.create_subscription(
-                Float64, f'{n}/tension_command',
-                lambda msg, i=i: self._command_callback(i, msg.data), COMMAND_QOS))
+            self._intake.subscribe(Float64, f'{n}/tension_command',
+                                   lambda msg, i=i: self._command_callback(i, msg.data))
             h.append(self.create_service(SetBool, f'{n}/enable',
                                          lambda rq, rs, i=i: self._enable_callback(i, rq, rs)))
             h.append(self.create_service(Trigger, f'{n}/emergency_stop',
@@ -282,8 +328,7 @@ class ActuatorNode(LifecycleNode):
         self._joint_index = {j: i for i, j in enumerate(self._joint_names)}
         topic = self.get_parameter('joint_commands_topic').value
         if topic:
-            h.append(self.create_subscription(JointState, topic, self._joint_command_callback,
-                                              COMMAND_QOS))
+            self._intake.subscribe(JointState, topic, self._joint_command_callback)
         topic = self.get_parameter('joint_states_topic').value
         if topic:
             self._joint_pub = self.create_lifecycle_publisher(JointState, topic, STATE_QOS)
@@ -384,15 +429,15 @@ class ActuatorNode(LifecycleNode):
 
     def _release(self) -> None:
         """Undo configure: motors off, backend closed, interfaces destroyed (idempotent)."""
+        if self._intake is not None:
+            self._intake.close()
+            self._intake = None
         self._stop_driving()
         if self._backend is not None:
             self._backend.close()
             self._backend = None
-        for handle in self._handles:
-            if hasattr(handle, 'srv_name'):
-                self.destroy_service(handle)
-            else:
-                self.destroy_subscription(handle)
+        for service in self._handles:
+            self.destroy_service(service)
         self._handles = []
         for pub in self._state_pubs + ([self._joint_pub] if self._joint_pub else []):
             self.destroy_lifecycle_publisher(pub)
@@ -741,5 +786,5 @@ def make_main(factory_builder: Callable[[], BackendFactory]) -> Callable[[], int
     return main
 
 
-__all__ = ['ActuatorNode', 'BackendFactory', 'COMMAND_QOS', 'STATE_QOS', 'make_main',
-           'parameter_descriptor', 'run']
+__all__ = ['ActuatorNode', 'BackendFactory', 'COMMAND_QOS', 'CommandIntake', 'STATE_QOS',
+           'make_main', 'parameter_descriptor', 'run']

@@ -225,6 +225,35 @@ def test_lifecycle_transitions(node_process, client):
     assert change(Transition.TRANSITION_CONFIGURE)
     assert change(Transition.TRANSITION_ACTIVATE)
     client.spin_until(lambda: len(w.states['a']) > count + 5, 5.0, 'state after reactivation')
+    # The command subscriptions went with cleanup and came back with configure.
+    commander(client, 'a', w)(40.0)
+
+
+def test_commands_follow_the_nodes_name_namespace_and_remaps(node_process, client):
+    # The command subscriptions sit on a hidden helper node: a rename, a namespace and a
+    # remap given to the process must reach them as they reach the node's other topics.
+    node_process('sim', params=TWO, args=[
+        '--ros-args', '-r', '__node:=arm', '-r', '__ns:=/left',
+        '-r', 'a/tension_command:=/setpoints/a'])
+    w = StateWatcher(client, ['left/a', 'left/b'])
+    w.wait_measured()
+    client.spin_until(lambda: ('_arm_commands', '/left')
+                      in client.node.get_node_names_and_namespaces(), 10.0, 'the node graph')
+    names = client.node.get_node_names_and_namespaces()
+    assert ('arm', '/left') in names
+    assert ('_arm_commands', '/left') in names
+    assert sum(n == 'arm' for n, _ in names) == 1
+    pub = client.node.create_publisher(Float64, '/setpoints/a', 10)
+    client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'remapped subscriber')
+
+    def taken():
+        pub.publish(Float64(data=60.0))
+        client.spin_for(0.05)
+        return w.last('left/a').tension_command == 60.0
+    client.spin_until(taken, 5.0, 'command on the remapped topic')
+    commander(client, 'left/b', w)(30.0)
+    assert w.last('left/a').tension_command == 60.0
+    assert client.node.count_subscribers('/left/a/tension_command') == 0
 
 
 def test_watchdog_and_diagnostics(node_process, client):

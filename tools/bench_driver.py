@@ -106,7 +106,7 @@ def dds_sink(seconds: float) -> int:
     Prints their delivery delays (JSON).
     """
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
     from tendon_actuator_driver.node import COMMAND_QOS
 
@@ -115,7 +115,7 @@ def dds_sink(seconds: float) -> int:
     delays: List[float] = []
     node.create_subscription(Float64, '/bench_driver_floor',
                              lambda m: delays.append(time.time() - m.data), COMMAND_QOS)
-    executor = MultiThreadedExecutor(num_threads=2)  # as the node's
+    executor = SingleThreadedExecutor()  # as the node's CommandIntake
     executor.add_node(node)
     end = time.monotonic() + seconds
     while time.monotonic() < end:
