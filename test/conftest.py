@@ -6,6 +6,8 @@ so parallel runs on one machine never see each other and nothing leaves the mach
 
 from __future__ import annotations
 
+import fcntl
+import itertools
 import os
 import signal
 import subprocess
@@ -160,16 +162,38 @@ class Client:
         self.rclpy.try_shutdown(context=self.context)
 
 
-_DOMAINS = iter(range(10_000))
+_DOMAINS = itertools.count(os.getpid())
+DOMAIN_LOCKS = Path(tempfile.gettempdir()) / 'tendon_actuator_test_domains'
+
+
+def claim_domain():
+    """A ROS domain ID (1-100) no other test on this machine holds, and its lock file.
+
+    Each test takes the next free one, so two test runs at once (two clones, or CI beside
+    a developer) never see each other's nodes. The lock goes with the file's closing, even
+    when the process is killed.
+    """
+    DOMAIN_LOCKS.mkdir(exist_ok=True)
+    for _ in range(1000):
+        domain = 1 + next(_DOMAINS) % 100
+        f = open(DOMAIN_LOCKS / f'{domain}.lock', 'w')
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            continue
+        return domain, f
+    raise RuntimeError(f'no free ROS domain ID: all 100 are locked under {DOMAIN_LOCKS}')
 
 
 @pytest.fixture(autouse=True)
 def ros_domain(monkeypatch, tmp_path):
-    """A fresh ROS_DOMAIN_ID and ROS_HOME per test: no test sees another's nodes or files."""
-    domain = 1 + (os.getpid() * 7 + next(_DOMAINS)) % 100
+    """A ROS_DOMAIN_ID and ROS_HOME of its own per test: no test sees another's nodes or files."""
+    domain, lock = claim_domain()
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))
-    return domain
+    yield domain
+    lock.close()
 
 
 @pytest.fixture
