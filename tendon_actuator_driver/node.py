@@ -35,7 +35,7 @@ from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
                              SingleThreadedExecutor)
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.node import Node
+from rclpy.node import HIDDEN_NODE_PREFIX, Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rosgraph_msgs.msg import Clock
@@ -92,19 +92,23 @@ class CommandIntake:
     def __init__(self, parent: Node) -> None:
         self._parent = parent
         self.node = rclpy.create_node(
-            f'_{parent.get_name()}_commands', namespace=parent.get_namespace(),
+            f'{HIDDEN_NODE_PREFIX}{parent.get_name()}_commands',
+            namespace=parent.get_namespace(),
             context=parent.context, use_global_arguments=False, enable_rosout=False,
             start_parameter_services=False)
         self._executor = SingleThreadedExecutor(context=parent.context)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name='command_intake',
                                         daemon=True)
-        self._thread.start()
 
     def subscribe(self, msg_type, topic: str, callback) -> None:
         """Subscribe to the parent's `topic`, as the parent resolves it, with COMMAND_QOS."""
         self.node.create_subscription(msg_type, self._parent.resolve_topic_name(topic),
                                       callback, COMMAND_QOS)
+
+    def start(self) -> None:
+        """Start taking commands, once every subscription is made."""
+        self._thread.start()
 
     def _spin(self) -> None:
         try:
@@ -115,7 +119,8 @@ class CommandIntake:
     def close(self) -> None:
         """Stop taking commands: the executor, its thread and the node go."""
         self._executor.shutdown(timeout_sec=1.0)
-        self._thread.join(timeout=1.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
         self.node.destroy_node()
 
 
@@ -329,6 +334,7 @@ class ActuatorNode(LifecycleNode):
         topic = self.get_parameter('joint_commands_topic').value
         if topic:
             self._intake.subscribe(JointState, topic, self._joint_command_callback)
+        self._intake.start()
         topic = self.get_parameter('joint_states_topic').value
         if topic:
             self._joint_pub = self.create_lifecycle_publisher(JointState, topic, STATE_QOS)
