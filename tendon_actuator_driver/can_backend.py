@@ -369,7 +369,7 @@ class CanBackend(Backend):
             if self._bus is not None:
                 self._push_config(a, time.monotonic(), keys=list(wire))
 
-    def clear_faults(self, index: Optional[int] = None, timeout: float = 0.2) -> bool:
+    def clear_faults(self, index: Optional[int] = None, timeout: float = 0.5) -> bool:
         """Ask the board(s) to clear latched device faults; wait for their answer.
 
         Also releases a comms-timeout latch whose link is up again. Returns True when every

@@ -278,23 +278,32 @@ class StateWatcher:
         recent = t >= t[-1] - hold
         return t[-1] - t[0] > hold and bool(np.all(np.abs(y[recent] - target) <= tolerance))
 
+    def window_mean(self, name, hold) -> float:
+        """The mean tension of the last `hold` seconds of state."""
+        msgs = self.states[name]
+        end = msgs[-1].header.stamp.sec + msgs[-1].header.stamp.nanosec * 1e-9
+        y = [m.tension for m in msgs
+             if m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 >= end - hold]
+        return sum(y) / len(y)
+
 
 def set_params(client: Client, node_name: str, values: Dict):
-    """Set parameters through the node's standard services; returns the results."""
+    """Set parameters through the node's standard service; returns the results.
+
+    Through `Client.call`, so a request lost to a discovery race is sent again (setting
+    the same values twice is harmless).
+    """
+    from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
-    pc = AsyncParameterClient(client.node, node_name)
-    client.spin_until(pc.services_are_ready, 15.0, 'parameter services')
-    future = pc.set_parameters([Parameter(k, value=v) for k, v in values.items()])
-    client.spin_until(future.done, 10.0, 'set_parameters')
-    return future.result().results
+    request = SetParameters.Request(
+        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+    return client.call(SetParameters, f'{node_name}/set_parameters', request).results
 
 
 def get_params(client: Client, node_name: str, names: List[str]):
+    """Get parameters' values through the node's standard service, resent as set_params."""
+    from rcl_interfaces.srv import GetParameters
     from rclpy.parameter import parameter_value_to_python
-    from rclpy.parameter_client import AsyncParameterClient
-    pc = AsyncParameterClient(client.node, node_name)
-    client.spin_until(pc.services_are_ready, 15.0, 'parameter services')
-    future = pc.get_parameters(names)
-    client.spin_until(future.done, 10.0, 'get_parameters')
-    return [parameter_value_to_python(v) for v in future.result().values]
+    response = client.call(GetParameters, f'{node_name}/get_parameters',
+                           GetParameters.Request(names=names))
+    return [parameter_value_to_python(v) for v in response.values]

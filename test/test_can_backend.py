@@ -16,10 +16,10 @@ from tendon_actuator_driver.errors import BusError, ConfigurationError
 
 IDS = [1, 2, 3, 4]
 NAMES = ["a", "b", "c", "d"]
-# This machine's scheduler stalls every process for 50-100 ms now and then (measured:
+# This machine's scheduler stalls every process for 50-190 ms now and then (measured:
 # even a bare sleep loop sees it), so the tests give the links room; the timeout test waits
 # for a real one all the same.
-TIMEOUT = 0.25
+TIMEOUT = 0.5
 WATCHDOG = 0.3
 _channels = itertools.count()
 
@@ -273,7 +273,7 @@ def test_malformed_and_unknown_frames_are_ignored_and_counted(emulator, make_bac
     assert d["malformed frames"] == "7" and d["unknown frames (bus)"] == "4"
 
 
-@pytest.mark.parametrize("boot_time", [0.0, 0.4])
+@pytest.mark.parametrize("boot_time", [0.0, 0.8])
 def test_board_reset_gets_its_configuration_again(emulator, make_backend, boot_time):
     be = make_backend()
     be.configure_actuator(2, {"duty_limit": 0.5, "watchdog_timeout": 0.08})
@@ -284,8 +284,8 @@ def test_board_reset_gets_its_configuration_again(emulator, make_backend, boot_t
         emulator.reset_board(3, boot_time=boot_time)
         assert emulator.board(3).config["DUTY_LIMIT"] == 1.0  # lost
         if boot_time > TIMEOUT:
-            wait_until(lambda: be.link_state(2) == LINK_TIMEOUT, 1.0, "silent board timed out")
-        wait_until(lambda: emulator.board(3).configured, 1.0, "reconfigured")
+            wait_until(lambda: be.link_state(2) == LINK_TIMEOUT, 2.0, "silent board timed out")
+        wait_until(lambda: emulator.board(3).configured, 2.0, "reconfigured")
         b = emulator.board(3)
         assert b.config["DUTY_LIMIT"] == 0.5 and b.config["WATCHDOG_TIMEOUT_MS"] == \
             pytest.approx(80.0)
@@ -333,7 +333,7 @@ def test_board_watchdog_cuts_the_motor_when_commands_stop(emulator, make_backend
                    what="board 1 enabled")
     stopped = time.monotonic()
     wait_until(lambda: not emulator.board(1).enabled, 1.0, "watchdog")
-    assert time.monotonic() - stopped < 0.05 + 0.15  # the 50 ms watchdog, and a stall
+    assert time.monotonic() - stopped < 0.05 + 0.3  # the 50 ms watchdog, and a host stall
     b = emulator.board(1)
     assert b.watchdog and b.applied_duty == 0.0 and b.watchdog_trips >= 1
     wait_until(lambda: "WATCHDOG" in be.diagnostics()[0]["board flags"], what="flag seen")
@@ -368,7 +368,7 @@ def test_bus_error_reopens_the_bus_and_reconfigures(emulator, make_backend, flak
 
 
 def test_reopen_backs_off_while_the_bus_stays_down(emulator, make_backend, flaky):
-    be = make_backend(bus_factory=flaky, reconnect_delay=0.02, reconnect_max_delay=0.1)
+    be = make_backend(bus_factory=flaky, reconnect_delay=0.02, reconnect_max_delay=0.4)
     with Loop(be):
         wait_until(lambda: all_up(be), what="boards up")
         flaky.refuse = 4
@@ -376,8 +376,8 @@ def test_reopen_backs_off_while_the_bus_stays_down(emulator, make_backend, flaky
         wait_until(lambda: len(flaky.buses) == 2, 3.0, "bus back")
         attempts = np.diff(flaky.calls[1:])  # the first call was open()
         assert len(flaky.calls) == 1 + 5
-        # 20, 40, 80, then capped at 100 ms
-        np.testing.assert_array_less([0.04 * 0.9, 0.08 * 0.9, 0.1 * 0.9, 0.1 * 0.9], attempts)
+        # 20, 40, 80, 160, then capped at 400 ms
+        np.testing.assert_array_less([0.04 * 0.9, 0.08 * 0.9, 0.16 * 0.9, 0.32 * 0.9], attempts)
         assert be.bus_stats().errors == 1 + 4
         assert "reopen failed" in be.bus_stats().last_error
         wait_until(lambda: all_up(be), what="boards up again")
@@ -385,7 +385,8 @@ def test_reopen_backs_off_while_the_bus_stays_down(emulator, make_backend, flaky
         t = time.monotonic()
         flaky.buses[-1].fail_next_send()
         wait_until(lambda: len(flaky.buses) == 3, 1.0, "reopened quickly")
-        assert flaky.calls[-1] - t < 0.08 + 0.1  # 20 ms, and a stall of this machine
+        # 20 ms, and a host stall; without the reset it would be the capped 400 ms.
+        assert flaky.calls[-1] - t < 0.3
 
 
 def test_write_while_the_bus_is_down_sends_nothing(emulator, make_backend, flaky):

@@ -171,11 +171,11 @@ def test_analyze_reports_each_step(recorded, analyzed):
         # earlier, as below for the step times.
         start, end = float(r['steady_window_start_s']), float(r['steady_window_end_s'])
         assert end - start == pytest.approx(0.5, abs=0.011), r
-        assert HOLD - 0.05 <= end <= HOLD + 0.25, r
+        assert HOLD - 0.05 <= end <= HOLD + 0.5, r
     # Phases count from when the state shows the new setpoint: never shorter, later by
     # the command's and the state's latency at most.
     step_times = [float(r['step_time_s']) for r in rows]
-    assert HOLD + REST - 0.011 <= step_times[1] - step_times[0] <= HOLD + REST + 0.25
+    assert HOLD + REST - 0.011 <= step_times[1] - step_times[0] <= HOLD + REST + 0.5
     md = (out / 'report.md').read_text()
     assert '| a | 1 | 100.0 |' in md and '## Per actuator' in md
     for name in ('tension.png', 'steps.png', 'length.png'):

@@ -41,8 +41,10 @@ def test_restart_restores_then_refuses_tampered_and_inconsistent(
     proc, w = start(node_process, client, store)
     m = w.wait_state('a', lambda m: m.length_referenced, 2.0, 'restored reference')
     assert m.tendon_length == pytest.approx(0.3, abs=1e-4)
-    st, v = w.wait_diag('a', lambda st, v: True, 3.0, 'diagnostics')
-    assert v['length'] == 'restored from the length store'
+    # Wait for the words themselves: a status sent before the loop's first cycle may
+    # still say 'no reference set'.
+    st, v = w.wait_diag('a', lambda st, v: v['length'] == 'restored from the length store',
+                        3.0, 'restored, on /diagnostics')
     assert proc.stop() == 0
     good = store.read_text()
 
@@ -51,7 +53,8 @@ def test_restart_restores_then_refuses_tampered_and_inconsistent(
     document['actuators']['a']['length'] = 0.5
     store.write_text(json.dumps(document))
     proc, w = start(node_process, client, store)
-    st, v = w.wait_diag('a', lambda st, v: True, 3.0, 'diagnostics')
+    st, v = w.wait_diag('a', lambda st, v: 'checksum mismatch' in v['length'], 3.0,
+                        'refusal on /diagnostics')
     assert not w.last('a').length_referenced
     assert st.level == DiagnosticStatus.WARN and 'checksum mismatch' in v['length']
     proc.stop()
@@ -59,6 +62,6 @@ def test_restart_restores_then_refuses_tampered_and_inconsistent(
     # The store is sound but the spool is elsewhere (another bench, a moved spool).
     store.write_text(good)
     proc, w = start(node_process, client, store, seed=6)
-    st, v = w.wait_diag('a', lambda st, v: 'unreferenced' in v['length'], 3.0, 'mismatch')
+    st, v = w.wait_diag('a', lambda st, v: 'disagrees' in v['length'], 3.0, 'mismatch')
     assert not w.last('a').length_referenced
     assert st.level == DiagnosticStatus.WARN and 'disagrees' in v['length']

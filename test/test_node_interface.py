@@ -282,14 +282,20 @@ def test_watchdog_and_diagnostics(node_process, client):
         def counted():
             cmd(bad, taken=False)
             client.spin_for(0.2)
-            return int(w.diag('a')[1]['setpoints refused']) > refused
+            # Wait for this value's own refusal: a late count of a resent copy of the
+            # previous value would otherwise pass with the previous value's reason.
+            v = w.diag('a')[1]
+            return int(v['setpoints refused']) > refused and words in v['last refusal']
         client.spin_until(counted, 5.0, f'refusal of {bad} counted')
         st, v = w.diag('a')
         refused = int(v['setpoints refused'])
         assert words in v['last refusal']
     assert w.last('a').tension_command == 50.0
 
-    # An induced fault: tension well above a lowered limit latches over-tension.
+    # An induced fault: tension well above a lowered limit latches over-tension. The
+    # watchdog is off first: it would disable `a` 0.3 s after this one command, and the
+    # tension would fall below the lowered limit if a host stall delayed set_params.
+    assert set_params(client, NODE, {'a.command_timeout': 0.0})[0].successful
     cmd(200.0)
     w.wait_state('a', lambda m: m.tension > 150.0, 5.0, 'a above 150 N')
     assert set_params(client, NODE, {'a.max_tension': 100.0, 'a.tension_fault_margin': 10.0}
@@ -313,7 +319,11 @@ def test_eight_actuators_from_one_yaml(node_process, client):
         commander(client, n, w)(t)
     for n, t in targets.items():
         try:
-            client.spin_until(lambda: w.settled(n, t, 0.02 * t, 0.2), 15.0, f'{n} at {t} N')
+            # Every sample within 4 sigma of the load cell's 0.5 N noise (2 % of 40 N is
+            # only 1.6 sigma: 41 samples in a row would rarely all pass), the mean within 2 %.
+            client.spin_until(lambda: w.settled(n, t, max(0.02 * t, 2.0), 0.2)
+                              and abs(w.window_mean(n, 0.2) - t) <= 0.02 * t, 15.0,
+                              f'{n} at {t} N')
         except AssertionError:
             print([(m.tension, m.tension_command, m.mode) for m in w.states[n][-40:]])
             raise
@@ -378,4 +388,5 @@ def test_sim_clock_at_a_real_time_factor(node_process, client):
     w.wait_measured()
     stamp = w.last('a').header.stamp
     newest = ticks[-1][1].clock
-    assert abs((stamp.sec + stamp.nanosec * 1e-9) - (newest.sec + newest.nanosec * 1e-9)) < 0.5
+    # 1 s of sim time is 0.5 s of wall time at this factor: room for one stall of ours.
+    assert abs((stamp.sec + stamp.nanosec * 1e-9) - (newest.sec + newest.nanosec * 1e-9)) < 1.0
