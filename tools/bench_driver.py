@@ -20,7 +20,10 @@
    take on this host.
 3. Host stalls. A probe process that sleeps 1 ms at a time and notes how late it wakes
    runs alone first, then beside every measurement: the machine's own stalls, with and
-   without our load, so the figures above can be read against them.
+   without our load, so the figures above can be read against them. The latency is also
+   given over just the steps during which the probe beside it ran on time: what the
+   driver takes when the host does not hold it up. That subset is not the goal's figure:
+   a host can stall one process and not another.
 
     tools/setup.sh python tools/bench_driver.py [--counts 1 4 8] [--seconds 10]
         [--latency-actuators 4] [--latency-steps 400]
@@ -51,6 +54,9 @@ JUMP = 0.2
 """A step of 50 N moves the duty by (kp + kff) * 50 = 0.5 in one cycle; noise moves it by
 about 0.01. The first frame after the publication whose duty moved by more than this, in
 the step's direction, is the one that carries the step."""
+HICCUP = 0.001
+"""A probe wake-up later than this (s) marks a span in which the host did not run it. A
+latency step that overlaps such a span is counted apart, as one the host held up."""
 
 
 def percentiles_ms(x: np.ndarray) -> Dict[str, float]:
@@ -65,19 +71,24 @@ def percentiles_ms(x: np.ndarray) -> Dict[str, float]:
 
 def probe(seconds: float) -> int:
     """Sleep 1 ms at a time for `seconds`; print how late the wake-ups were (JSON)."""
-    late = []
+    late, spans = [], []
     t = time.perf_counter()
     end = t + seconds
     while t < end:
         time.sleep(0.001)
         now = time.perf_counter()
+        wall = time.time()
         late.append(now - t - 0.001)
+        if late[-1] > HICCUP:
+            # When, on the host clock the latency is measured with, the probe should have
+            # run and did not.
+            spans.append((wall - late[-1], wall))
         t = now
     late = np.array(late)
     big = late[late > 0.010]
     print(json.dumps({'wakeups': int(late.size), 'p99_ms': float(np.percentile(late, 99) * 1e3),
                       'stalls': int(big.size), 'longest_ms': float(late.max() * 1e3),
-                      'stalled_s': float(big.sum())}))
+                      'stalled_s': float(big.sum()), 'spans': spans}))
     return 0
 
 
@@ -203,7 +214,7 @@ def driver_child(report: str) -> int:
     """Run the driver as its executable does; on exit, write what the boards received."""
     from tendon_actuator_driver import can_backend
     from tendon_actuator_driver.main import CanBackendFactory
-    from tendon_actuator_driver.node import run
+    from tendon_actuator_driver.node import ActuatorNode, run
 
     made: dict = {}
 
@@ -223,8 +234,16 @@ def driver_child(report: str) -> int:
             time.sleep(0.01)
 
     threading.Thread(target=keep_loop, daemon=True).start()
+    # Note when each command reaches the node's callback, to split the latency in two.
+    arrivals: List[tuple] = []
+    take = ActuatorNode._command_callback
+
+    def noted(self, index: int, value: float) -> None:
+        arrivals.append((time.time(), index + 1, value))
+        take(self, index, value)
+    ActuatorNode._command_callback = noted
     code = run(Factory(), [sys.argv[0]] + sys.argv[sys.argv.index('--ros-args'):])
-    out: dict = {'code': code}
+    out: dict = {'code': code, 'arrivals': arrivals}
     if 'backend' in made:
         log = made['backend'].emulator.command_log()
         out['commands'] = {'t': [c.timestamp for c in log], 'node': [c.node_id for c in log],
@@ -320,20 +339,34 @@ def latency(n: int, steps: int, spacing: float) -> dict:
     t = np.array(data['commands']['t'])
     board = np.array(data['commands']['node'])
     duty = np.array(data['commands']['duty'])
-    lat, missing = [], 0
+    arrivals = np.array(data['arrivals']).reshape(-1, 3)
+    lat, to_node, clear, missing = [], [], [], 0
+    spans = probe_result['spans']
     for before, _, k, value in sent:
         idx = np.flatnonzero(board == k)
         tk, dk = t[idx], duty[idx]
         jump = np.diff(dk) * (1.0 if value == HIGH else -1.0)
         hit = np.flatnonzero((tk[1:] > before) & (jump > JUMP))
-        if hit.size == 0 or tk[1 + hit[0]] - before > 0.5:
+        # Found only before the next command to this actuator: a step seen later is the
+        # next one, this one lost on the way (best effort), not late.
+        if hit.size == 0 or tk[1 + hit[0]] - before > n * spacing:
             missing += 1
             continue
-        lat.append(tk[1 + hit[0]] - before)
+        on_bus = tk[1 + hit[0]]
+        lat.append(on_bus - before)
+        got = arrivals[(arrivals[:, 0] > before) & (arrivals[:, 1] == k)
+                       & (arrivals[:, 2] == value), 0]
+        to_node.append(got[0] - before if got.size and got[0] <= on_bus else np.nan)
+        clear.append(not any(a < on_bus and b > before for a, b in spans))
     publish = np.array([after - before for before, after, _, _ in sent])
     loop = data.get('loop', {})
     late = np.array(loop.get('late', []))
-    return {'n': n, 'steps': len(sent), 'latency': percentiles_ms(np.array(lat)),
+    lat, clear, to_node = np.array(lat), np.array(clear, dtype=bool), np.array(to_node)
+    arrived = np.isfinite(to_node)
+    return {'n': n, 'steps': len(sent), 'latency': percentiles_ms(lat),
+            'to_node': percentiles_ms(to_node[arrived]),
+            'to_bus': percentiles_ms((lat - to_node)[arrived]),
+            'unstalled': {'count': int(clear.sum()), **percentiles_ms(lat[clear])},
             'missing': missing, 'publish': percentiles_ms(publish), 'probe': probe_result,
             'loop': {'cycles': loop.get('cycles', 0), 'missed': loop.get('missed', 0),
                      'late': percentiles_ms(late), 'max_cycle_ms': loop.get('max_cycle_ms'),
@@ -395,8 +428,18 @@ def main() -> int:
     r = latency(n, args.latency_steps, args.spacing)
     lat, loop = r['latency'], r['loop']
     print(f'   latency, publish() -> duty frame on the bus: p50 {lat["p50"]:.2f} ms, '
-          f'p99 {lat["p99"]:.2f} ms, max {lat["max"]:.1f} ms '
-          f'({r["steps"] - r["missing"]} of {r["steps"]} steps found on the bus)')
+          f'p99 {lat["p99"]:.2f} ms, max {lat["max"]:.1f} ms\n   '
+          f'({r["steps"] - r["missing"]} of {r["steps"]} steps found on the bus; a step not '
+          'on it before the next command\n   to its actuator was lost on the way, as best '
+          'effort may)')
+    a, b = r['to_node'], r['to_bus']
+    print(f'   in two parts: publish() -> the node\'s command callback p50 {a["p50"]:.2f} ms, '
+          f'p99 {a["p99"]:.2f} ms;\n   callback -> duty frame on the bus (waiting for the next '
+          f'cycle, the cycle, the send) p50 {b["p50"]:.2f} ms, p99 {b["p99"]:.2f} ms')
+    u = r['unstalled']
+    print(f'   of those, the {u["count"]} steps during which the stall probe beside it ran on '
+          f'time (no wake-up\n   over {HICCUP * 1e3:g} ms late): p50 {u["p50"]:.2f} ms, '
+          f'p99 {u["p99"]:.2f} ms, max {u["max"]:.1f} ms')
     print(f'   publish() itself took p99 {r["publish"]["p99"]:.3f} ms, max '
           f'{r["publish"]["max"]:.2f} ms')
     lj = loop['late']
