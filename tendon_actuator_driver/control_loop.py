@@ -293,10 +293,13 @@ class ControlLoop:
         self._command[index] = float(value)
         self._command_time[index] = self._t
         if self._tripped[index]:
-            self._tripped[index] = False
-            if self._timeout_action[index] == 'disable' and self._mode[index] == MODE_DISABLED \
-                    and self._faults[index] == 0:
-                self._set_mode(index, MODE_TENSION)
+            # Rare, and a mode change: under the lock, as an emergency stop or a fault
+            # latched by the loop may land at the same moment.
+            with self._lock:
+                self._tripped[index] = False
+                if self._timeout_action[index] == 'disable' \
+                        and self._mode[index] == MODE_DISABLED and self._faults[index] == 0:
+                    self._set_mode(index, MODE_TENSION)
         return None
 
     def enable(self, index: int, on: bool) -> Optional[str]:

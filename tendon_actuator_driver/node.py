@@ -24,6 +24,7 @@ import re
 import signal
 import sys
 import threading
+import traceback
 from typing import Callable, Deque, List, Optional, Protocol
 
 import numpy as np
@@ -38,6 +39,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.node import HIDDEN_NODE_PREFIX, Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -98,6 +100,10 @@ class CommandIntake:
             start_parameter_services=False)
         self._executor = SingleThreadedExecutor(context=parent.context)
         self._executor.add_node(self.node)
+        # Set by close(): the spin thread stops itself. (Jazzy's Executor.shutdown() does
+        # not wait for a spinning thread, and destroys the wait's guard conditions under
+        # it.)
+        self._stopped = Future()
         self._thread = threading.Thread(target=self._spin, name='command_intake',
                                         daemon=True)
 
@@ -111,16 +117,24 @@ class CommandIntake:
         self._thread.start()
 
     def _spin(self) -> None:
-        try:
-            self._executor.spin()
-        except (ExternalShutdownException, _rclpy.RCLError):
-            pass  # the context went down under the wait: shutting down
+        while not self._stopped.done() and self._parent.context.ok():
+            try:
+                self._executor.spin_until_future_complete(self._stopped)
+            except (ExternalShutdownException, _rclpy.RCLError):
+                return  # the context went down under the wait: shutting down
+            except Exception:  # noqa: B902 - one bad callback must not end the intake
+                # Said loudly, and the intake goes on: a dead intake would ignore every
+                # command while the node looked healthy.
+                self._parent.get_logger().error(
+                    f'command callback failed:\n{traceback.format_exc()}',
+                    throttle_duration_sec=1.0)
 
     def close(self) -> None:
-        """Stop taking commands: the executor, its thread and the node go."""
-        self._executor.shutdown(timeout_sec=1.0)
+        """Stop taking commands: the thread stops, then the executor and the node go."""
+        self._stopped.set_result(None)  # its done callback wakes the executor
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
+        self._executor.shutdown()
         self.node.destroy_node()
 
 
@@ -466,9 +480,10 @@ class ActuatorNode(LifecycleNode):
 
     # ------------------------------------------------------------- commands
     def _command_callback(self, index: int, value: float) -> None:
-        if self.loop is None:
+        loop = self.loop  # once: cleanup may drop it from another thread
+        if loop is None:
             return
-        reason = self.loop.command(index, value)
+        reason = loop.command(index, value)
         if reason is not None:
             self._last_refusal[index] = reason
             self.get_logger().warning(f'{self.names[index]}: refused: {reason}',
