@@ -32,6 +32,7 @@ import rclpy
 import rclpy.logging
 from rclpy.callback_groups import CallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
@@ -378,6 +379,11 @@ def main(argv: Optional[List[str]] = None) -> None:
             executor.spin_until_future_complete(node.done)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        # The signal shut the context down while the executor was building its wait set
+        # ('the given context is not valid'): a stop like any other.
+        if rclpy.ok():
+            raise
     finally:
         stop.ignore()  # a second signal must not cut the bag's closing short
         try:
