@@ -54,6 +54,7 @@ from .control_loop import (MODE_DISABLED, MODE_FAULT, MODE_PRETENSION, NO_REFERE
 from .core.calibration import fit_feedforward
 from .errors import ConfigurationError, TendonActuatorError
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
+from .signals import stop_on_signal
 from .state_cdr import ActuatorStateEncoder
 
 #: Commands: only the newest matters (a stale setpoint is worth nothing), and best
@@ -766,25 +767,20 @@ def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
     node = None
     executor = None
     try:
-        try:
-            node = ActuatorNode(factory)
-        except ConfigurationError as e:
-            print(f'tendon_actuator: configuration error: {e}', file=sys.stderr)
-            return 2
-        if node.get_parameter('autostart').value:
-            node.trigger_configure()
-            if node.loop is None:
-                return 1
-            node.trigger_activate()
-        executor = MultiThreadedExecutor(num_threads=2)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except _rclpy.RCLError:
-        # A signal shut the context down under a waiting executor thread.
-        if rclpy.ok():
-            raise
+        with stop_on_signal():
+            try:
+                node = ActuatorNode(factory)
+            except ConfigurationError as e:
+                print(f'tendon_actuator: configuration error: {e}', file=sys.stderr)
+                return 2
+            if node.get_parameter('autostart').value:
+                node.trigger_configure()
+                if node.loop is None:
+                    return 1
+                node.trigger_activate()
+            executor = MultiThreadedExecutor(num_threads=2)
+            executor.add_node(node)
+            executor.spin()
     finally:
         if node is not None:
             node.destroy_node()

@@ -31,8 +31,7 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Set, Tuple
 import rclpy
 import rclpy.logging
 from rclpy.callback_groups import CallbackGroup
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
@@ -44,6 +43,7 @@ from rclpy.utilities import remove_ros_args
 from tendon_actuator_driver.core.bag import (
     Rosbag2Writer, default_bag_name, message_definition, recover, type_description_hash,
 )
+from tendon_actuator_driver.signals import stop_on_signal
 
 STATE_TYPE = 'tendon_actuator_msgs/msg/ActuatorState'
 """Type whose topics are recorded by default."""
@@ -367,23 +367,17 @@ def main(argv: Optional[List[str]] = None) -> None:
         sys.exit(f'recorder: {error}')
     node: Optional[RecorderNode] = None
     try:
-        rclpy.init(args=argv)
-        node = RecorderNode(
-            writer, topics=options.topics, state_type=options.state_type,
-            record_all=options.all, queue_depth=options.queue_depth,
-            poll_interval=options.poll_interval, discovery_interval=options.discovery_interval,
-            duration=options.duration)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        if stop.received is None:
-            executor.spin_until_future_complete(node.done)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except _rclpy.RCLError:
-        # The signal shut the context down while the executor was building its wait set
-        # ('the given context is not valid'): a stop like any other.
-        if rclpy.ok():
-            raise
+        with stop_on_signal():
+            rclpy.init(args=argv)
+            node = RecorderNode(
+                writer, topics=options.topics, state_type=options.state_type,
+                record_all=options.all, queue_depth=options.queue_depth,
+                poll_interval=options.poll_interval,
+                discovery_interval=options.discovery_interval, duration=options.duration)
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            if stop.received is None:
+                executor.spin_until_future_complete(node.done)
     finally:
         stop.ignore()  # a second signal must not cut the bag's closing short
         try:

@@ -25,6 +25,7 @@ from tendon_actuator_msgs.msg import ActuatorState
 
 from tendon_actuator_driver.core.metrics import step_metrics
 from tendon_actuator_driver.experiment import default_sim_config
+from tendon_actuator_driver.signals import stop_on_signal
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -55,44 +56,44 @@ def main(argv: Optional[List[str]] = None) -> int:
     node.create_subscription(ActuatorState, f'{name}/state', on_state, 50)
     pub = node.create_publisher(Float64, f'{name}/tension_command', 10)
     try:
-        deadline = time.monotonic() + 30.0
-        while not rows or pub.get_subscription_count() == 0:
-            if time.monotonic() > deadline or sim.poll() is not None:
-                print('demo: the sim node did not come up', file=sys.stderr)
-                return 1
-            executor.spin_once(timeout_sec=0.05)
-        print(f'{"time s":>7} {"setpoint N":>11} {"tension N":>10} {"length mm":>10}')
-        starts = []
-        t0 = rows[-1][0]
-        for target in args.steps:
-            pub.publish(Float64(data=target))
-            starts.append((rows[-1][0], target))
-            end = time.monotonic() + args.hold
-            next_print = 0.0
-            while time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.01)
-                if time.monotonic() >= next_print and rows:
-                    t, sp, y, length = rows[-1]
-                    bar = '#' * int(max(y, 0.0) / 5.0)
-                    print(f'{t - t0:7.2f} {sp:11.1f} {y:10.1f} {length * 1e3:10.2f}  {bar}')
-                    next_print = time.monotonic() + 0.1
-        data = np.array(rows)
-        print('\nstep        rise ms  overshoot %  settling ms  steady error %')
-        ok = True
-        for k, (ts, target) in enumerate(starts):
-            t_end = starts[k + 1][0] if k + 1 < len(starts) else data[-1, 0]
-            sel = (data[:, 0] >= ts - 0.2) & (data[:, 0] <= t_end)
-            m = step_metrics(data[sel, 0], data[sel, 2], target, ts, t_end=t_end,
-                             steady_window=(t_end - ts - 0.5, t_end - ts),
-                             initial=float(data[sel, 2][0]))
-            ok &= abs(m.steady_state_error) <= 0.02
-            print(f'{target:5.0f} N  {m.rise_time * 1e3:9.0f}  {m.overshoot * 100:11.1f}  '
-                  f'{m.settling_time * 1e3:11.0f}  {m.steady_state_error * 100:14.2f}')
-        print('\ntension followed every setpoint within 2 %' if ok else
-              '\nsome step did not settle within 2 %')
-        return 0 if ok else 1
-    except KeyboardInterrupt:
-        return 130
+        with stop_on_signal():
+            deadline = time.monotonic() + 30.0
+            while not rows or pub.get_subscription_count() == 0:
+                if time.monotonic() > deadline or sim.poll() is not None:
+                    print('demo: the sim node did not come up', file=sys.stderr)
+                    return 1
+                executor.spin_once(timeout_sec=0.05)
+            print(f'{"time s":>7} {"setpoint N":>11} {"tension N":>10} {"length mm":>10}')
+            starts = []
+            t0 = rows[-1][0]
+            for target in args.steps:
+                pub.publish(Float64(data=target))
+                starts.append((rows[-1][0], target))
+                end = time.monotonic() + args.hold
+                next_print = 0.0
+                while time.monotonic() < end:
+                    executor.spin_once(timeout_sec=0.01)
+                    if time.monotonic() >= next_print and rows:
+                        t, sp, y, length = rows[-1]
+                        bar = '#' * int(max(y, 0.0) / 5.0)
+                        print(f'{t - t0:7.2f} {sp:11.1f} {y:10.1f} {length * 1e3:10.2f}  {bar}')
+                        next_print = time.monotonic() + 0.1
+            data = np.array(rows)
+            print('\nstep        rise ms  overshoot %  settling ms  steady error %')
+            ok = True
+            for k, (ts, target) in enumerate(starts):
+                t_end = starts[k + 1][0] if k + 1 < len(starts) else data[-1, 0]
+                sel = (data[:, 0] >= ts - 0.2) & (data[:, 0] <= t_end)
+                m = step_metrics(data[sel, 0], data[sel, 2], target, ts, t_end=t_end,
+                                 steady_window=(t_end - ts - 0.5, t_end - ts),
+                                 initial=float(data[sel, 2][0]))
+                ok &= abs(m.steady_state_error) <= 0.02
+                print(f'{target:5.0f} N  {m.rise_time * 1e3:9.0f}  {m.overshoot * 100:11.1f}  '
+                      f'{m.settling_time * 1e3:11.0f}  {m.steady_state_error * 100:14.2f}')
+            print('\ntension followed every setpoint within 2 %' if ok else
+                  '\nsome step did not settle within 2 %')
+            return 0 if ok else 1
+        return 130  # stopped by Ctrl-C
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
