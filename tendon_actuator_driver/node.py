@@ -54,7 +54,7 @@ from .control_loop import (MODE_DISABLED, MODE_FAULT, MODE_PRETENSION, NO_REFERE
 from .core.calibration import fit_feedforward
 from .errors import ConfigurationError, TendonActuatorError
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
-from .signals import stop_on_signal
+from .signals import ignore_signals, stop_on_signal
 from .state_cdr import ActuatorStateEncoder
 
 #: Commands: only the newest matters (a stale setpoint is worth nothing), and best
@@ -782,6 +782,7 @@ def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
             executor.add_node(node)
             executor.spin()
     finally:
+        ignore_signals()
         if node is not None:
             node.destroy_node()
         if executor is not None:

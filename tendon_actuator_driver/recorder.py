@@ -43,7 +43,7 @@ from rclpy.utilities import remove_ros_args
 from tendon_actuator_driver.core.bag import (
     Rosbag2Writer, default_bag_name, message_definition, recover, type_description_hash,
 )
-from tendon_actuator_driver.signals import stop_on_signal
+from tendon_actuator_driver.signals import ignore_signals, stop_on_signal
 
 STATE_TYPE = 'tendon_actuator_msgs/msg/ActuatorState'
 """Type whose topics are recorded by default."""
@@ -307,11 +307,6 @@ class _StopSignals:
     def _handler(self, signum: int, frame: object) -> None:
         self.received = signum
 
-    @staticmethod
-    def ignore() -> None:
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, signal.SIG_IGN)
-
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
@@ -379,7 +374,7 @@ def main(argv: Optional[List[str]] = None) -> None:
             if stop.received is None:
                 executor.spin_until_future_complete(node.done)
     finally:
-        stop.ignore()  # a second signal must not cut the bag's closing short
+        ignore_signals()  # a second signal must not cut the bag's closing short
         try:
             if node is not None:
                 try:

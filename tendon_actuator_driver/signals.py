@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import signal
 from typing import Iterator
 
 import rclpy
@@ -29,4 +30,16 @@ def stop_on_signal() -> Iterator[None]:
             raise
 
 
-__all__ = ['stop_on_signal']
+def ignore_signals() -> None:
+    """Ignore SIGINT and SIGTERM from now on: a second Ctrl-C must not cut teardown short.
+
+    A terminal's Ctrl-C goes to the whole process group, and a parent that stops its
+    child sends one more; the second would raise KeyboardInterrupt half-way through
+    closing a bag or a bus. Teardown is bounded (every join has a timeout), and SIGKILL
+    still works.
+    """
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
+
+
+__all__ = ['ignore_signals', 'stop_on_signal']

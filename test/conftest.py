@@ -36,7 +36,8 @@ def executable(name: str) -> List[str]:
     except (ImportError, LookupError, OSError):
         pass
     module = {'sim': 'tendon_actuator_sim.main', 'driver': 'tendon_actuator_driver.main',
-              'recorder': 'tendon_actuator_driver.recorder'}[name]
+              'recorder': 'tendon_actuator_driver.recorder',
+              'demo': 'tendon_actuator_sim.demo'}[name]
     return [sys.executable, '-m', module]
 
 
