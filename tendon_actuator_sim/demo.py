@@ -63,7 +63,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                     print('demo: the sim node did not come up', file=sys.stderr)
                     return 1
                 executor.spin_once(timeout_sec=0.05)
-            print(f'{"time s":>7} {"setpoint N":>11} {"tension N":>10} {"length mm":>10}')
+            print(f'{"time s":>7} {"setpoint N":>11} {"tension N":>10} {"length mm":>10}',
+                  flush=True)
             starts = []
             t0 = rows[-1][0]
             for target in args.steps:
@@ -76,7 +77,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                     if time.monotonic() >= next_print and rows:
                         t, sp, y, length = rows[-1]
                         bar = '#' * int(max(y, 0.0) / 5.0)
-                        print(f'{t - t0:7.2f} {sp:11.1f} {y:10.1f} {length * 1e3:10.2f}  {bar}')
+                        print(f'{t - t0:7.2f} {sp:11.1f} {y:10.1f} {length * 1e3:10.2f}  {bar}',
+                              flush=True)  # live, through a pipe too
                         next_print = time.monotonic() + 0.1
             data = np.array(rows)
             print('\nstep        rise ms  overshoot %  settling ms  steady error %')
