@@ -54,6 +54,7 @@ from tendon_actuator_driver.core.metrics import StepMetrics
 from tendon_actuator_driver.core.tuning import (design_gains, fit_plant,
                                                 identification_setpoints, MEASURED_SMOOTHING,
                                                 measure_step, Request, step_timing)
+from tendon_actuator_driver.signals import ignore_signals
 
 #: Gains the design sets; d_filter is kept as it is.
 DESIGNED = ('kp', 'ki', 'kd', 'kff', 'kv')
@@ -407,8 +408,7 @@ def run(link: Link, options: argparse.Namespace, request: Request,
     finally:
         # Back to where we found it, whatever happened: gains, setpoint, enable, rate;
         # a second Ctrl-C must not cut that short.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        ignore_signals()
         try:
             if link.last() is not None and link.last().mode == ActuatorState.MODE_TENSION:
                 link.command(restore_command)
@@ -476,8 +476,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         print('autotune: interrupted', file=sys.stderr, flush=True)
         status = 130
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        ignore_signals()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -54,6 +54,7 @@ from std_srvs.srv import SetBool
 from tendon_actuator_driver.core import report
 from tendon_actuator_driver.core.bag import is_complete_mcap, METADATA_FILE
 from tendon_actuator_driver.core.calibration import PAPER_DUTIES
+from tendon_actuator_driver.signals import ignore_signals
 from tendon_actuator_msgs.msg import ActuatorState
 from tendon_actuator_msgs.srv import CalibrateFeedforward
 
@@ -655,8 +656,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         print('experiment: interrupted', file=sys.stderr, flush=True)
         status = 130
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # finish the clean-up in any case
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        ignore_signals()  # finish the clean-up in any case
         if experiment.actuators:
             experiment.release()
             experiment.restore()
