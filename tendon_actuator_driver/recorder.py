@@ -362,8 +362,8 @@ def main(argv: Optional[List[str]] = None) -> None:
         sys.exit(f'recorder: {error}')
     node: Optional[RecorderNode] = None
     try:
+        rclpy.init(args=argv)
         with stop_on_signal():
-            rclpy.init(args=argv)
             node = RecorderNode(
                 writer, topics=options.topics, state_type=options.state_type,
                 record_all=options.all, queue_depth=options.queue_depth,

@@ -18,15 +18,16 @@ def stop_on_signal() -> Iterator[None]:
     rclpy's signal handler shuts the context down, then raises KeyboardInterrupt. A
     spinning executor therefore ends in one of three ways: KeyboardInterrupt,
     ExternalShutdownException, or, when the signal lands while it builds its wait set,
-    RCLError 'the given context is not valid'. The last is a stop only if the context
-    did go down.
+    RCLError 'the given context is not valid'. The last is a stop only if the default
+    context was up when the block began and went down during it.
     """
+    was_up = rclpy.ok()
     try:
         yield
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except _rclpy.RCLError:
-        if rclpy.ok():
+        if not was_up or rclpy.ok():
             raise
 
 
