@@ -274,18 +274,23 @@ class StateWatcher:
         msgs = self.states[name]
         if len(msgs) < 2:
             return False
-        t = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
+        t = stamps(msgs)
         y = np.array([m.tension for m in msgs])
         recent = t >= t[-1] - hold
         return t[-1] - t[0] > hold and bool(np.all(np.abs(y[recent] - target) <= tolerance))
 
     def window_mean(self, name, hold) -> float:
         """The mean tension of the last `hold` seconds of state."""
+        import numpy as np
         msgs = self.states[name]
-        end = msgs[-1].header.stamp.sec + msgs[-1].header.stamp.nanosec * 1e-9
-        y = [m.tension for m in msgs
-             if m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 >= end - hold]
-        return sum(y) / len(y)
+        t, y = stamps(msgs), np.array([m.tension for m in msgs])
+        return float(np.mean(y[t >= t[-1] - hold]))
+
+
+def stamps(msgs):
+    """The header stamps of messages, in seconds, as an array."""
+    import numpy as np
+    return np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
 
 
 def set_params(client: Client, node_name: str, values: Dict):

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, StateWatcher, ros_value, stop_process
+from conftest import ROOT, StateWatcher, ros_value, stamps, stop_process
 
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
@@ -199,10 +199,6 @@ def commander(client, topic: str, watcher: StateWatcher, name: str):
 def clear_fault(client, name: str):
     """Call `name`/clear_fault once; the board clears in answer to this very call."""
     return client.call(Trigger, f'/{name}/clear_fault', Trigger.Request())
-
-
-def stamps(msgs) -> np.ndarray:
-    return np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
 
 
 # ------------------------------------------------------------------ driver and sim agree

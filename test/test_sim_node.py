@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from collections import defaultdict
-
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, StateWatcher
 
 rclpy = pytest.importorskip('rclpy')
 from std_msgs.msg import Float64  # noqa: E402
@@ -15,29 +13,10 @@ from tendon_actuator_msgs.msg import ActuatorState  # noqa: E402
 CONFIG = ROOT / 'config' / 'two_actuators.yaml'
 
 
-def subscribe_states(client, names):
-    """Keep every state message of each actuator, newest last."""
-    states = defaultdict(list)
-    for n in names:
-        client.node.create_subscription(
-            ActuatorState, f'/{n}/state', lambda m, n=n: states[n].append(m), 50)
-    return states
-
-
-def settled(states, name, target, tolerance, hold):
-    """True once the last `hold` seconds of tension all lie within tolerance of target."""
-    msgs = states[name]
-    if not msgs:
-        return False
-    t = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
-    y = np.array([m.tension for m in msgs])
-    recent = t >= t[-1] - hold
-    return t[-1] - t[0] > hold and bool(np.all(np.abs(y[recent] - target) <= tolerance))
-
-
 def test_setpoint_settles_and_other_actuator_stays(node_process, client):
     node_process('sim', params_file=CONFIG)
-    states = subscribe_states(client, ['biceps', 'triceps'])
+    w = StateWatcher(client, ['biceps', 'triceps'])
+    states = w.states
     client.spin_until(lambda: all(states[n] and states[n][-1].measured
                                   for n in ('biceps', 'triceps')), 20.0, 'first states')
     # The load cell reads 0.5 N RMS of noise: compare windows' means, not single samples.
@@ -53,7 +32,7 @@ def test_setpoint_settles_and_other_actuator_stays(node_process, client):
         client.spin_for(0.05)
         return states['biceps'][-1].tension_command == 100.0
     client.spin_until(taken, 5.0, 'command accepted')
-    client.spin_until(lambda: settled(states, 'biceps', 100.0, 2.0, 0.5), 10.0,
+    client.spin_until(lambda: w.settled('biceps', 100.0, 2.0, 0.5), 10.0,
                       'biceps within 2 % of 100 N for 0.5 s')
 
     last = states['biceps'][-1]
