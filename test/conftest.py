@@ -293,6 +293,22 @@ def stamps(msgs):
     return np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
 
 
+def intact_messages(mcap_path: Path) -> list:
+    """Messages of a possibly cut-short MCAP file, read front to back until the cut."""
+    from mcap.exceptions import McapError
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+    messages = []
+    with open(mcap_path, 'rb') as f:
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Message):
+                    messages.append(record)
+        except McapError:  # EndOfFile at the cut
+            pass
+    return messages
+
+
 def set_params(client: Client, node_name: str, values: Dict):
     """Set parameters through the node's standard service; returns the results.
 

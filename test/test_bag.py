@@ -17,11 +17,9 @@ import sys
 import textwrap
 from typing import Any, Dict, List
 
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader
-from mcap.records import Message
 import pytest
+from conftest import intact_messages
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
@@ -342,19 +340,6 @@ KILLED_WRITER = textwrap.dedent('''
         while True:  # killed while writing, somewhere in a chunk
             write()
 ''')
-
-
-def intact_messages(mcap_path: Path) -> List[Message]:
-    """Messages of a possibly cut-short MCAP file, read front to back until the cut."""
-    messages = []
-    with open(mcap_path, 'rb') as f:
-        try:
-            for record in StreamReader(f).records:
-                if isinstance(record, Message):
-                    messages.append(record)
-        except McapError:  # EndOfFile at the cut
-            pass
-    return messages
 
 
 def ends_on_record_boundary(mcap_path: Path) -> bool:

@@ -15,14 +15,11 @@ from pathlib import Path
 from typing import Any, Dict, List
 
 import pytest
-from conftest import ROOT, executable
+from conftest import ROOT, executable, intact_messages
 
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
-from mcap.exceptions import McapError  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
-from mcap.records import Message  # noqa: E402
-from mcap.stream_reader import StreamReader  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
@@ -177,14 +174,7 @@ def test_sigkill_leaves_written_chunks_and_recover_completes_them(
     with pytest.raises(ReaderError):  # no footer: rosbags cannot open it as it is
         with Reader(bag):
             pass
-    intact = []
-    with open(mcap_path, 'rb') as f:
-        try:
-            for record in StreamReader(f).records:
-                if isinstance(record, Message):
-                    intact.append(record)
-        except McapError:  # EndOfFile where the file was cut
-            pass
+    intact = intact_messages(mcap_path)
     assert [float64_value(m.data) for m in intact] == [0.5 * i for i in range(N)]
 
     result = subprocess.run(executable('recorder') + ['--recover', str(bag)], cwd=ROOT,
