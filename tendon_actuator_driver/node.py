@@ -24,44 +24,34 @@ import re
 import signal
 import sys
 import threading
-import traceback
 from typing import Callable, Deque, List, Optional, Protocol
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
-                             SingleThreadedExecutor)
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.node import HIDDEN_NODE_PREFIX, Node
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
-from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from std_srvs.srv import SetBool, Trigger
 from tendon_actuator_msgs.msg import ActuatorState
-from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
 
 from .backend import Backend
+from .command_intake import COMMAND_QOS, CommandIntake
 from . import length_store
-from .control_loop import (MODE_DISABLED, MODE_FAULT, MODE_PRETENSION, NO_REFERENCE,
-                           ControlLoop, LoopSnapshot, describe_faults)
-from .core.calibration import fit_feedforward
+from .control_loop import (MODE_DISABLED, NO_REFERENCE, ControlLoop, LoopSnapshot,
+                           describe_faults)
 from .errors import ConfigurationError, TendonActuatorError
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
+from .services import ActuatorServices
 from .signals import ignore_signals, stop_on_signal
 from .state_cdr import ActuatorStateEncoder
 
-#: Commands: only the newest matters (a stale setpoint is worth nothing), and best
-#: effort matches every publisher, reliable or not.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.BEST_EFFORT,
-                         durability=DurabilityPolicy.VOLATILE)
 #: State: reliable so that any subscriber (echo, recorder, a controller) matches it, and a
 #: deep history so that a recorder descheduled for a moment gets every message resent
 #: (10 deep lost messages whenever a process stalled > 20 ms at 500 Hz; 1000 never did).
@@ -69,74 +59,11 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
-PAPER_SWEEP = (0.08, 0.16, 0.24, 0.32, 0.40, 0.48)
 #: Snapshots waiting for the state publisher: 0.25 s at a 1 kHz loop.
 STATE_BACKLOG = 250
-#: Duty ramp of the calibration sweep (1/s): no step excites the spring mode.
-SWEEP_RAMP_RATE = 1.0
 NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 _LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
            'error': DiagnosticStatus.ERROR}
-
-
-class CommandIntake:
-    """The tension commands' own small node, spun by its own executor thread.
-
-    A setpoint's way from DDS to the control loop is the driver's latency. rclpy's
-    MultiThreadedExecutor, which the node needs so that a slow service (a calibration
-    sweep, a tare) never blocks an emergency stop, adds 0.5-5 ms to it here (p50-p90)
-    against 0.2-0.4 ms for a SingleThreadedExecutor over a wait set of a few
-    subscriptions. So the command subscriptions live here, on a hidden node (its name
-    starts with '_', as tf2_ros's listener node does) in the parent's namespace. It takes
-    no global arguments: the parent resolves each topic, remaps included, and this node
-    subscribes to the result, so a remap or namespace given to the parent applies.
-    """
-
-    def __init__(self, parent: Node) -> None:
-        self._parent = parent
-        self.node = rclpy.create_node(
-            f'{HIDDEN_NODE_PREFIX}{parent.get_name()}_commands',
-            namespace=parent.get_namespace(),
-            context=parent.context, use_global_arguments=False, enable_rosout=False,
-            start_parameter_services=False)
-        self._executor = SingleThreadedExecutor(context=parent.context)
-        self._executor.add_node(self.node)
-        # Set by close(): the spin thread stops itself. (Jazzy's Executor.shutdown() does
-        # not wait for a spinning thread, and destroys the wait's guard conditions under
-        # it.)
-        self._stopped = Future()
-        self._thread = threading.Thread(target=self._spin, name='command_intake',
-                                        daemon=True)
-
-    def subscribe(self, msg_type, topic: str, callback) -> None:
-        """Subscribe to the parent's `topic`, as the parent resolves it, with COMMAND_QOS."""
-        self.node.create_subscription(msg_type, self._parent.resolve_topic_name(topic),
-                                      callback, COMMAND_QOS)
-
-    def start(self) -> None:
-        """Start taking commands, once every subscription is made."""
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stopped.done() and self._parent.context.ok():
-            try:
-                self._executor.spin_until_future_complete(self._stopped)
-            except (ExternalShutdownException, _rclpy.RCLError):
-                return  # the context went down under the wait: shutting down
-            except Exception:  # noqa: B902 - one bad callback must not end the intake
-                # Said loudly, and the intake goes on: a dead intake would ignore every
-                # command while the node looked healthy.
-                self._parent.get_logger().error(
-                    f'command callback failed:\n{traceback.format_exc()}',
-                    throttle_duration_sec=1.0)
-
-    def close(self) -> None:
-        """Stop taking commands: the thread stops, then the executor and the node go."""
-        self._stopped.set_result(None)  # its done callback wakes the executor
-        if self._thread.is_alive():
-            self._thread.join(timeout=1.0)
-        self._executor.shutdown()
-        self.node.destroy_node()
 
 
 class BackendFactory(Protocol):
@@ -218,7 +145,7 @@ class ActuatorNode(LifecycleNode):
 
         self.loop: Optional[ControlLoop] = None
         self._backend: Optional[Backend] = None
-        self._handles: list = []
+        self._service_set: Optional[ActuatorServices] = None
         self._intake: Optional[CommandIntake] = None
         self._state_pubs: list = []
         self._diag_pub = None
@@ -235,7 +162,6 @@ class ActuatorNode(LifecycleNode):
         self._wake = threading.Condition()
         self._publishing = False
         self._publisher_thread: Optional[threading.Thread] = None
-        self._slow_group = MutuallyExclusiveCallbackGroup()
         self._clock_every = 1
         self._cycle_count = 0
         self._clock_msg = Clock()
@@ -317,32 +243,11 @@ class ActuatorNode(LifecycleNode):
                                                             STATE_QOS)
                             for n in self.names]
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        h = self._handles
         self._intake = CommandIntake(self)
         for i, n in enumerate(self.names):
             self._intake.subscribe(Float64, f'{n}/tension_command',
                                    lambda msg, i=i: self._command_callback(i, msg.data))
-            h.append(self.create_service(SetBool, f'{n}/enable',
-                                         lambda rq, rs, i=i: self._enable_callback(i, rq, rs)))
-            h.append(self.create_service(Trigger, f'{n}/emergency_stop',
-                                         lambda rq, rs, i=i: self._estop_callback(i, rs)))
-            h.append(self.create_service(Trigger, f'{n}/clear_fault',
-                                         lambda rq, rs, i=i: self._clear_callback(i, rs)))
-            h.append(self.create_service(
-                Trigger, f'{n}/tare', lambda rq, rs, i=i: self._tare_callback(i, rs),
-                callback_group=self._slow_group))
-            h.append(self.create_service(
-                Trigger, f'{n}/pretension', lambda rq, rs, i=i: self._pretension_callback(i, rs),
-                callback_group=self._slow_group))
-            h.append(self.create_service(
-                SetLengthReference, f'{n}/set_length_reference',
-                lambda rq, rs, i=i: self._length_callback(i, rq, rs)))
-            h.append(self.create_service(
-                CalibrateFeedforward, f'{n}/calibrate_feedforward',
-                lambda rq, rs, i=i: self._calibrate_callback(i, rq, rs),
-                callback_group=self._slow_group))
-        h.append(self.create_service(Trigger, 'emergency_stop',
-                                     lambda rq, rs: self._estop_callback(None, rs)))
+        self._service_set = ActuatorServices(self)
         prefix = self.get_parameter('joint_prefix').value
         self._joint_names = [prefix + n for n in self.names]
         self._joint_index = {j: i for i, j in enumerate(self._joint_names)}
@@ -457,9 +362,9 @@ class ActuatorNode(LifecycleNode):
         if self._backend is not None:
             self._backend.close()
             self._backend = None
-        for service in self._handles:
-            self.destroy_service(service)
-        self._handles = []
+        if self._service_set is not None:
+            self._service_set.destroy()
+            self._service_set = None
         for pub in self._state_pubs + ([self._joint_pub] if self._joint_pub else []):
             self.destroy_lifecycle_publisher(pub)
         self._state_pubs = []
@@ -473,6 +378,11 @@ class ActuatorNode(LifecycleNode):
                 self.destroy_timer(timer)
         self._diag_timer = self._store_timer = None
         self.loop = None
+
+    @property
+    def backend(self) -> Optional[Backend]:
+        """The backend, between configure and cleanup."""
+        return self._backend
 
     def destroy_node(self) -> None:
         """Leave every motor unpowered before the node goes."""
@@ -501,129 +411,6 @@ class ActuatorNode(LifecycleNode):
             index = self._joint_index.get(joint)
             if index is not None:
                 self._command_callback(index, effort)
-
-    def _enable_callback(self, index, request, response):
-        reason = self.loop.enable(index, bool(request.data))
-        response.success = reason is None
-        response.message = reason or ('enabled' if request.data else 'disabled')
-        return response
-
-    def _estop_callback(self, index, response):
-        self.loop.emergency_stop(index)
-        who = 'all actuators' if index is None else self.names[index]
-        self.get_logger().warning(f'emergency stop: {who}')
-        response.success = True
-        response.message = f'emergency stop latched on {who}; clear_fault to release'
-        return response
-
-    def _clear_callback(self, index, response):
-        if not self._backend.clear_faults(index):
-            response.success = False
-            response.message = 'the device did not clear its faults'
-            return response
-        # Judge the causes on readings taken after the device answered, not before.
-        self.loop.capture(index, 2 * self.loop.period)
-        reason = self.loop.clear_fault(index)
-        response.success = reason is None
-        response.message = reason or 'faults cleared; actuator disabled, enable to drive'
-        return response
-
-    def _tare_callback(self, index, response):
-        name = self.names[index]
-        if self.loop.modes[index] not in (MODE_DISABLED, MODE_FAULT):
-            response.success = False
-            response.message = ('disable the actuator first: tare needs the tendon unloaded '
-                                f'(mode {int(self.loop.modes[index])})')
-            return response
-        try:
-            offset = self.loop.mean_load_cell_v(index, 0.2)
-        except (RuntimeError, TimeoutError) as e:
-            response.success = False
-            response.message = f'tare failed: {e}'
-            return response
-        result = self.set_parameters([Parameter(f'{name}.load_cell_offset', value=offset)])[0]
-        response.success = result.successful
-        response.message = (f'load_cell_offset = {offset:.6f} V' if result.successful
-                            else f'tare refused: {result.reason}')
-        return response
-
-    def _pretension_callback(self, index, response):
-        """Take up slack, set the length reference at the taut point, hold the pretension."""
-        loop = self.loop
-        reason = loop.start_pretension(index)
-        if reason is not None:
-            response.message = f'pretension refused: {reason}'
-            return response
-        timeout = loop.settings[index].pretension_timeout
-        done = threading.Event()
-        wall = 2.0 + timeout / max(loop.real_time_factor or 1.0, 0.01)
-        waited = 0.0
-        while loop.pretension_result(index) is None and waited < wall:
-            if loop.modes[index] != MODE_PRETENSION:
-                break
-            done.wait(0.01)
-            waited += 0.01
-        result = loop.pretension_result(index) or 'interrupted (mode changed)'
-        response.success = result.startswith('ok')
-        response.message = result
-        self.get_logger().info(f'{self.names[index]}: pretension {result}')
-        return response
-
-    def _length_callback(self, index, request, response):
-        reason = self.loop.set_length_reference(index, request.length)
-        response.success = reason is None
-        response.message = reason or f'tendon length set to {request.length:.6f} m'
-        return response
-
-    def _calibrate_callback(self, index, request, response):
-        """Open-loop duty sweep, steady state per step, linear fit, Kff on a good fit."""
-        loop = self.loop
-        name = self.names[index]
-        duties = list(request.duties) or list(PAPER_SWEEP)
-        hold = request.hold_time if request.hold_time > 0 else 2.5
-        min_r2 = request.min_r_squared if request.min_r_squared > 0 else 0.99
-        max_duty = loop.settings[index].max_duty
-        bad = [d for d in duties if not (0.0 < d <= max_duty)]
-        if bad:
-            response.message = f'duties must be in (0, max_duty={max_duty}]: {bad}'
-            return response
-        was_enabled = loop.modes[index] != MODE_DISABLED
-        steady = []
-        try:
-            for d in duties:
-                self.get_logger().info(f'{name}: open-loop duty {d:.2f} for {hold:g} s')
-                loop.set_open_loop(index, d, SWEEP_RAMP_RATE)
-                rows = np.array(loop.capture(index, hold + d / SWEEP_RAMP_RATE))
-                if loop.faults[index]:
-                    raise RuntimeError(describe_faults(int(loop.faults[index])))
-                window = rows[:, 0] >= rows[-1, 0] - min(0.5, hold / 4)
-                steady.append(float(np.mean(rows[window, 1])))
-                loop.set_open_loop(index, 0.0, SWEEP_RAMP_RATE)
-                loop.capture(index, d / SWEEP_RAMP_RATE + min(hold, 1.0))
-        except (RuntimeError, TimeoutError) as e:
-            loop.enable(index, False)
-            response.message = f'sweep aborted: {e}'
-            return response
-        loop.enable(index, False)
-        if was_enabled:
-            loop.enable(index, True)
-        fit = fit_feedforward(np.array(duties), np.array(steady))
-        response.success = True
-        response.kff = float(fit.kff)
-        response.r_squared = float(fit.r_squared)
-        response.duty_steps = [float(d) for d in duties]
-        response.steady_tension = steady
-        if request.adopt and fit.good(min_r2):
-            result = self.set_parameters([Parameter(f'{name}.kff', value=float(fit.kff))])[0]
-            response.adopted = result.successful
-            response.message = (f'kff = {fit.kff:.6g} adopted (R^2 = {fit.r_squared:.4f})'
-                                if result.successful else f'kff refused: {result.reason}')
-        else:
-            response.message = (f'kff = {fit.kff:.6g}, R^2 = {fit.r_squared:.4f}: '
-                                + ('not adopted (adopt=false)' if request.adopt is False
-                                   and fit.good(min_r2) else
-                                   f'fit below R^2 {min_r2}, not adopted'))
-        return response
 
     # ------------------------------------------------------------- state out
     def _on_state(self, snap: LoopSnapshot) -> None:

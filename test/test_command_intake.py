@@ -13,7 +13,7 @@ from conftest import Client
 
 rclpy = pytest.importorskip('rclpy')
 from std_msgs.msg import Float64  # noqa: E402
-from tendon_actuator_driver.node import CommandIntake  # noqa: E402
+from tendon_actuator_driver.command_intake import CommandIntake  # noqa: E402
 
 
 @pytest.fixture

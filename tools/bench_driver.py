@@ -119,7 +119,7 @@ def dds_sink(seconds: float) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
-    from tendon_actuator_driver.node import COMMAND_QOS
+    from tendon_actuator_driver.command_intake import COMMAND_QOS
 
     rclpy.init()
     node = rclpy.create_node('bench_driver_floor_sink')
