@@ -21,31 +21,16 @@ import numpy as np
 from .backend import COMMS_TIMEOUT_BIT, Backend, SensorSample
 from .core.controller import TUNED, ControllerGains, TensionController
 from .core.observer import LengthObserver
+from .core.safety import (DRIVING_MODES, FAULT_COMMS_TIMEOUT, FAULT_DEVICE,  # noqa: F401
+                          FAULT_EMERGENCY_STOP, FAULT_HOST_STALL, FAULT_NAMES,
+                          FAULT_OVER_TENSION, FAULT_SENSOR_RANGE, MODE_DISABLED, MODE_FAULT,
+                          MODE_NAMES, MODE_OPEN_LOOP, MODE_PRETENSION, MODE_TARE,
+                          MODE_TENSION, Refused, SafetyStateMachine, Ticket, describe_faults)
 from .length_store import StoredLength
 from .length_store import check as check_stored
 
 #: Hardware limit of the actuator (paper: maximum tension 350 N).
 HARDWARE_MAX_TENSION = 350.0
-
-MODE_DISABLED = 0
-MODE_TENSION = 1
-MODE_OPEN_LOOP = 2
-MODE_FAULT = 3
-MODE_PRETENSION = 4
-
-FAULT_OVER_TENSION = 1
-FAULT_SENSOR_RANGE = 2
-FAULT_COMMS_TIMEOUT = 4
-FAULT_DEVICE = 8
-FAULT_EMERGENCY_STOP = 16
-
-FAULT_NAMES = {
-    FAULT_OVER_TENSION: 'over-tension',
-    FAULT_SENSOR_RANGE: 'sensor reading out of range',
-    FAULT_COMMS_TIMEOUT: 'no sensor data (comms timeout)',
-    FAULT_DEVICE: 'device fault',
-    FAULT_EMERGENCY_STOP: 'emergency stop',
-}
 
 TIMEOUT_ACTIONS = ('hold', 'zero', 'disable')
 
@@ -57,11 +42,8 @@ PRETENSION_KP = 4.0     # duty per m/s
 PRETENSION_KI = 20.0    # duty per m
 PRETENSION_DUTY = 0.1   # largest duty while reeling in
 NO_REFERENCE = 'unreferenced: no reference set'
-
-
-def describe_faults(bits: int) -> str:
-    """Human-readable list of the fault bits set in `bits`."""
-    return ', '.join(name for bit, name in FAULT_NAMES.items() if bits & bit) or 'none'
+#: A gap between cycles this many periods long (and at least 20 ms) counts as a host stall.
+STALL_GAP_PERIODS = 20
 
 
 @dataclass
@@ -100,6 +82,11 @@ class ActuatorSettings:
     """Give up taking up slack after this long (s)."""
     pretension_on_enable: bool = False
     """Take up slack before closed-loop control every time the actuator is enabled."""
+    command_max_age: float = 0.5
+    """A command sent longer ago than this (source timestamp) is refused as stale (s);
+    0 accepts any age."""
+    tare_max_correction: float = 10.0
+    """Largest change of the zero (N) that tare accepts without an explicit override."""
 
 
 @dataclass
@@ -137,7 +124,12 @@ class Counters:
     setpoints_refused: np.ndarray
     watchdog_trips: np.ndarray
     faults_latched: np.ndarray
+    stale_commands: np.ndarray
     deadlines_missed: int = 0
+    host_stalls: int = 0
+    """Cycles that started more than STALL_GAP late (hardware)."""
+    longest_stall: float = 0.0
+    """The longest gap between two cycles (s)."""
     cycles: int = 0
     max_cycle_time: float = 0.0
     wakeup_lateness: np.ndarray = field(default_factory=lambda: np.zeros(20000))
@@ -166,6 +158,7 @@ class ControlLoop:
         real_time_factor: float = 1.0,
         start_time_ns: Optional[int] = None,
         priority: int = 0,
+        stall_limit: float = 0.5,
     ) -> None:
         if rate <= 0 or not math.isfinite(rate):
             raise ValueError(f'control rate must be positive and finite, got {rate}')
@@ -178,6 +171,9 @@ class ControlLoop:
         self.real_time_factor = real_time_factor
         self.priority = priority
         """SCHED_FIFO priority of the loop thread (1-99), 0 for normal scheduling."""
+        self.stall_limit = stall_limit
+        """On hardware, a gap between cycles this long (s) faults every driving actuator:
+        its boards' watchdogs have fired and its readings are stale; 0: never."""
         self.priority_error: Optional[str] = None
         """Why the loop thread could not get its real-time priority, if it could not."""
         self.on_state: Optional[Callable[[LoopSnapshot], None]] = None
@@ -201,8 +197,15 @@ class ControlLoop:
         self._zero_on_timeout = np.zeros(n, dtype=bool)
         self._state_period = np.zeros(n)
 
-        self._mode = np.full(n, MODE_DISABLED, dtype=np.uint8)
-        self._faults = np.zeros(n, dtype=np.uint32)
+        self.safety = SafetyStateMachine(n)
+        # The state machine's own arrays: read here, changed only through its events.
+        self._mode = self.safety.mode
+        self._faults = self.safety.faults
+        self._seen_mode = self._mode.copy()
+        self._seen_epoch = self.safety.epoch.copy()
+        self._fault_level = np.zeros(n)
+        self._last_driven = np.full(n, -math.inf)
+        self._gap = 0.0
         self._command = np.zeros(n)
         self._command_time = np.full(n, -math.inf)
         self._setpoint = np.zeros(n)
@@ -220,6 +223,7 @@ class ControlLoop:
             setpoints_refused=np.zeros(n, dtype=np.int64),
             watchdog_trips=np.zeros(n, dtype=np.int64),
             faults_latched=np.zeros(n, dtype=np.int64),
+            stale_commands=np.zeros(n, dtype=np.int64),
         )
         self._captures: List[tuple] = []
         self._restore: Dict[int, tuple] = {}
@@ -227,6 +231,7 @@ class ControlLoop:
         self._pt_integral = np.zeros(n)
         self._pt_speed = np.zeros(n)
         self._pt_result: List[Optional[str]] = [None] * n
+        self._pt_ticket: List[Optional[Ticket]] = [None] * n
         self.length_status: List[str] = [NO_REFERENCE] * n
         """Why each actuator's length is, or is not, referenced."""
 
@@ -254,6 +259,11 @@ class ControlLoop:
             self.controller.duty_limit[index] = s.max_duty
             self._max_tension[index] = min(s.max_tension, HARDWARE_MAX_TENSION)
             self._fault_tension[index] = self._max_tension[index] + s.tension_fault_margin
+            # A higher limit holds at once; a lower one is reached as the tension comes
+            # down (see _check_faults), so lowering max_tension ramps, never faults.
+            self._fault_level[index] = max(self._fault_level[index],
+                                           self._fault_tension[index])
+            self._command[index] = min(self._command[index], self._max_tension[index])
             self._max_duty[index] = min(abs(s.max_duty), 1.0)
             self._rate_limit[index] = s.max_setpoint_rate
             self._lc_gain[index] = s.load_cell_gain
@@ -281,73 +291,100 @@ class ControlLoop:
                     f'{self._max_tension[index]:.1f} N')
         return None
 
-    def command(self, index: int, value: float) -> Optional[str]:
+    def command(self, index: int, value: float, sent_ns: int = 0) -> Optional[str]:
         """Set actuator `index`'s tension setpoint (N); returns the refusal reason, if any.
 
-        Only the newest command counts: nothing queues behind anything.
+        `sent_ns` is when the command was sent (ns since the epoch, the publisher's source
+        timestamp; 0: unknown): a command older than `command_max_age` is refused as
+        stale. Only the newest command counts: nothing queues behind anything. A command
+        never changes the actuator's state: a disabled actuator stays disabled.
         """
         reason = self.check_setpoint(index, value)
+        if reason is None and sent_ns > 0:
+            max_age = self.settings[index].command_max_age
+            age = (time.time_ns() - sent_ns) * 1e-9
+            if max_age > 0.0 and age > max_age:
+                self.counters.stale_commands[index] += 1
+                reason = (f'stale command: sent {age:.3f} s ago, more than command_max_age '
+                          f'{max_age:g} s')
         if reason is not None:
             self.counters.setpoints_refused[index] += 1
             return reason
         self._command[index] = float(value)
         self._command_time[index] = self._t
-        if self._tripped[index]:
-            # Rare, and a mode change: under the lock, as an emergency stop or a fault
-            # latched by the loop may land at the same moment.
-            with self._lock:
-                self._tripped[index] = False
-                if self._timeout_action[index] == 'disable' \
-                        and self._mode[index] == MODE_DISABLED and self._faults[index] == 0:
-                    self._set_mode(index, MODE_TENSION)
+        self._tripped[index] = False
         return None
 
-    def enable(self, index: int, on: bool) -> Optional[str]:
-        """Enable or disable closed-loop tension control; returns why not, if refused."""
+    def activate(self) -> None:
+        """Allow enabling and procedures (start() does this; for loops stepped by hand)."""
         with self._lock:
-            if on:
-                if self._faults[index]:
-                    return ('cannot enable with a latched fault: '
-                            f'{describe_faults(int(self._faults[index]))}; call clear_fault')
-                if not self._measured[index]:
-                    return 'cannot enable before the first sensor reading'
-                if self._mode[index] != MODE_TENSION:
-                    # Enabling never resumes an old command: nothing moves until told to.
-                    self._command[index] = 0.0
-                self._command_time[index] = self._t
-                self._tripped[index] = False
-                if self.settings[index].pretension_on_enable \
-                        and self._mode[index] != MODE_TENSION:
+            self.safety.activate()
+
+    def enable(self, index: int, on: bool) -> Optional[str]:
+        """Enable or disable closed-loop tension control; returns why not, if refused.
+
+        Enabling never resumes an old command: nothing moves until told to. Disabling
+        ends any procedure at once.
+        """
+        with self._lock:
+            if not on:
+                self.safety.disable(index, 'disabled by request')
+                return None
+            was = int(self._mode[index])
+            # pretension_on_enable takes up slack first, unless the tendon is taut already.
+            slack = (self.settings[index].pretension_on_enable and was == MODE_DISABLED
+                     and self._measured[index] and self.observer.initialised[index]
+                     and self._tension[index] < self.settings[index].pretension_tension)
+            try:
+                if slack:
                     self._begin_pretension(index)
                 else:
-                    self._set_mode(index, MODE_TENSION)
-            else:
-                self._set_mode(index, MODE_DISABLED)
+                    self.safety.enable(index, bool(self._measured[index]))
+            except Refused as e:
+                return str(e)
+            if was != MODE_TENSION:
+                self._command[index] = 0.0
+            self._command_time[index] = self._t
+            self._tripped[index] = False
         return None
 
     def start_pretension(self, index: int) -> Optional[str]:
         """Reel in slack gently until the load cell sees pretension_tension, then hold it.
 
-        On going taut the length reference is set to the actuator's `initial_length` and
-        closed-loop control holds the pretension. Returns why not, if it cannot start;
-        `pretension_result(index)` tells how it ended.
+        Only for a slack tendon (below pretension_tension), with no fault, from disabled
+        or tension control. On going taut the length reference is set to the actuator's
+        `initial_length` and closed-loop control holds the pretension. Returns why not,
+        if it cannot start; `pretension_result(index)` tells how it ended.
         """
         with self._lock:
-            if self._faults[index]:
-                return f'latched fault: {describe_faults(int(self._faults[index]))}'
-            if not self._measured[index] or not self.observer.initialised[index]:
-                return 'no sensor reading yet'
-            self._begin_pretension(index)
+            try:
+                self._pretension_preconditions(index)
+                self._begin_pretension(index)
+            except Refused as e:
+                return str(e)
         return None
 
+    def _pretension_preconditions(self, index: int) -> None:
+        if not self._measured[index] or not self.observer.initialised[index]:
+            raise Refused('no sensor reading yet')
+        taut = self.settings[index].pretension_tension
+        if self._tension[index] >= taut:
+            raise Refused(f'the tendon is already taut: {self._tension[index]:.1f} N, at or '
+                          f'above pretension_tension {taut:g} N; relax it first (disable, '
+                          'or command 0 N)')
+
     def _begin_pretension(self, index: int) -> None:
+        self._pt_ticket[index] = self.safety.begin(index, 'pretension')
         self._pt_start[index] = self._t
         self._pt_integral[index] = 0.0
         self._pt_result[index] = None
-        self._set_mode(index, MODE_PRETENSION)
 
     def pretension_result(self, index: int) -> Optional[str]:
         """None while taking up slack (or never asked); else 'ok: ...' or the failure."""
+        ticket = self._pt_ticket[index]
+        if self._pt_result[index] is None and ticket is not None \
+                and not self.safety.valid(ticket):
+            return f'failed: pretension cancelled: {self.safety.stop_reason[index]}'
         return self._pt_result[index]
 
     def _pretension(self, duty: np.ndarray, dt: float) -> np.ndarray:
@@ -358,6 +395,7 @@ class ControlLoop:
         for i in np.flatnonzero(active):
             i = int(i)
             s = self.settings[i]
+            ticket = self._pt_ticket[i]
             if self._tension[i] >= s.pretension_tension:
                 self.observer.set_reference(i, s.initial_length)
                 self._referenced[i] = True
@@ -369,11 +407,13 @@ class ControlLoop:
                                       f'{s.initial_length:.4f} m')
                 self._command[i] = s.pretension_tension
                 self._command_time[i] = self._t
-                self._set_mode(i, MODE_TENSION)
+                self.safety.finish(ticket, into_tension=True,
+                                   reason='pretension done: holding the pretension')
+                self._follow_modes()
             elif self._t - self._pt_start[i] > s.pretension_timeout:
                 self._pt_result[i] = (f'failed: no tension after {s.pretension_timeout:g} s '
                                       'of reeling in')
-                self._set_mode(i, MODE_DISABLED)
+                self.safety.finish(ticket, reason='pretension timed out')
         active = self._mode == MODE_PRETENSION
         error = self._pt_speed - self.observer.velocity
         self._pt_integral = np.where(active, self._pt_integral + PRETENSION_KI * error * dt, 0.0)
@@ -381,20 +421,50 @@ class ControlLoop:
         reel = np.clip(PRETENSION_KP * error + self._pt_integral, 0.0, PRETENSION_DUTY)
         return np.where(active, reel, duty)
 
-    def set_open_loop(self, index: int, duty: float, ramp_rate: float = math.inf) -> None:
-        """Drive actuator `index` open loop towards `duty`, at most `ramp_rate` per second.
+    # ----------------------------------------------------------------- procedures
+    def begin_procedure(self, index: int, kind: str) -> Ticket:
+        """Start a procedure ('calibration' or 'tare'); raises Refused with the reason.
 
-        Used by the feedforward calibration; a finite ramp keeps the lightly damped
-        motor-and-spring mode from ringing up to twice the steady tension.
+        Calibration needs no fault and the actuator disabled or in tension control; tare
+        needs it disabled, unpowered for at least `rest` (see tare()). Every stop
+        cancels the procedure: its ticket goes stale.
         """
         with self._lock:
-            if self._faults[index]:
-                raise RuntimeError(describe_faults(int(self._faults[index])))
-            if self._mode[index] != MODE_OPEN_LOOP:
+            ticket = self.safety.begin(index, kind)
+            if kind == 'calibration':
                 self._open_loop_duty[index] = 0.0
+                self._open_loop_target[index] = 0.0
+            return ticket
+
+    def finish_procedure(self, ticket: Ticket, reason: Optional[str] = None) -> None:
+        """End a procedure into DISABLED (a stale ticket changes nothing)."""
+        with self._lock:
+            self.safety.finish(ticket, reason=reason)
+
+    def procedure_valid(self, ticket: Ticket) -> bool:
+        """True while the procedure of `ticket` may go on."""
+        return self.safety.valid(ticket)
+
+    def set_open_loop(self, ticket: Ticket, duty: float, ramp_rate: float = math.inf) -> None:
+        """Drive the calibration's actuator open loop towards `duty`, at most `ramp_rate`/s.
+
+        Raises Refused if the procedure was cancelled (a stop, a fault, deactivation):
+        a cancelled sweep never drives again. A finite ramp keeps the lightly damped
+        motor-and-spring mode from ringing up to twice the steady tension.
+        """
+        if not math.isfinite(duty) or not ramp_rate > 0.0:
+            raise ValueError(f'duty {duty!r} must be finite and ramp_rate positive')
+        if ticket.kind != 'calibration':
+            raise Refused(f'open-loop duty needs a calibration ticket, not {ticket.kind}')
+        with self._lock:
+            self.safety.check(ticket)
+            index = ticket.index
             self._open_loop_target[index] = float(duty)
             self._open_loop_rate[index] = ramp_rate
-            self._set_mode(index, MODE_OPEN_LOOP)
+
+    def unpowered_for(self, index: int) -> float:
+        """How long actuator `index`'s motor has been unpowered (s of loop time)."""
+        return self._t - float(self._last_driven[index])
 
     def emergency_stop(self, index: Optional[int] = None) -> None:
         """Latch an emergency-stop fault: duty 0 until clear_fault."""
@@ -402,18 +472,15 @@ class ControlLoop:
         with self._lock:
             for i in indices:
                 self._latch(i, FAULT_EMERGENCY_STOP)
+            self._cancel_captures()
 
     def clear_fault(self, index: int) -> Optional[str]:
-        """Clear latched faults; refused while the cause is still there."""
+        """Clear latched faults into disabled; refused while the cause is still there."""
         with self._lock:
-            bits = int(self._faults[index])
-            if bits == 0:
-                return None
-            still = self._fault_causes(index)
-            if still:
-                return f'fault still present: {describe_faults(still)}'
-            self._faults[index] = 0
-            self._set_mode(index, MODE_DISABLED)
+            try:
+                self.safety.clear_fault(index, self._fault_causes(index))
+            except Refused as e:
+                return str(e)
         return None
 
     def set_length_reference(self, index: int, length: float) -> Optional[str]:
@@ -479,15 +546,23 @@ class ControlLoop:
 
     def capture(self, index: int, duration: float,
                 pick: Callable[[SensorSample, int], float] = None,
-                timeout: Optional[float] = None) -> list:
+                timeout: Optional[float] = None, ticket: Optional[Ticket] = None) -> list:
         """Collect (t, value) of one actuator for `duration` seconds of loop time.
 
         Blocks the caller (not the loop); `pick` chooses the value (default: tension).
+        With a `ticket`, raises Refused as soon as its procedure is cancelled; any
+        capture raises Refused when the loop stops or an emergency stop is latched.
         """
+        if not (math.isfinite(duration) and duration >= 0.0):
+            raise ValueError(f'capture duration {duration!r} must be finite and >= 0')
         done = threading.Event()
         rows: list = []
-        entry = (index, self._t + duration, pick, rows, done)
+        entry = [index, self._t + duration, pick, rows, done, ticket, None]
         with self._lock:
+            if not self.safety.active:
+                raise Refused('the control loop is not running')
+            if ticket is not None:
+                self.safety.check(ticket)
             self._captures.append(entry)
         wall = timeout if timeout is not None else 10.0 + duration / max(
             self.real_time_factor if self.real_time_factor > 0 else 1.0, 1e-3) * 2.0
@@ -496,7 +571,20 @@ class ControlLoop:
                 if entry in self._captures:
                     self._captures.remove(entry)
             raise TimeoutError(f'capture of {duration} s did not finish in {wall:.1f} s')
+        if entry[6] is not None:
+            raise Refused(entry[6])
         return rows
+
+    def _cancel_captures(self, all_of_them: bool = False) -> None:
+        """End the captures of cancelled procedures (every capture when `all_of_them`)."""
+        for entry in list(self._captures):
+            ticket = entry[5]
+            if all_of_them or (ticket is not None and not self.safety.valid(ticket)):
+                entry[6] = (f'{ticket.kind} cancelled: {self.safety.stop_reason[ticket.index]}'
+                            if ticket is not None else 'stopped: ' + self.safety.stop_reason[
+                                entry[0]])
+                self._captures.remove(entry)
+                entry[4].set()
 
     # ----------------------------------------------------------------- state
     @property
@@ -534,23 +622,23 @@ class ControlLoop:
 
     # ----------------------------------------------------------------- thread
     def start(self) -> None:
-        """Start the loop thread (idempotent)."""
+        """Start the loop thread (idempotent); actuators may then be enabled."""
         if self._thread is not None and self._thread.is_alive():
             return
         self._stop.clear()
+        self.activate()
         self._thread = threading.Thread(target=self._run, name='control_loop', daemon=True)
         self._thread.start()
 
-    def stop(self) -> None:
-        """Stop the loop thread and leave every motor unpowered (idempotent)."""
+    def stop(self, reason: str = 'control loop stopped') -> None:
+        """Stop every actuator and procedure, then the thread; motors unpowered (idempotent)."""
+        with self._lock:
+            self.safety.deactivate(reason)
+            self._cancel_captures(all_of_them=True)
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
-        with self._lock:
-            for i in range(self.n):
-                if self._mode[i] in (MODE_TENSION, MODE_OPEN_LOOP):
-                    self._set_mode(i, MODE_DISABLED)
         self._duty[:] = 0.0
         self.backend.write(np.zeros(self.n), np.zeros(self.n, dtype=bool))
 
@@ -623,6 +711,7 @@ class ControlLoop:
         previous, self._cycle_start = self._cycle_start, now
         if previous is None:
             return self.period
+        self._gap = now - previous
         return min(max(now - previous, 0.2 * self.period), 5.0 * self.period)
 
     def step(self) -> None:
@@ -636,6 +725,7 @@ class ControlLoop:
             tension = np.where(valid, tension, math.nan)
             self._measured |= valid
             self._tension = np.where(valid, tension, self._tension)
+            stalled = self._check_stall()
             self._check_faults(sample, valid)
             self.observer.update(sample.hall_angle, valid, dt)
             if self._restore:
@@ -643,20 +733,22 @@ class ControlLoop:
                     self._apply_restore(i, float(sample.hall_angle[i]))
 
             self._watchdog()
+            self._follow_modes()
             # Setpoint: the newest command, rate limited, never above the limit.
-            target = np.where(self._mode == MODE_TENSION, self._command, 0.0)
+            tension_mode = self._mode == MODE_TENSION
+            target = np.where(tension_mode, self._command, 0.0)
             zero = self._tripped & self._zero_on_timeout
             target = np.where(zero, 0.0, target)
             target = np.minimum(target, self._max_tension)
             step_max = self._rate_limit * dt
             self._setpoint += np.clip(target - self._setpoint, -step_max, step_max)
-            self._setpoint = np.where(self._mode == MODE_TENSION, self._setpoint,
+            self._setpoint = np.where(tension_mode, self._setpoint,
                                       np.where(np.isfinite(self._tension), self._tension, 0.0)
                                       .clip(0.0, None))
 
             # A zero setpoint means relax: no duty, and no integral winding up against a
             # slack tendon whose load cell reads a hair below zero.
-            closed = (self._mode == MODE_TENSION) & valid & (self._setpoint > 0.0)
+            closed = tension_mode & valid & (self._setpoint > 0.0) & self.safety.active
             measured = np.where(valid, self._tension, self._setpoint)
             duty = self.controller.update(
                 self._setpoint, measured, self.observer.velocity, closed, dt)
@@ -665,24 +757,32 @@ class ControlLoop:
                                             -ramp, ramp)
             duty = np.where(self._mode == MODE_OPEN_LOOP, self._open_loop_duty, duty)
             duty = self._pretension(duty, dt)
+            if stalled:
+                # The readings this duty came from may predate the stall: send nothing
+                # computed from them; the next cycle starts afresh.
+                duty = np.zeros(self.n)
             self._duty = self._limit_duty(duty)
             self._t = self._next_time(dt)
-            self._serve_captures(sample)
+            self._last_driven = np.where(self._driving() & (self._duty != 0.0), self._t,
+                                         self._last_driven)
+            if self._captures:
+                self._cancel_captures()
+                self._serve_captures(sample)
             snap = None
             if self.on_state is not None:
                 due = self._due()
                 if due.any():
                     snap = self._make_snapshot(sample, due)
-        self.backend.write(self._duty, self._driving())
+            driving = self._driving()
+        self.backend.write(self._duty, driving)
         if snap is not None:
             self.on_state(snap)
         if self.on_cycle is not None:
             self.on_cycle(self.stamp_ns)
 
     def _driving(self) -> np.ndarray:
-        """Which motors may be powered: in tension or open-loop mode, with no fault."""
-        return ((self._mode == MODE_TENSION) | (self._mode == MODE_OPEN_LOOP)
-                | (self._mode == MODE_PRETENSION)) & (self._faults == 0)
+        """Which motors may be powered: the state machine's word, in an active loop."""
+        return self.safety.driving()
 
     def _limit_duty(self, duty: np.ndarray) -> np.ndarray:
         """The last word on what reaches a motor: finite, within max_duty, 0 unless driving."""
@@ -690,13 +790,36 @@ class ControlLoop:
         duty = np.clip(duty, -self._max_duty, self._max_duty)
         return np.where(self._driving(), duty, 0.0)
 
+    def _check_stall(self) -> bool:
+        """On hardware, a gap between cycles of stall_limit or more faults the driving."""
+        gap, self._gap = self._gap, 0.0
+        c = self.counters
+        c.longest_stall = max(c.longest_stall, gap)
+        if gap < max(STALL_GAP_PERIODS * self.period, 0.02):
+            return False
+        c.host_stalls += 1
+        if self.stall_limit > 0.0 and gap >= self.stall_limit:
+            for i in np.flatnonzero(self._driving()):
+                self._latch(int(i), FAULT_HOST_STALL)
+        # Whatever came before the stall is old news: the controllers start again from
+        # the readings of this cycle (bumpless, from the measured tension).
+        self._seen_epoch[:] = -1
+        self._follow_modes()
+        return True
+
     def _check_faults(self, sample: SensorSample, valid: np.ndarray) -> None:
         v = sample.load_cell_v
+        # The over-tension level: max_tension + margin, or, just after max_tension was
+        # lowered, the tension now + margin while it comes down to the new limit.
+        self._fault_level = np.maximum(
+            self._fault_tension,
+            np.fmin(self._fault_level, self._tension + (self._fault_tension
+                                                        - self._max_tension)))
         with np.errstate(invalid='ignore'):
             bad_lc = valid & ~((v >= self._lc_min) & (v <= self._lc_max))
             bad_hall = valid & ~((sample.hall_angle >= 0.0) & (sample.hall_angle < 2 * math.pi))
             bad_current = valid & ~np.isfinite(sample.motor_current)
-            over = valid & (self._tension > self._fault_tension)
+            over = valid & (self._tension > self._fault_level)
         for i in np.flatnonzero(bad_lc | bad_hall | bad_current):
             self._latch(int(i), FAULT_SENSOR_RANGE)
         for i in np.flatnonzero(over):
@@ -727,24 +850,27 @@ class ControlLoop:
         return bits & int(self._faults[index])
 
     def _latch(self, index: int, bit: int) -> None:
-        if not self._faults[index] & bit:
+        if self.safety.latch(index, bit):
             self.counters.faults_latched[index] += 1
-        self._faults[index] |= bit
-        self._set_mode(index, MODE_FAULT)
 
-    def _set_mode(self, index: int, mode: int) -> None:
-        if self._faults[index] and mode != MODE_FAULT:
-            mode = MODE_FAULT
-        if mode == self._mode[index]:
+    def _follow_modes(self) -> None:
+        """Start the controller afresh where the state machine changed state or epoch.
+
+        Entering tension control is bumpless: the setpoint starts at the tension and
+        ramps to the command.
+        """
+        changed = (self._mode != self._seen_mode) | (self.safety.epoch != self._seen_epoch)
+        if not changed.any():
             return
-        if mode == MODE_TENSION:
-            # Bumpless start: the setpoint starts where the tension is.
-            t = self._tension[index]
-            self._setpoint[index] = max(t, 0.0) if math.isfinite(t) else 0.0
-        mask = np.zeros(self.n, dtype=bool)
-        mask[index] = True
-        self.controller.reset(mask)
-        self._mode[index] = mode
+        self.controller.reset(changed)
+        entering = changed & (self._mode == MODE_TENSION)
+        t = np.where(np.isfinite(self._tension), self._tension, 0.0).clip(0.0, None)
+        self._setpoint = np.where(entering, t, self._setpoint)
+        self._open_loop_duty = np.where(changed, 0.0, self._open_loop_duty)
+        self._open_loop_target = np.where(changed & (self._mode != MODE_OPEN_LOOP), 0.0,
+                                          self._open_loop_target)
+        self._seen_mode = self._mode.copy()
+        self._seen_epoch = self.safety.epoch.copy()
 
     def _watchdog(self) -> None:
         active = (self._mode == MODE_TENSION) & (self._timeout > 0)
@@ -754,15 +880,13 @@ class ControlLoop:
             self._tripped[i] = True
             self.counters.watchdog_trips[i] += 1
             if self._timeout_action[i] == 'disable':
-                self._set_mode(i, MODE_DISABLED)
+                self.safety.watchdog_disable(i)
 
     def _serve_captures(self, sample: SensorSample) -> None:
-        if not self._captures:
-            return
         for entry in list(self._captures):
-            index, t_end, pick, rows, done = entry
+            index, t_end, pick, rows, done = entry[:5]
             value = self._tension[index] if pick is None else pick(sample, index)
-            rows.append((self._t, float(value)))
+            rows.append((self._t, value))
             if self._t >= t_end - 1e-12:
                 self._captures.remove(entry)
                 done.set()
@@ -798,7 +922,7 @@ class ControlLoop:
             velocity=np.where(ob.initialised, ob.velocity, nan),
             length_referenced=self._referenced.copy(),
             p_term=c.p_term.copy(),
-            i_term=c.i_term.copy(),
+            i_term=c.i_term + c.transfer,
             d_term=c.d_term.copy(),
             ff_term=c.ff_term.copy(),
             damping_term=c.damping_term.copy(),

@@ -565,7 +565,8 @@ def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
                 if node.loop is None:
                     return 1
                 node.trigger_activate()
-            executor = MultiThreadedExecutor(num_threads=2)
+            # A thread per actuator for its slow services, and two for the quick ones.
+            executor = MultiThreadedExecutor(num_threads=2 + len(node.names))
             executor.add_node(node)
             executor.spin()
     finally:

@@ -77,6 +77,12 @@ ACTUATOR_PARAMS = (
           (0.1, 120.0)),
     _spec('pretension_on_enable', False,
           'take up slack (and set the length reference) on every enable'),
+    _spec('command_max_age', 0.5,
+          'a tension command sent longer ago than this is refused as stale (s); 0: any age',
+          (0.0, 60.0)),
+    _spec('tare_max_correction', 10.0,
+          'largest change of the zero that tare accepts (N); raise it to override',
+          (0.0, HARDWARE_MAX_TENSION)),
 )
 
 SPECS: Dict[str, ParamSpec] = {s.name: s for s in ACTUATOR_PARAMS}

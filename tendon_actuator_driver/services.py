@@ -2,12 +2,16 @@
 
 `ActuatorServices` creates every service of an `ActuatorNode` on configure and destroys
 them on cleanup. The enable, stop and fault services answer at once; tare, pretension
-and the feedforward calibration take seconds and run in a callback group of their own,
-so an emergency stop is never queued behind them.
+and the feedforward calibration take seconds and run in a callback group per actuator,
+so an emergency stop is never queued behind them, nor one actuator's procedure behind
+another's. Every request is validated before anything moves, and every procedure runs
+under a ticket of the actuator's safety state machine (`core.safety`): any stop cancels
+it at once, and the service then answers with what stopped it.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
@@ -16,12 +20,24 @@ from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
 from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
 
-from .control_loop import MODE_DISABLED, MODE_FAULT, MODE_PRETENSION, describe_faults
+from .control_loop import MODE_PRETENSION, Refused
 from .core.calibration import fit_feedforward
 
 PAPER_SWEEP = (0.08, 0.16, 0.24, 0.32, 0.40, 0.48)
 #: Duty ramp of the calibration sweep (1/s): no step excites the spring mode.
 SWEEP_RAMP_RATE = 1.0
+#: Bounds of a calibration request: steps, hold time per step (s), the whole sweep (s).
+MAX_SWEEP_STEPS = 20
+HOLD_RANGE = (0.1, 60.0)
+DEFAULT_HOLD = 2.5
+MAX_SWEEP_TIME = 900.0
+#: Tare's evidence that the tendon is at rest and unloaded: the motor unpowered for
+#: TARE_REST s, then over TARE_WINDOW s the reading steady within TARE_STEADY N (first
+#: half against second half) and the spool still within TARE_STILL m/s.
+TARE_REST = 1.0
+TARE_WINDOW = 0.5
+TARE_STEADY = 1.0
+TARE_STILL = 0.001
 
 
 class ActuatorServices:
@@ -29,10 +45,12 @@ class ActuatorServices:
 
     def __init__(self, node) -> None:
         self._node = node
-        self._slow_group = MutuallyExclusiveCallbackGroup()
         self._handles: list = []
         h = self._handles
         for i, n in enumerate(node.names):
+            # One group per actuator for its slow services: a long sweep on one actuator
+            # never holds up another's tare (the executor has a thread per actuator).
+            slow = MutuallyExclusiveCallbackGroup()
             h.append(node.create_service(SetBool, f'{n}/enable',
                                          lambda rq, rs, i=i: self._enable_callback(i, rq, rs)))
             h.append(node.create_service(Trigger, f'{n}/emergency_stop',
@@ -41,17 +59,17 @@ class ActuatorServices:
                                          lambda rq, rs, i=i: self._clear_callback(i, rs)))
             h.append(node.create_service(
                 Trigger, f'{n}/tare', lambda rq, rs, i=i: self._tare_callback(i, rs),
-                callback_group=self._slow_group))
+                callback_group=slow))
             h.append(node.create_service(
                 Trigger, f'{n}/pretension', lambda rq, rs, i=i: self._pretension_callback(i, rs),
-                callback_group=self._slow_group))
+                callback_group=slow))
             h.append(node.create_service(
                 SetLengthReference, f'{n}/set_length_reference',
                 lambda rq, rs, i=i: self._length_callback(i, rq, rs)))
             h.append(node.create_service(
                 CalibrateFeedforward, f'{n}/calibrate_feedforward',
                 lambda rq, rs, i=i: self._calibrate_callback(i, rq, rs),
-                callback_group=self._slow_group))
+                callback_group=slow))
         h.append(node.create_service(Trigger, 'emergency_stop',
                                      lambda rq, rs: self._estop_callback(None, rs)))
 
@@ -61,14 +79,28 @@ class ActuatorServices:
             self._node.destroy_service(service)
         self._handles = []
 
+    def _loop(self, response):
+        """The control loop, or None with the response saying the node is not configured."""
+        loop = self._node.loop  # once: cleanup may drop it from another thread
+        if loop is None:
+            response.success = False
+            response.message = 'the node is not configured'
+        return loop
+
     def _enable_callback(self, index, request, response):
-        reason = self._node.loop.enable(index, bool(request.data))
+        loop = self._loop(response)
+        if loop is None:
+            return response
+        reason = loop.enable(index, bool(request.data))
         response.success = reason is None
         response.message = reason or ('enabled' if request.data else 'disabled')
         return response
 
     def _estop_callback(self, index, response):
-        self._node.loop.emergency_stop(index)
+        loop = self._loop(response)
+        if loop is None:
+            return response
+        loop.emergency_stop(index)
         who = 'all actuators' if index is None else self._node.names[index]
         self._node.get_logger().warning(f'emergency stop: {who}')
         response.success = True
@@ -76,105 +108,192 @@ class ActuatorServices:
         return response
 
     def _clear_callback(self, index, response):
-        if not self._node.backend.clear_faults(index):
+        loop, backend = self._node.loop, self._node.backend
+        if loop is None or backend is None:
+            response.message = 'the node is not configured'
+            return response
+        if not backend.clear_faults(index):
             response.success = False
             response.message = 'the device did not clear its faults'
             return response
         # Judge the causes on readings taken after the device answered, not before.
-        self._node.loop.capture(index, 2 * self._node.loop.period)
-        reason = self._node.loop.clear_fault(index)
+        try:
+            loop.capture(index, 2 * loop.period)
+        except (Refused, TimeoutError) as e:
+            response.message = f'clear_fault: {e}'
+            return response
+        reason = loop.clear_fault(index)
         response.success = reason is None
         response.message = reason or 'faults cleared; actuator disabled, enable to drive'
         return response
 
     def _tare_callback(self, index, response):
+        """Zero the load cell, only on evidence that the tendon is at rest and unloaded."""
+        loop = self._loop(response)
+        if loop is None:
+            return response
         name = self._node.names[index]
-        if self._node.loop.modes[index] not in (MODE_DISABLED, MODE_FAULT):
-            response.success = False
-            response.message = ('disable the actuator first: tare needs the tendon unloaded '
-                                f'(mode {int(self._node.loop.modes[index])})')
+        settings = loop.settings[index]
+        try:
+            ticket = loop.begin_procedure(index, 'tare')
+        except Refused as e:
+            response.message = f'tare refused: {e}'
             return response
         try:
-            offset = self._node.loop.mean_load_cell_v(index, 0.2)
-        except (RuntimeError, TimeoutError) as e:
-            response.success = False
-            response.message = f'tare failed: {e}'
+            rest = loop.unpowered_for(index)
+            if rest < TARE_REST:
+                raise Refused(f'the motor was powered {rest:.2f} s ago; tare needs it '
+                              f'unpowered for {TARE_REST:g} s, so the tendon has come to rest')
+            rows = loop.capture(index, TARE_WINDOW,
+                                lambda s, i: (s.load_cell_v[i], loop.observer.velocity[i]),
+                                ticket=ticket)
+            volts = np.array([v[0] for _, v in rows])
+            speed = np.array([v[1] for _, v in rows])
+            if volts.size < 4 or not np.all(np.isfinite(volts)):
+                raise Refused('no valid load-cell readings')
+            gain = settings.load_cell_gain
+            half = volts.size // 2
+            drift = abs(volts[half:].mean() - volts[:half].mean()) * gain
+            if drift > TARE_STEADY:
+                raise Refused(f'the reading is not steady: it moved {drift:.2f} N within '
+                              f'{TARE_WINDOW:g} s (at most {TARE_STEADY:g} N)')
+            if np.all(np.isfinite(speed)) and abs(speed.mean()) > TARE_STILL:
+                raise Refused(f'the spool is moving ({abs(speed.mean()) * 1e3:.2f} mm/s)')
+            offset = float(volts.mean())
+            change = (offset - settings.load_cell_offset) * gain
+            if abs(change) > settings.tare_max_correction:
+                raise Refused(
+                    f'the tendon looks loaded: the zero would move by {change:.1f} N, more '
+                    f'than tare_max_correction {settings.tare_max_correction:g} N; unload '
+                    'it, or raise tare_max_correction if the offset really moved')
+        except Refused as e:
+            loop.finish_procedure(ticket, reason='tare refused')
+            response.message = f'tare refused: {e}'
             return response
+        loop.finish_procedure(ticket, reason='tare done')
         result = self._node.set_parameters(
             [Parameter(f'{name}.load_cell_offset', value=offset)])[0]
         response.success = result.successful
-        response.message = (f'load_cell_offset = {offset:.6f} V' if result.successful
-                            else f'tare refused: {result.reason}')
+        response.message = (f'load_cell_offset = {offset:.6f} V (zero moved by {change:.2f} N)'
+                            if result.successful else f'tare refused: {result.reason}')
         return response
 
     def _pretension_callback(self, index, response):
         """Take up slack, set the length reference at the taut point, hold the pretension."""
-        loop = self._node.loop
+        loop = self._loop(response)
+        if loop is None:
+            return response
         reason = loop.start_pretension(index)
         if reason is not None:
             response.message = f'pretension refused: {reason}'
             return response
         timeout = loop.settings[index].pretension_timeout
-        done = threading.Event()
+        pause = threading.Event()
         wall = 2.0 + timeout / max(loop.real_time_factor or 1.0, 0.01)
         waited = 0.0
         while loop.pretension_result(index) is None and waited < wall:
             if loop.modes[index] != MODE_PRETENSION:
                 break
-            done.wait(0.01)
+            pause.wait(0.01)
             waited += 0.01
-        result = loop.pretension_result(index) or 'interrupted (mode changed)'
+        result = loop.pretension_result(index) or 'failed: interrupted'
         response.success = result.startswith('ok')
         response.message = result
         self._node.get_logger().info(f'{self._node.names[index]}: pretension {result}')
         return response
 
     def _length_callback(self, index, request, response):
-        reason = self._node.loop.set_length_reference(index, request.length)
+        loop = self._loop(response)
+        if loop is None:
+            return response
+        reason = loop.set_length_reference(index, request.length)
         response.success = reason is None
         response.message = reason or f'tendon length set to {request.length:.6f} m'
         return response
 
-    def _calibrate_callback(self, index, request, response):
-        """Open-loop duty sweep, steady state per step, linear fit, Kff on a good fit."""
-        loop = self._node.loop
-        name = self._node.names[index]
-        duties = list(request.duties) or list(PAPER_SWEEP)
-        hold = request.hold_time if request.hold_time > 0 else 2.5
-        min_r2 = request.min_r_squared if request.min_r_squared > 0 else 0.99
-        max_duty = loop.settings[index].max_duty
-        bad = [d for d in duties if not (0.0 < d <= max_duty)]
+    @staticmethod
+    def check_sweep(request, max_duty: float):
+        """The sweep a calibration request asks for, or the reason it is refused.
+
+        Returns (duties, hold, min_r2, None) or (None, None, None, reason); nothing has
+        moved when it refuses.
+        """
+        duties = [float(d) for d in request.duties] or list(PAPER_SWEEP)
+        hold = float(request.hold_time)
+        min_r2 = float(request.min_r_squared)
+        if not math.isfinite(hold) or hold < 0.0:
+            return None, None, None, f'hold_time {hold!r} must be finite and >= 0 (0: default)'
+        hold = hold or DEFAULT_HOLD
+        if not HOLD_RANGE[0] <= hold <= HOLD_RANGE[1]:
+            return None, None, None, (f'hold_time {hold:g} s is outside [{HOLD_RANGE[0]:g}, '
+                                      f'{HOLD_RANGE[1]:g}] s')
+        if not math.isfinite(min_r2) or not 0.0 <= min_r2 <= 1.0:
+            return None, None, None, f'min_r_squared {min_r2!r} must be in [0, 1] (0: default)'
+        min_r2 = min_r2 or 0.99
+        if len(duties) > MAX_SWEEP_STEPS:
+            return None, None, None, (f'{len(duties)} duty steps: at most '
+                                      f'{MAX_SWEEP_STEPS}')
+        bad = [d for d in duties if not (math.isfinite(d) and 0.0 < d <= max_duty)]
         if bad:
-            response.message = f'duties must be in (0, max_duty={max_duty}]: {bad}'
+            return None, None, None, f'duties must be in (0, max_duty={max_duty:g}]: {bad}'
+        if len(set(duties)) < 2:
+            return None, None, None, ('a fit needs at least two distinct duties, got '
+                                      f'{sorted(set(duties))}')
+        total = sum(hold + 2 * d / SWEEP_RAMP_RATE + min(hold, 1.0) for d in duties)
+        if total > MAX_SWEEP_TIME:
+            return None, None, None, (f'the sweep would take {total:.0f} s, more than '
+                                      f'{MAX_SWEEP_TIME:g} s')
+        return duties, hold, min_r2, None
+
+    def _calibrate_callback(self, index, request, response):
+        """Open-loop duty sweep, steady state per step, linear fit, Kff on a good fit.
+
+        Runs as a procedure: any stop (disable, emergency stop, a fault, deactivation,
+        Ctrl-C) cancels it at once and the motor is not driven again. It ends with the
+        actuator disabled: enable to drive again.
+        """
+        loop = self._loop(response)
+        if loop is None:
             return response
-        was_enabled = loop.modes[index] != MODE_DISABLED
+        name = self._node.names[index]
+        duties, hold, min_r2, reason = self.check_sweep(request, loop.settings[index].max_duty)
+        if reason is not None:
+            response.message = f'calibration refused: {reason}'
+            return response
+        try:
+            ticket = loop.begin_procedure(index, 'calibration')
+        except Refused as e:
+            response.message = f'calibration refused: {e}'
+            return response
         steady = []
         try:
             for d in duties:
                 self._node.get_logger().info(f'{name}: open-loop duty {d:.2f} for {hold:g} s')
-                loop.set_open_loop(index, d, SWEEP_RAMP_RATE)
-                rows = np.array(loop.capture(index, hold + d / SWEEP_RAMP_RATE))
-                if loop.faults[index]:
-                    raise RuntimeError(describe_faults(int(loop.faults[index])))
+                loop.set_open_loop(ticket, d, SWEEP_RAMP_RATE)
+                rows = np.array(loop.capture(index, hold + d / SWEEP_RAMP_RATE, ticket=ticket))
                 window = rows[:, 0] >= rows[-1, 0] - min(0.5, hold / 4)
                 steady.append(float(np.mean(rows[window, 1])))
-                loop.set_open_loop(index, 0.0, SWEEP_RAMP_RATE)
-                loop.capture(index, d / SWEEP_RAMP_RATE + min(hold, 1.0))
-        except (RuntimeError, TimeoutError) as e:
-            loop.enable(index, False)
+                loop.set_open_loop(ticket, 0.0, SWEEP_RAMP_RATE)
+                loop.capture(index, d / SWEEP_RAMP_RATE + min(hold, 1.0), ticket=ticket)
+        except (Refused, TimeoutError) as e:
+            loop.finish_procedure(ticket, reason='calibration aborted')
             response.message = f'sweep aborted: {e}'
+            self._node.get_logger().warning(f'{name}: {response.message}')
             return response
-        loop.enable(index, False)
-        if was_enabled:
-            loop.enable(index, True)
-        fit = fit_feedforward(np.array(duties), np.array(steady))
+        loop.finish_procedure(ticket, reason='calibration finished; enable to drive')
+        try:
+            fit = fit_feedforward(np.array(duties), np.array(steady))
+        except (ValueError, np.linalg.LinAlgError) as e:
+            response.message = f'no fit: {e}; actuator disabled, enable to drive'
+            return response
         response.success = True
         response.kff = float(fit.kff)
         response.r_squared = float(fit.r_squared)
         response.duty_steps = [float(d) for d in duties]
         response.steady_tension = steady
         if request.adopt and fit.good(min_r2):
-            result = self._node.set_parameters([Parameter(f'{name}.kff', value=float(fit.kff))])[0]
+            result = self._node.set_parameters(
+                [Parameter(f'{name}.kff', value=float(fit.kff))])[0]
             response.adopted = result.successful
             response.message = (f'kff = {fit.kff:.6g} adopted (R^2 = {fit.r_squared:.4f})'
                                 if result.successful else f'kff refused: {result.reason}')
@@ -183,4 +302,5 @@ class ActuatorServices:
                                 + ('not adopted (adopt=false)' if request.adopt is False
                                    and fit.good(min_r2) else
                                    f'fit below R^2 {min_r2}, not adopted'))
+        response.message += '; actuator disabled, enable to drive'
         return response

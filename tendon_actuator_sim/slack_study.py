@@ -65,6 +65,7 @@ def run_protocol(pretension: bool, seed: int, dt: float = 1e-3) -> List[Run]:
     slack = backend.plant.slack.copy()
     settings = replace(default_settings(), max_setpoint_rate=1e6)
     loop = ControlLoop(backend, [settings] * n, rate=1.0 / dt)
+    loop.activate()
     loop.step()
     plant = backend.plant
     start = np.zeros(n)

@@ -51,6 +51,7 @@ class ScriptedBackend(Backend):
 def make_loop(backend, **changes) -> ControlLoop:
     settings = replace(default_settings(), **changes)
     loop = ControlLoop(backend, [settings] * backend.n)
+    loop.activate()
     loop.on_state = lambda snap: None
     return loop
 
@@ -190,10 +191,14 @@ def test_watchdog_applies_its_action(sim_loop, action):
         assert snap.setpoint[0] == pytest.approx(0.0) and snap.mode[0] == MODE_TENSION
     else:
         assert snap.mode[0] == MODE_DISABLED and snap.duty[0] == 0.0
-    # A fresh command clears the trip and, after 'disable', drives again.
+    # A fresh command clears the trip; after 'disable' it does not drive again: only an
+    # explicit enable does.
     sim_loop.command(0, 90.0)
     run(sim_loop, 0.01)
     assert not sim_loop.watchdog_tripped[0]
+    if action == 'disable':
+        assert sim_loop.modes[0] == MODE_DISABLED and sim_loop.snapshot().duty[0] == 0.0
+        assert sim_loop.enable(0, True) is None
     assert sim_loop.modes[0] == MODE_TENSION
 
 

@@ -130,6 +130,7 @@ def test_services(two, client):
     two.wait_state('a', lambda m: m.mode == ActuatorState.MODE_DISABLED and m.duty == 0.0,
                    2.0, 'a disabled')
     client.spin_until(lambda: two.settled('a', 0.0, 4.0, 0.3), 10.0, 'a relaxed')
+    client.spin_for(1.0)  # tare wants the motor unpowered for 1 s: the tendon at rest
 
     r = client.call(Trigger, '/a/tare', Trigger.Request())
     assert r.success, r.message
@@ -271,9 +272,17 @@ def test_watchdog_and_diagnostics(node_process, client):
                 and st.level == DiagnosticStatus.WARN, 3.0, 'trip counted and reported')
     assert w.diag('b')[0].level == DiagnosticStatus.OK
 
-    # Refused setpoints: counted, reasoned, never forwarded.
+    # A command does not drive a disabled actuator again: only enable does.
     cmd(50.0)
+    client.spin_for(0.3)
+    assert all(m.mode == ActuatorState.MODE_DISABLED and m.duty == 0.0
+               for m in w.states['a'][-20:])
+    # The watchdog off: it would disable `a` again 0.3 s after each command below.
+    assert set_params(client, NODE, {'a.command_timeout': 0.0})[0].successful
+    assert client.call(SetBool, '/a/enable', SetBool.Request(data=True)).success
     w.wait_state('a', lambda m: m.mode == ActuatorState.MODE_TENSION, 2.0, 're-enabled')
+    cmd(50.0)
+    # Refused setpoints: counted, reasoned, never forwarded.
     # Commands never queue (depth 1): send each only once the previous one was counted
     # (again if best effort lost it: each copy is refused and counted alike).
     refused = int(w.diag('a')[1]['setpoints refused'])
@@ -292,14 +301,12 @@ def test_watchdog_and_diagnostics(node_process, client):
         assert words in v['last refusal']
     assert w.last('a').tension_command == 50.0
 
-    # An induced fault: tension well above a lowered limit latches over-tension. The
-    # watchdog is off first: it would disable `a` 0.3 s after this one command, and the
-    # tension would fall below the lowered limit if a host stall delayed set_params.
-    assert set_params(client, NODE, {'a.command_timeout': 0.0})[0].successful
+    # An induced fault: a load-cell zero moved by 1.3 V (130 N) makes 200 N read as 330 N,
+    # above max_tension + margin.
     cmd(200.0)
-    w.wait_state('a', lambda m: m.tension > 150.0, 5.0, 'a above 150 N')
-    assert set_params(client, NODE, {'a.max_tension': 100.0, 'a.tension_fault_margin': 10.0}
-                      )[0].successful
+    w.wait_state('a', lambda m: m.tension > 190.0, 5.0, 'a near 200 N')
+    offset = get_params(client, NODE, ['a.load_cell_offset'])[0]
+    assert set_params(client, NODE, {'a.load_cell_offset': offset - 1.3})[0].successful
     m = w.wait_state('a', lambda m: m.faults & ActuatorState.FAULT_OVER_TENSION, 2.0,
                      'over-tension latched')
     assert m.duty == 0.0

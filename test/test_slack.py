@@ -15,6 +15,7 @@ def test_pretension_takes_up_slack_gently_and_sets_the_reference():
     backend = SimBackend(['a'], dt=1e-3, seed=4, slack=[0.01])
     backend.open()
     loop = ControlLoop(backend, [default_settings()])
+    loop.activate()
     loop.step()
     assert loop.start_pretension(0) is None
     peak = 0.0
@@ -39,6 +40,7 @@ def test_pretension_gives_up_on_a_tendon_that_never_goes_taut():
     settings = default_settings()
     settings.pretension_timeout = 0.5
     loop = ControlLoop(backend, [settings])
+    loop.activate()
     loop.step()
     loop.start_pretension(0)
     for _ in range(700):

@@ -17,8 +17,11 @@ reeling in), u: duty (signed fraction). The paper's controller is the first four
 * Disabled actuators get exactly 0 and their state is cleared; on the enable edge the
   derivative filter starts from the current measurement (no kick from stale memory) and
   the integral from zero, or from the value that makes the first output equal `track`.
-* `set_gains` is bumpless: the integral absorbs the change of the other terms, so the
-  next output equals the last one for unchanged inputs (within the integral's clamp).
+* `set_gains` is bumpless: the integral absorbs the change of the other terms (and of
+  its own clamp), so the next output equals the last one for unchanged inputs. What the
+  clamp cannot take goes into a transfer term that fades with time constant
+  TRANSFER_TAU, so even a large change of `kff` or `i_limit` reaches the duty gradually.
+  The output is the sum of the terms and `transfer`.
 """
 
 from __future__ import annotations
@@ -68,6 +71,9 @@ TUNED = ControllerGains(kp=0.008, ki=0.03, kd=0.0, kff=1.0 / 465.0, kv=14.0,
                         d_filter=0.01, i_limit=0.15, i_band=3.0)
 
 _GAIN_NAMES = tuple(f.name for f in fields(ControllerGains))
+#: Time constant (s) over which the part of a gain change the integral cannot absorb
+#: fades into the output: 0.3 duty then moves the duty by < 0.001 per 1 ms cycle.
+TRANSFER_TAU = 0.5
 
 
 def _check_gains(values: dict) -> None:
@@ -111,6 +117,8 @@ class TensionController:
         self.ff_term = z.copy()
         self.damping_term = z.copy()
         self.output = z.copy()
+        self.transfer = z.copy()
+        """Bumpless-transfer duty left over from gain changes; fades with TRANSFER_TAU."""
         self._y_prev = z.copy()
         self._deriv = z.copy()            # filtered -dy/dt (N/s)
         self._enabled = np.zeros(n, dtype=bool)
@@ -138,7 +146,9 @@ class TensionController:
                  - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
         if self._enabled[j]:
             lim = self.i_limit[j]
-            self.i_term[j] = min(max(self.i_term[j] + before - after, -lim), lim)
+            held = self.i_term[j] + before - after
+            self.i_term[j] = min(max(held, -lim), lim)
+            self.transfer[j] += held - self.i_term[j]
 
     def update(
         self,
@@ -166,6 +176,7 @@ class TensionController:
             self._y_prev[rising] = y[rising]
             self._deriv[rising] = 0.0
             self.i_term[rising] = 0.0
+            self.transfer[rising] = 0.0
         e = r - y
         # Filtered derivative of -y (backward Euler of Kd s / (1 + tau s)): no kick.
         tau = self.d_filter
@@ -182,6 +193,8 @@ class TensionController:
                 want = np.asarray(track, dtype=float) - rest
                 self.i_term[rising] = want[rising]
         # Anti-windup: integrate unless the output saturates in the error's direction.
+        self.transfer = self.transfer * math.exp(-dt / TRANSFER_TAU)
+        rest = rest + self.transfer
         i_old = self.i_term
         u_old = rest + i_old
         windup = ((u_old >= lim) & (e > 0.0)) | ((u_old <= -lim) & (e < 0.0))
@@ -194,8 +207,8 @@ class TensionController:
         off = ~en
         if off.any():
             u[off] = 0.0
-            for arr in (self.i_term, self._deriv, self.p_term, self.ff_term, self.d_term,
-                        self.damping_term):
+            for arr in (self.i_term, self.transfer, self._deriv, self.p_term, self.ff_term,
+                        self.d_term, self.damping_term):
                 arr[off] = 0.0
         self._enabled = en.copy()
         self._last_e = e
@@ -207,8 +220,8 @@ class TensionController:
     def reset(self, mask: Optional[np.ndarray] = None) -> None:
         """Clear the state of the actuators in `mask` (all when None); gains are kept."""
         sel = slice(None) if mask is None else np.asarray(mask, dtype=bool)
-        for arr in (self.p_term, self.i_term, self.d_term, self.ff_term, self.damping_term,
-                    self.output, self._y_prev, self._deriv, self._last_e, self._last_r,
-                    self._last_v):
+        for arr in (self.p_term, self.i_term, self.transfer, self.d_term, self.ff_term,
+                    self.damping_term, self.output, self._y_prev, self._deriv, self._last_e,
+                    self._last_r, self._last_v):
             arr[sel] = 0.0
         self._enabled[sel] = False

@@ -2,17 +2,22 @@
 # Every float is in SI units. Until the first sensor reading has arrived, `measured`
 # is false and every measured value below is NaN: nothing here is ever made up.
 
+# mode is the actuator's safety state (README, Safety). Only an `enable` call enters
+# TENSION, only from DISABLED; a tension command never changes the mode. OPEN_LOOP,
+# PRETENSION and TARE are procedures, cancelled by any stop.
 uint8 MODE_DISABLED = 0      # motor unpowered, duty 0
 uint8 MODE_TENSION = 1       # closed-loop tension control on tension_setpoint
 uint8 MODE_OPEN_LOOP = 2     # duty set directly (feedforward calibration sweep)
-uint8 MODE_FAULT = 3         # latched fault: duty 0 until clear_fault
+uint8 MODE_FAULT = 3         # latched fault: duty 0 until clear_fault, then DISABLED
 uint8 MODE_PRETENSION = 4    # reeling in slack until the load cell sees the pretension
+uint8 MODE_TARE = 5          # measuring the load-cell zero, motor unpowered
 
 uint32 FAULT_OVER_TENSION = 1     # measured tension above max_tension
 uint32 FAULT_SENSOR_RANGE = 2     # a sensor reading outside its physical range
 uint32 FAULT_COMMS_TIMEOUT = 4    # no sensor data from the device within the timeout
 uint32 FAULT_DEVICE = 8           # the device reported a fault of its own
 uint32 FAULT_EMERGENCY_STOP = 16  # emergency stop requested
+uint32 FAULT_HOST_STALL = 32      # the host stalled (no control cycle) for host_stall_limit while driving
 
 std_msgs/Header header        # stamp: time of the sensor reading; frame_id: actuator name
 string name                   # actuator name, as in the configuration
