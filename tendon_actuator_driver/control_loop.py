@@ -300,6 +300,8 @@ class ControlLoop:
         never changes the actuator's state: a disabled actuator stays disabled.
         """
         reason = self.check_setpoint(index, value)
+        if reason is None and not self.safety.active:
+            reason = 'the node is not active: commands count only while it is'
         if reason is None and sent_ns > 0:
             max_age = self.settings[index].command_max_age
             age = (time.time_ns() - sent_ns) * 1e-9
@@ -344,7 +346,9 @@ class ControlLoop:
                 return str(e)
             if was != MODE_TENSION:
                 self._command[index] = 0.0
-            self._command_time[index] = self._t
+                # The watchdog runs from the first command after enabling: until then
+                # the setpoint is 0 N and there is no command stream to lose.
+                self._command_time[index] = math.inf
             self._tripped[index] = False
         return None
 
@@ -406,7 +410,7 @@ class ControlLoop:
                                       f'{self._t - self._pt_start[i]:.2f} s; length set to '
                                       f'{s.initial_length:.4f} m')
                 self._command[i] = s.pretension_tension
-                self._command_time[i] = self._t
+                self._command_time[i] = math.inf  # its own setpoint: no stream to watch
                 self.safety.finish(ticket, into_tension=True,
                                    reason='pretension done: holding the pretension')
                 self._follow_modes()

@@ -287,6 +287,44 @@ class StateWatcher:
         return float(np.mean(y[t >= t[-1] - hold]))
 
 
+def commander(client, name, watcher=None):
+    """A function that publishes one tension command to actuator `name`.
+
+    With a watcher, valid commands are repeated until the state shows them taken: the
+    node's best-effort subscription may miss a message sent before it matched us.
+    """
+    from std_msgs.msg import Float64
+    pub = client.node.create_publisher(Float64, f'/{name}/tension_command', 10)
+    client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'command subscriber')
+
+    def send(value, taken=True):
+        pub.publish(Float64(data=float(value)))
+        if watcher is None or not taken:
+            return
+        deadline = time.monotonic() + 5.0
+        while not (watcher.last(name) and watcher.last(name).tension_command == value):
+            assert time.monotonic() < deadline, f'{name} did not take command {value}'
+            client.spin_for(0.05)
+            pub.publish(Float64(data=float(value)))
+    return send
+
+
+def stamp(msg) -> float:
+    """A message's header stamp in seconds."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def spin_node_time(client, watcher, name, seconds: float, timeout: float = 30.0) -> None:
+    """Spin until `seconds` of the node's own time (its state stamps) have passed.
+
+    A sim that falls behind real time on a loaded host needs longer than `seconds` of
+    wall time; what a test waits for (the motor unpowered for 1 s) is in the node's time.
+    """
+    start = stamp(watcher.last(name))
+    watcher.wait_state(name, lambda m: stamp(m) >= start + seconds, timeout,
+                       f'{seconds} s of node time')
+
+
 def stamps(msgs):
     """The header stamps of messages, in seconds, as an array."""
     import numpy as np

@@ -11,7 +11,8 @@ import signal
 import time
 
 import pytest
-from conftest import ROOT, StateWatcher, get_params, set_params
+from conftest import (ROOT, StateWatcher, commander, get_params, set_params,
+                      spin_node_time)
 
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
@@ -25,27 +26,6 @@ from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference  #
 NODE = '/tendon_actuator'
 TWO = {'actuators': ['a', 'b'], 'sim.seed': 3, 'diagnostics_rate': 10.0,
        'a.state_rate': 200.0, 'b.state_rate': 200.0, 'a.sim.slack': 0.0, 'b.sim.slack': 0.0}
-
-
-def commander(client, name, watcher=None):
-    """A function that publishes one tension command to actuator `name`.
-
-    With a watcher, valid commands are repeated until the state shows them taken: the
-    node's best-effort subscription may miss a message sent before it matched us.
-    """
-    pub = client.node.create_publisher(Float64, f'/{name}/tension_command', 10)
-    client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'command subscriber')
-
-    def send(value, taken=True):
-        pub.publish(Float64(data=float(value)))
-        if watcher is None or not taken:
-            return
-        deadline = time.monotonic() + 5.0
-        while not (watcher.last(name) and watcher.last(name).tension_command == value):
-            assert time.monotonic() < deadline, f'{name} did not take command {value}'
-            client.spin_for(0.05)
-            pub.publish(Float64(data=float(value)))
-    return send
 
 
 @pytest.fixture
@@ -130,7 +110,7 @@ def test_services(two, client):
     two.wait_state('a', lambda m: m.mode == ActuatorState.MODE_DISABLED and m.duty == 0.0,
                    2.0, 'a disabled')
     client.spin_until(lambda: two.settled('a', 0.0, 4.0, 0.3), 10.0, 'a relaxed')
-    client.spin_for(1.0)  # tare wants the motor unpowered for 1 s: the tendon at rest
+    spin_node_time(client, two, 'a', 1.1)  # tare wants the motor unpowered for 1 s
 
     r = client.call(Trigger, '/a/tare', Trigger.Request())
     assert r.success, r.message

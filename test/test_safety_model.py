@@ -104,7 +104,7 @@ class SafetyModel(RuleBasedStateMachine):
         loop = self.loop
         sent_ns = 0 if age == 0.0 else time.time_ns() - int(age * 1e9)
         ok = (math.isfinite(value) and 0.0 <= value <= loop.settings[i].max_tension
-              and age < loop.settings[i].command_max_age)
+              and age < loop.settings[i].command_max_age and loop.safety.active)
         reason = loop.command(i, value, sent_ns)
         assert (reason is None) == ok, (value, age, reason)
         if ok:
