@@ -33,8 +33,10 @@ from tendon_actuator_sim.sim_backend import SimBackend  # noqa: E402
 
 N = 2
 actuator = st.integers(0, N - 1)
+# Mostly good setpoints, so that sequences reach driving states; the bad ones all occur.
 setpoints = st.one_of(
-    st.floats(0.0, 300.0), st.floats(-50.0, 0.0), st.floats(300.0, 1e308),
+    st.floats(1.0, 300.0), st.floats(1.0, 300.0), st.floats(1.0, 300.0),
+    st.floats(-50.0, 0.0), st.floats(300.0, 1e308),
     st.sampled_from([math.nan, math.inf, -math.inf, 0.0, 300.0, 300.0001]))
 
 
@@ -48,10 +50,11 @@ class SafetyModel(RuleBasedStateMachine):
         base = replace(default_settings(), command_timeout=0.03, timeout_action='disable')
         self.loop = ControlLoop(backend, [base] * N)
         self.loop.on_state = lambda snap: None
+        self.loop.activate()  # as the node's activation does; `deactivate` is a rule
         self.loop.step()
         self.armed = [False] * N
         """An explicit drive request was accepted since the actuator's last stop."""
-        self.command = [0.0] * N
+        self.accepted = [0.0] * N
         """The newest accepted command: the only one the loop may hold."""
         self.tickets = [None] * N
 
@@ -81,7 +84,7 @@ class SafetyModel(RuleBasedStateMachine):
             self._stopped(i)
         elif reason is None:
             if mode != MODE_TENSION:
-                self.command[i] = 0.0  # enabling never resumes an old command
+                self.accepted[i] = 0.0  # enabling never resumes an old command
             self.armed[i] = True
 
     @rule(i=st.one_of(st.none(), actuator))
@@ -99,7 +102,8 @@ class SafetyModel(RuleBasedStateMachine):
             # Out of a fault only into DISABLED: driving again needs an enable.
             assert self.loop.modes[i] == MODE_DISABLED and self.loop.faults[i] == 0
 
-    @rule(i=actuator, value=setpoints, age=st.sampled_from([0.0, 0.01, 0.4, 0.6, 5.0]))
+    @rule(i=actuator, value=setpoints,
+          age=st.sampled_from([0.0, 0.0, 0.0, 0.01, 0.01, 0.4, 0.6, 5.0]))
     def command(self, i, value, age) -> None:
         loop = self.loop
         sent_ns = 0 if age == 0.0 else time.time_ns() - int(age * 1e9)
@@ -108,7 +112,7 @@ class SafetyModel(RuleBasedStateMachine):
         reason = loop.command(i, value, sent_ns)
         assert (reason is None) == ok, (value, age, reason)
         if ok:
-            self.command[i] = value
+            self.accepted[i] = value
 
     @rule(i=actuator, kind=st.sampled_from(['calibration', 'tare']))
     def begin_procedure(self, i, kind) -> None:
@@ -157,7 +161,7 @@ class SafetyModel(RuleBasedStateMachine):
             s = replace(s, **{key: value})
         self.loop.apply_settings(i, s)
         if key == 'max_tension':
-            self.command[i] = min(self.command[i], value)
+            self.accepted[i] = min(self.accepted[i], value)
 
     @rule(gap=st.sampled_from([0.03, 0.2, 0.6, 2.0]))
     def host_stall(self, gap) -> None:
@@ -167,7 +171,7 @@ class SafetyModel(RuleBasedStateMachine):
         if gap >= self.loop.stall_limit:
             assert not self.loop.safety.driving()[driving].any()
 
-    @rule(cycles=st.integers(1, 60))
+    @rule(cycles=st.sampled_from([1, 2, 5, 20, 40, 80]))
     def run(self, cycles) -> None:
         for _ in range(cycles):
             self._cycle()
@@ -180,7 +184,7 @@ class SafetyModel(RuleBasedStateMachine):
         for i in range(N):
             if before[i] == MODE_PRETENSION and self.loop.modes[i] == MODE_TENSION:
                 # Taut: the pretension routine holds its own setpoint.
-                self.command[i] = self.loop.settings[i].pretension_tension
+                self.accepted[i] = self.loop.settings[i].pretension_tension
             if self.loop.modes[i] not in DRIVING_MODES or self.loop.faults[i]:
                 self._stopped(i)  # a stop the loop made itself: a fault, the watchdog
         self.check_duty()
@@ -197,7 +201,7 @@ class SafetyModel(RuleBasedStateMachine):
 
     @invariant()
     def only_accepted_commands(self) -> None:
-        np.testing.assert_array_equal(self.loop._command, self.command)
+        np.testing.assert_array_equal(self.loop._command, self.accepted)
 
     @invariant()
     def counters_consistent(self) -> None:
@@ -206,5 +210,5 @@ class SafetyModel(RuleBasedStateMachine):
 
 
 TestSafetyModel = SafetyModel.TestCase
-TestSafetyModel.settings = settings(max_examples=150, stateful_step_count=40, deadline=None,
+TestSafetyModel.settings = settings(max_examples=300, stateful_step_count=50, deadline=None,
                                     suppress_health_check=[HealthCheck.too_slow])
