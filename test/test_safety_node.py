@@ -310,3 +310,27 @@ def test_a_host_stall_faults_the_driving_actuators_of_the_driver(node_process, c
              if m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 > stopped + 0.1]
     assert after and all(m.duty == 0.0 for m in after), [m.duty for m in after[:10]]
     assert w.last('a').mode == FAULT
+
+
+def test_commands_queued_during_a_stall_are_refused_as_stale(sim, client):
+    # Reproduction: after a 2 s SIGSTOP the node applied 1-2 s old commands as fresh.
+    w = sim()
+    cmd = commander(client, 'a', w)
+    cmd(50.0)
+    client.spin_until(lambda: w.settled('a', 50.0, 3.0, 0.2), 10.0, 'a at 50 N')
+    pub = client.node.create_publisher(Float64, '/a/tension_command', 10)  # reliable
+    client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'command subscriber')
+    w.proc.proc.send_signal(signal.SIGSTOP)
+    try:
+        for _ in range(5):
+            pub.publish(Float64(data=150.0))
+            client.spin_for(0.02)
+        client.spin_for(1.5)  # what was sent is now 1.5 s old, command_max_age 0.5 s
+    finally:
+        w.proc.proc.send_signal(signal.SIGCONT)
+    count = len(w.states['a'])
+    w.wait_diag('a', lambda st, v: int(v['stale commands']) >= 1, 5.0, 'stale refusal')
+    client.spin_for(0.5)
+    assert all(m.tension_command == 50.0 for m in w.states['a'][count:])
+    assert 'stale' in w.diag('a')[1]['last refusal']
+    cmd(60.0)  # a fresh one is taken
