@@ -1,0 +1,211 @@
+"""What no client and no configuration file may do to the node (issue #16).
+
+The node runs in its own process; clients call it over DDS. Each test checks that the
+process is still alive and answering afterwards, or, for a bad configuration, that it
+refused to start with one clear line and exit code 2.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+from conftest import ROOT, StateWatcher, executable, get_params, set_params
+
+rclpy = pytest.importorskip('rclpy')
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from lifecycle_msgs.msg import State, Transition  # noqa: E402
+from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
+
+NODE = '/tendon_actuator'
+ONE = {'actuators': ['a'], 'sim.seed': 3, 'a.sim.slack': 0.0, 'diagnostics_rate': 10.0,
+       'a.state_rate': 100.0}
+
+
+def get_state(client) -> int:
+    return client.call(GetState, f'{NODE}/get_state', GetState.Request()).current_state.id
+
+
+def change(client, transition: int = 0, label: str = '') -> bool:
+    """Ask for a transition. (Client.call may resend: judge successes by get_state.)"""
+    request = ChangeState.Request(transition=Transition(id=transition, label=label))
+    return client.call(ChangeState, f'{NODE}/change_state', request).success
+
+
+def alive(proc) -> None:
+    assert proc.proc.poll() is None, f'the node died:\n{proc.output()}'
+
+
+def test_invalid_transitions_are_refused_and_the_node_lives(node_process, client):
+    proc = node_process('sim', params={**ONE, 'autostart': False})
+    assert get_state(client) == State.PRIMARY_STATE_UNCONFIGURED
+    assert not change(client, Transition.TRANSITION_ACTIVATE)  # activate while unconfigured
+    alive(proc)
+    assert not change(client, Transition.TRANSITION_DEACTIVATE)
+    change(client, Transition.TRANSITION_CONFIGURE)
+    assert get_state(client) == State.PRIMARY_STATE_INACTIVE
+    change(client, Transition.TRANSITION_ACTIVATE)
+    assert get_state(client) == State.PRIMARY_STATE_ACTIVE
+    assert not change(client, Transition.TRANSITION_CONFIGURE)  # configure while active
+    assert not change(client, Transition.TRANSITION_ACTIVATE)
+    change(client, Transition.TRANSITION_DEACTIVATE)
+    assert get_state(client) == State.PRIMARY_STATE_INACTIVE
+    assert not change(client, Transition.TRANSITION_DEACTIVATE)  # deactivate twice
+    assert not change(client, label='deactivate')
+    assert not change(client, label='no_such_transition')
+    alive(proc)
+    assert get_state(client) == State.PRIMARY_STATE_INACTIVE
+    # Still fully working: it activates and publishes state.
+    change(client, Transition.TRANSITION_ACTIVATE)
+    StateWatcher(client, ['a']).wait_measured()
+    alive(proc)
+    out = proc.output()
+    assert 'Traceback' not in out
+    assert "transition 'deactivate' refused" in out
+
+
+def test_use_sim_time_toggled_and_the_node_lives(node_process, client):
+    proc = node_process('sim', params=ONE)
+    w = StateWatcher(client, ['a'])
+    w.wait_measured()
+    for value in (True, False, True, False, True, False):
+        results = set_params(client, NODE, {'use_sim_time': value})
+        assert all(r.successful for r in results), [r.reason for r in results]
+        assert get_params(client, NODE, ['use_sim_time']) == [value]
+    alive(proc)
+    count = len(w.states['a'])
+    client.spin_until(lambda: len(w.states['a']) > count + 20, 10.0, 'state after toggling')
+    alive(proc)
+    assert 'Traceback' not in proc.output()
+
+
+def test_an_exception_in_a_transition_is_logged_with_its_traceback(client):
+    """A backend whose create() raises: configure fails, says why, and the node lives."""
+    code = ('import sys\n'
+            'from tendon_actuator_sim.sim_backend import SimBackendFactory\n'
+            'from tendon_actuator_driver.node import run\n'
+            'class Broken(SimBackendFactory):\n'
+            '    def create(self, node, names):\n'
+            "        raise RuntimeError('injected failure in create')\n"
+            'sys.exit(run(Broken(), sys.argv))\n')
+    proc = subprocess.Popen(
+        [sys.executable, '-c', code, '--ros-args', '-p', 'actuators:=[a]',
+         '-p', 'autostart:=false'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True, cwd=str(ROOT), env=os.environ.copy())
+    try:
+        assert get_state(client) == State.PRIMARY_STATE_UNCONFIGURED
+        assert not change(client, Transition.TRANSITION_CONFIGURE)
+        assert get_state(client) == State.PRIMARY_STATE_UNCONFIGURED
+        assert proc.poll() is None
+    finally:
+        proc.terminate()
+        out = proc.communicate(timeout=10)[0]
+    assert 'on_configure raised' in out, out
+    assert 'Traceback' in out and "RuntimeError: injected failure in create" in out, out
+
+
+# ------------------------------------------------------------------ configuration files
+
+def write_yaml(path, sections) -> str:
+    path.write_text(yaml.safe_dump({k: {'ros__parameters': v} for k, v in sections.items()}))
+    return str(path)
+
+
+def start_from(tmp_path, sections, exe='sim', extra=()):
+    """Start `exe` with a parameter file; wait for its exit (or 30 s); its code and output."""
+    cmd = executable(exe) + ['--ros-args', '--params-file',
+                             write_yaml(tmp_path / 'params.yaml', sections), *extra]
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          cwd=str(ROOT), env=os.environ.copy(), timeout=30)
+    return proc.returncode, proc.stdout
+
+
+BASE = {'actuators': ['biceps'], 'sim.seed': 1}
+
+
+@pytest.mark.parametrize('section, values, words', [
+    ('/**', {'biceps': {'timeout_action': 'Disable'}},
+     ["'biceps.timeout_action'", "'Disable'", 'hold, zero, disable']),
+    ('/tendon_actuator', {'biceps': {'max_tension': 400.0}},
+     ["'biceps.max_tension'", '400', '0.0', '350']),
+    ('/**', {'control_rate': 1000}, ["'control_rate'", '1000', 'floating-point']),
+    ('/**', {'biceps': {'max_tenison': 250.0}},
+     ["unknown parameter 'biceps.max_tenison'", "did you mean 'biceps.max_tension'?"]),
+    ('/tendon_actuator', {'sim': {'real_time_factr': 2.0}},
+     ["unknown parameter 'sim.real_time_factr'", "did you mean 'sim.real_time_factor'?"]),
+])
+def test_a_bad_file_value_refuses_to_start_with_one_line(tmp_path, section, values, words):
+    code, out = start_from(tmp_path, {'/**': BASE, section: values})
+    assert code == 2, out
+    assert 'Traceback' not in out, out
+    lines = [line for line in out.splitlines() if 'configuration error' in line]
+    assert len(lines) == 1, out
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_the_other_backends_keys_are_accepted_and_other_nodes_keys_ignored(
+        tmp_path, node_process, client):
+    # The driver's keys in a sim run; a section for another node, whose keys are not ours.
+    driver_keys = {'can.interface': 'socketcan', 'can.channel': 'can1',
+                   'biceps': {'node_id': 3, 'board_current_limit': 5.0, 'sim.slack': 0.0}}
+    path = write_yaml(tmp_path / 'sim.yaml', {
+        '/**': {**BASE, 'diagnostics_rate': 10.0, **driver_keys},
+        '/some_other_node': {'no_such_parameter': 1}})
+    proc = node_process('sim', params_file=path)
+    StateWatcher(client, ['biceps']).wait_measured()
+    alive(proc)
+    proc.stop()
+    # And the sim's keys in a driver run (left unconfigured: the keys are checked at start).
+    path = write_yaml(tmp_path / 'driver.yaml', {
+        '/**': {**BASE, 'can.emulate': True, 'sim.noise': False,
+                'biceps': {'sim.spring_stiffness': 2.0e4, 'sim.slack': 0.0}},
+        '/tendon_actuator': {'autostart': False}})
+    proc = node_process('driver', params_file=path)
+    assert get_state(client) == State.PRIMARY_STATE_UNCONFIGURED
+    alive(proc)
+
+
+# ------------------------------------------------------------------ clocks
+
+def diagnostics_for(client, seconds: float):
+    arrays = []
+    client.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                    lambda m: arrays.append((time.monotonic(), m)), 50)
+    client.spin_until(lambda: arrays, 15.0, '/diagnostics')
+    start = time.monotonic()
+    client.spin_for(seconds)
+    return [m for t, m in arrays if t >= start]
+
+
+def clock_status(arrays):
+    return [s for m in arrays for s in m.status if s.name.endswith(': clock')][-1]
+
+
+def test_use_sim_time_without_clock_keeps_diagnostics_and_says_so(node_process, client):
+    proc = node_process('sim', params={**ONE, 'use_sim_time': True})
+    arrays = diagnostics_for(client, 2.0)
+    # 10 Hz on the steady clock; room for a few host stalls.
+    assert len(arrays) >= 12, len(arrays)
+    st = clock_status(arrays)
+    assert st.level == DiagnosticStatus.WARN and '/clock' in st.message, st
+    # The actuator itself is fine, and the state goes on (the loop keeps its own time).
+    a = [s for m in arrays for s in m.status if s.hardware_id == 'a'][-1]
+    assert a.level == DiagnosticStatus.OK, a
+    StateWatcher(client, ['a']).wait_measured()
+    alive(proc)
+
+
+def test_a_sim_that_publishes_its_own_clock_is_fine(node_process, client):
+    proc = node_process('sim', params={**ONE, 'use_sim_time': True, 'sim.publish_clock': True})
+    arrays = diagnostics_for(client, 1.0)
+    assert len(arrays) >= 5, len(arrays)
+    st = clock_status(arrays)
+    assert st.level == DiagnosticStatus.OK, st
+    stamp = arrays[-1].header.stamp
+    assert stamp.sec > 0 or stamp.nanosec > 0  # on the node's clock: the sim's time
+    alive(proc)
