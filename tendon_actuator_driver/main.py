@@ -27,6 +27,18 @@ class CanBackendFactory:
                 self._declare(node, f'{name}.{spec.name}', spec)
 
     @staticmethod
+    def parameter_names(names: List[str]) -> List[str]:
+        """Every parameter this factory declares for actuators `names`."""
+        return [s.name for s in can_backend.BUS_PARAMETERS] + [
+            f'{n}.{s.name}' for n in names for s in can_backend.ACTUATOR_PARAMETERS]
+
+    @staticmethod
+    def foreign_parameters(names: List[str]) -> List[str]:
+        """The sim's parameters: one YAML file drives both, so the driver ignores them."""
+        from tendon_actuator_sim.sim_backend import SimBackendFactory
+        return SimBackendFactory.parameter_names(names)
+
+    @staticmethod
     def _declare(node, full_name: str, spec) -> None:
         is_int = isinstance(spec.default, int) and not isinstance(spec.default, bool)
         d = parameter_descriptor(spec.description, None if is_int else spec.low,

@@ -29,7 +29,8 @@ from typing import Callable, Deque, List, Optional, Protocol
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -43,10 +44,11 @@ from tendon_actuator_msgs.msg import ActuatorState
 
 from .backend import Backend
 from .command_intake import COMMAND_QOS, CommandIntake
-from . import length_store
+from . import guards, length_store
 from .control_loop import (MODE_DISABLED, NO_REFERENCE, ControlLoop, LoopSnapshot,
                            describe_faults)
 from .errors import ConfigurationError, TendonActuatorError
+from .param_checks import CheckedDeclarations, parameter_descriptor
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
 from .services import ActuatorServices
 from .signals import ignore_signals, stop_on_signal
@@ -75,27 +77,30 @@ class BackendFactory(Protocol):
     def declare_parameters(self, node: Node, names: List[str]) -> None:
         """Declare the backend's own parameters on the node (at construction)."""
 
+    def foreign_parameters(self, names: List[str]) -> List[str]:
+        """Optional: other backends' parameters, accepted and ignored (one YAML, both)."""
+
     def create(self, node: Node, names: List[str]) -> Backend:
         """Build the (unopened) backend from the node's parameters (on configure)."""
 
 
-def parameter_descriptor(description: str, low: Optional[float] = None,
-                         high: Optional[float] = None,
-                         read_only: bool = False) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, read_only=read_only)
-    if low is not None and high is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=float(low),
-                                                     to_value=float(high), step=0.0)]
-    return d
+class ActuatorNode(CheckedDeclarations, LifecycleNode):
+    """A managed node exposing every actuator of one backend.
 
-
-class ActuatorNode(LifecycleNode):
-    """A managed node exposing every actuator of one backend."""
+    A parameter value from a file or `-p` that fails its checks, or a parameter no one
+    declares, raises ConfigurationError here (see param_checks).
+    """
 
     def __init__(self, factory: BackendFactory, node_name: str = 'tendon_actuator',
                  **kwargs) -> None:
+        self.names: List[str] = []  # read by the checks, which run from the first declaration
         super().__init__(node_name, **kwargs)
         self._factory = factory
+        guards.install_time_source(self)
+        guards.refuse_unavailable_transitions(self)
+        guards.log_transition_exceptions(self)
+        # Before declaring: file and `-p` values then pass the same checks as `param set`.
+        self.add_on_set_parameters_callback(self._validate_parameters_callback)
         self.declare_parameter('actuators', Parameter.Type.STRING_ARRAY, parameter_descriptor(
             'names of the actuators, each with its own topics, services and parameters',
             read_only=True))
@@ -103,7 +108,7 @@ class ActuatorNode(LifecycleNode):
             'control loop rate (Hz)', 10.0, 5000.0, read_only=True))
         self.declare_parameter('realtime_priority', 0, parameter_descriptor(
             'SCHED_FIFO priority (1-99) of the control loop thread; 0: normal scheduling',
-            read_only=True))
+            0, 99, read_only=True, integer=True))
         self.declare_parameter('diagnostics_rate', 1.0, parameter_descriptor(
             '/diagnostics publication rate (Hz)', 0.1, 50.0, read_only=True))
         self.declare_parameter('enable_on_activate', True, parameter_descriptor(
@@ -133,14 +138,18 @@ class ActuatorNode(LifecycleNode):
             'joint state publication rate (Hz)', 1.0, 1000.0, read_only=True))
         self.declare_parameter('joint_prefix', '', parameter_descriptor(
             'joint name = joint_prefix + actuator name', read_only=True))
-        names = list(self.get_parameter('actuators').value or [])
+        try:
+            names = list(self.get_parameter('actuators').value or [])
+        except ParameterUninitializedException:  # not given at all
+            names = []
         self.names = self._check_names(names)
         for name in self.names:
             for spec in ACTUATOR_PARAMS:
                 self.declare_parameter(f'{name}.{spec.name}', spec.default, parameter_descriptor(
                     spec.description, spec.low, spec.high))
         factory.declare_parameters(self, self.names)
-        self.add_on_set_parameters_callback(self._validate_parameters_callback)
+        foreign = getattr(factory, 'foreign_parameters', None)
+        self.refuse_unknown_overrides(foreign(self.names) if foreign is not None else ())
         self.add_post_set_parameters_callback(self._apply_parameters_callback)
 
         self.loop: Optional[ControlLoop] = None
@@ -165,6 +174,7 @@ class ActuatorNode(LifecycleNode):
         self._clock_every = 1
         self._cycle_count = 0
         self._clock_msg = Clock()
+        self._steady = guards.steady_clock()  # timers that run whatever use_sim_time says
         # Signals shut the context down first: stop driving at once, not at teardown.
         self.context.on_shutdown(functools.partial(ActuatorNode._stop_driving, self))
 
@@ -261,10 +271,12 @@ class ActuatorNode(LifecycleNode):
             self._joint_period_ns = int(1e9 / self.get_parameter('joint_state_rate').value)
             self._next_joint_ns = 0
         self._diag_timer = self.create_timer(
-            1.0 / self.get_parameter('diagnostics_rate').value, self._publish_diagnostics)
+            1.0 / self.get_parameter('diagnostics_rate').value, self._publish_diagnostics,
+            clock=self._steady)
         if self._store_path:
             self._store_timer = self.create_timer(
-                self.get_parameter('length_store_period').value, self._save_lengths)
+                self.get_parameter('length_store_period').value, self._save_lengths,
+                clock=self._steady)
         self.get_logger().info(
             f"configured {len(self.names)} actuators ({', '.join(self.names)}) on the "
             f'{self._factory.kind} backend at {rate:g} Hz')
@@ -540,6 +552,7 @@ class ActuatorNode(LifecycleNode):
                 level=_LEVELS[level], name=f'{self.get_name()}: {name}', message=message,
                 hardware_id=name,
                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
+        arr.status.append(guards.clock_status(self))
         self._diag_pub.publish(arr)
 
 

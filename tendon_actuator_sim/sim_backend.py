@@ -15,6 +15,7 @@ import numpy as np
 
 from tendon_actuator_driver.backend import Backend, SensorSample
 from tendon_actuator_driver.core.plant import Plant, PlantParams
+from tendon_actuator_driver.params import ParamSpec
 
 
 #: The plant's sensor-noise parameters, zeroed by `sim.noise: false`.
@@ -68,6 +69,29 @@ class SimBackend(Backend):
                 for i in range(self.n)]
 
 
+#: The sim's own node-wide parameters, all read-only.
+SIM_PARAMETERS = (
+    ParamSpec('sim.real_time_factor', 1.0,
+              'simulated seconds per wall-clock second; 0 runs as fast as possible',
+              0.0, 1000.0),
+    ParamSpec('sim.publish_clock', False,
+              'publish the simulated time on /clock (for nodes with use_sim_time)'),
+    ParamSpec('sim.clock_rate', 1000.0, '/clock publication rate in simulated time (Hz)',
+              1.0, 10000.0),
+    ParamSpec('sim.seed', -1,
+              'seed of the sensor noise and pre-tension draws; -1: a fresh one each run'),
+    ParamSpec('sim.noise', True, 'simulate sensor noise (false: noiseless sensors)'),
+)
+
+#: The sim's per-actuator parameters, declared as ``<actuator>.<name>``, all read-only.
+SIM_ACTUATOR_PARAMETERS = (
+    ParamSpec('sim.slack', -1.0, 'tendon slack at start (m); -1: drawn as on the bench',
+              -1.0, 0.1),
+    ParamSpec('sim.spring_stiffness', PlantParams().spring_stiffness,
+              'stiffness of the simulated load (N/m)', 100.0, 1.0e7),
+)
+
+
 class SimBackendFactory:
     """Declares the sim's own parameters and builds a SimBackend from them."""
 
@@ -75,27 +99,23 @@ class SimBackendFactory:
 
     def declare_parameters(self, node, names: List[str]) -> None:
         from tendon_actuator_driver.node import parameter_descriptor as _descriptor
-        nominal = PlantParams()
-        node.declare_parameter('sim.real_time_factor', 1.0, _descriptor(
-            'simulated seconds per wall-clock second; 0 runs as fast as possible',
-            0.0, 1000.0, read_only=True))
-        node.declare_parameter('sim.publish_clock', False, _descriptor(
-            'publish the simulated time on /clock (for nodes with use_sim_time)',
-            read_only=True))
-        node.declare_parameter('sim.clock_rate', 1000.0, _descriptor(
-            '/clock publication rate in simulated time (Hz)', 1.0, 10000.0, read_only=True))
-        node.declare_parameter('sim.seed', -1, _descriptor(
-            'seed of the sensor noise and pre-tension draws; -1: a fresh one each run',
-            read_only=True))
-        node.declare_parameter('sim.noise', True, _descriptor(
-            'simulate sensor noise (false: noiseless sensors)', read_only=True))
-        for name in names:
-            node.declare_parameter(f'{name}.sim.slack', -1.0, _descriptor(
-                'tendon slack at start (m); -1: drawn as on the bench', -1.0, 0.1,
-                read_only=True))
-            node.declare_parameter(f'{name}.sim.spring_stiffness', nominal.spring_stiffness,
-                                   _descriptor('stiffness of the simulated load (N/m)',
-                                               100.0, 1.0e7, read_only=True))
+        for prefix, specs in [('', SIM_PARAMETERS)] + [(f'{n}.', SIM_ACTUATOR_PARAMETERS)
+                                                       for n in names]:
+            for spec in specs:
+                node.declare_parameter(prefix + spec.name, spec.default, _descriptor(
+                    spec.description, spec.low, spec.high, read_only=True))
+
+    @staticmethod
+    def parameter_names(names: List[str]) -> List[str]:
+        """Every parameter this factory declares for actuators `names`."""
+        return [s.name for s in SIM_PARAMETERS] + [
+            f'{n}.{s.name}' for n in names for s in SIM_ACTUATOR_PARAMETERS]
+
+    @staticmethod
+    def foreign_parameters(names: List[str]) -> List[str]:
+        """The driver's parameters: one YAML file drives both, so the sim ignores them."""
+        from tendon_actuator_driver.main import CanBackendFactory
+        return CanBackendFactory.parameter_names(names)
 
     def create(self, node, names: List[str]) -> SimBackend:
         get = lambda key: node.get_parameter(key).value  # noqa: E731

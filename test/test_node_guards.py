@@ -139,7 +139,9 @@ BASE = {'actuators': ['biceps'], 'sim.seed': 1}
      ["unknown parameter 'sim.real_time_factr'", "did you mean 'sim.real_time_factor'?"]),
 ])
 def test_a_bad_file_value_refuses_to_start_with_one_line(tmp_path, section, values, words):
-    code, out = start_from(tmp_path, {'/**': BASE, section: values})
+    """The value (or key) `values` in `section`, beside good ones: exit 2, one clear line."""
+    sections = {'/**': {**BASE, **values}} if section == '/**' else {'/**': BASE, section: values}
+    code, out = start_from(tmp_path, sections)
     assert code == 2, out
     assert 'Traceback' not in out, out
     lines = [line for line in out.splitlines() if 'configuration error' in line]

@@ -1,0 +1,146 @@
+"""Values from parameter files and `-p` pass the same checks as `ros2 param set`.
+
+rclpy applies a parameter's override (from `--params-file` or `-p`) when the parameter is
+declared, checking it against the descriptor and the on-set callbacks registered by
+then, and raises a bare exception (a traceback) when it fails. `CheckedDeclarations`
+turns that into a `ConfigurationError` with one line naming the parameter, the value and
+what is allowed; `unknown_parameters` names overrides that no declaration took, with the
+nearest known name, since rclpy silently ignores them (a misspelt key keeps its default).
+"""
+
+from __future__ import annotations
+
+import difflib
+from typing import Collection, Iterable, List, Optional, Tuple
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.parameter import Parameter
+
+from .errors import ConfigurationError
+
+#: Overrides rclpy itself reads without declaring them beforehand.
+STANDARD_PREFIXES = ('qos_overrides.',)
+
+_TYPE_WORDS = {
+    'BOOL': 'true or false', 'INTEGER': 'an integer', 'DOUBLE': 'a floating-point number',
+    'STRING': 'a string', 'BYTE_ARRAY': 'a list of bytes', 'BOOL_ARRAY': 'a list of booleans',
+    'INTEGER_ARRAY': 'a list of integers', 'DOUBLE_ARRAY': 'a list of floating-point numbers',
+    'STRING_ARRAY': 'a list of strings',
+}
+
+
+def parameter_descriptor(description: str, low: Optional[float] = None,
+                         high: Optional[float] = None, read_only: bool = False,
+                         integer: bool = False) -> ParameterDescriptor:
+    """A descriptor with a range from `low` to `high` (an integer range if `integer`)."""
+    d = ParameterDescriptor(description=description, read_only=read_only)
+    if low is not None and high is not None:
+        if integer:
+            d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                         to_value=float(high), step=0.0)]
+    return d
+
+
+def allowed_range(descriptor) -> Optional[Tuple[float, float]]:
+    """The (low, high) of a ParameterDescriptor's range, or None if it has none."""
+    if descriptor is None:
+        return None
+    for ranges in (descriptor.floating_point_range, descriptor.integer_range):
+        if ranges:
+            r = ranges[0]
+            return min(r.from_value, r.to_value), max(r.from_value, r.to_value)
+    return None
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def refusal(name: str, value, expected_type: str, descriptor=None,
+            reason: Optional[str] = None, wrong_type: bool = False) -> str:
+    """One line saying why `value` is not acceptable for parameter `name`."""
+    shown = repr(value) if isinstance(value, str) else str(value)
+    if wrong_type:
+        hint = f' (write {value}.0)' if expected_type == 'DOUBLE' and _is_number(value) else ''
+        return (f"parameter '{name}' must be {_TYPE_WORDS.get(expected_type, expected_type)}, "
+                f'got {shown}{hint}')
+    bounds = allowed_range(descriptor)
+    if bounds is not None and _is_number(value) and not bounds[0] <= value <= bounds[1]:
+        return (f"parameter '{name}' = {shown} is out of range: allowed {bounds[0]} to "
+                f'{bounds[1]}')
+    if reason:
+        return f"parameter '{name}' = {shown} refused: {reason}"
+    return f"parameter '{name}' = {shown} refused"
+
+
+def unknown_parameters(given: Iterable[str], known: Collection[str]) -> Optional[str]:
+    """Name the `given` parameters that are not `known`, each with the nearest known name.
+
+    None when every one is known (or one of rclpy's own, `STANDARD_PREFIXES`).
+    """
+    unknown = sorted(n for n in given if n not in known and not n.startswith(STANDARD_PREFIXES))
+    if not unknown:
+        return None
+    parts: List[str] = []
+    for n in unknown:
+        close = difflib.get_close_matches(n, list(known), n=1)
+        parts.append(f"'{n}'" + (f" (did you mean '{close[0]}'?)" if close else ''))
+    return f"unknown parameter{'s' if len(parts) > 1 else ''} {', '.join(parts)}"
+
+
+class CheckedDeclarations:
+    """Node mixin: an override refused at declaration raises one clear ConfigurationError.
+
+    Register the node's own on-set checks before declaring, so that overrides pass them
+    too (rclpy runs the callbacks registered by then on each declared override).
+    """
+
+    def declare_parameters(self, namespace, parameters, ignore_override=False):
+        """Declare as rclpy does, one parameter at a time, so a refusal names its own."""
+        declared = []
+        for item in parameters:
+            try:
+                declared += super().declare_parameters(namespace, [item], ignore_override)
+            except (InvalidParameterTypeException, InvalidParameterValueException) as e:
+                raise ConfigurationError(self._describe_refusal(namespace, item, e)) from None
+        return declared
+
+    def _describe_refusal(self, namespace: str, item: tuple, error: Exception) -> str:
+        name = f'{namespace}.{item[0]}' if namespace else item[0]
+        override = self._parameter_overrides.get(name)
+        value = override.value if override is not None else item[1]
+        descriptor = item[2] if len(item) > 2 else None
+        if descriptor is not None and descriptor.type:
+            expected = Parameter.Type(descriptor.type).name
+        elif isinstance(item[1], Parameter.Type):
+            expected = item[1].name
+        else:
+            expected = Parameter.Type.from_parameter_value(item[1]).name
+        wrong_type = isinstance(error, InvalidParameterTypeException)
+        reason = None
+        if not wrong_type:
+            # Whichever check refused it says why; they have no side effects on refusal.
+            for callback in self._on_set_parameters_callbacks:
+                result = callback([Parameter(name, value=value)])
+                if not result.successful:
+                    reason = result.reason
+                    break
+        return refusal(name, value, expected, descriptor, reason, wrong_type)
+
+    def refuse_unknown_overrides(self, also_known: Iterable[str] = ()) -> None:
+        """Raise ConfigurationError naming every override no declaration took.
+
+        `also_known`: names that may be given but are not declared here (those of the
+        other backend, as one YAML file drives both).
+        """
+        message = unknown_parameters(self._parameter_overrides,
+                                     set(self._parameters) | set(also_known))
+        if message is not None:
+            raise ConfigurationError(message)
+
+
+__all__ = ['CheckedDeclarations', 'STANDARD_PREFIXES', 'allowed_range',
+           'parameter_descriptor', 'refusal', 'unknown_parameters']
