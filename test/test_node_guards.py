@@ -31,7 +31,7 @@ def get_state(client) -> int:
 
 
 def change(client, transition: int = 0, label: str = '') -> bool:
-    """Ask for a transition. (Client.call may resend: judge successes by get_state.)"""
+    """Ask for a transition; Client.call may resend, so judge a success by get_state."""
     request = ChangeState.Request(transition=Transition(id=transition, label=label))
     return client.call(ChangeState, f'{NODE}/change_state', request).success
 
