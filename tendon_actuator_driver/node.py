@@ -30,7 +30,6 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -138,18 +137,15 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             'joint state publication rate (Hz)', 1.0, 1000.0, read_only=True))
         self.declare_parameter('joint_prefix', '', parameter_descriptor(
             'joint name = joint_prefix + actuator name', read_only=True))
-        try:
-            names = list(self.get_parameter('actuators').value or [])
-        except ParameterUninitializedException:  # not given at all
-            names = []
-        self.names = self._check_names(names)
+        unset = Parameter('actuators', value=[])
+        self.names = self._check_names(list(self.get_parameter_or('actuators', unset).value))
         for name in self.names:
             for spec in ACTUATOR_PARAMS:
                 self.declare_parameter(f'{name}.{spec.name}', spec.default, parameter_descriptor(
                     spec.description, spec.low, spec.high))
         factory.declare_parameters(self, self.names)
-        foreign = getattr(factory, 'foreign_parameters', None)
-        self.refuse_unknown_overrides(foreign(self.names) if foreign is not None else ())
+        foreign = getattr(factory, 'foreign_parameters', lambda names: [])
+        self.refuse_unknown_overrides(foreign(self.names))
         self.add_post_set_parameters_callback(self._apply_parameters_callback)
 
         self.loop: Optional[ControlLoop] = None
