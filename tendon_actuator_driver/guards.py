@@ -69,7 +69,7 @@ def refuse_unavailable_transitions(node: LifecycleNode) -> None:
             return response
         try:
             return handle(request, response)
-        except _rclpy.RCLError as e:  # checked above; kept in case of a race with rcl
+        except _rclpy.RCLError as e:  # not expected after the check: a refusal all the same
             node.get_logger().error(f"transition {what} refused in state '{state}': {e}")
             response.success = False
             return response
