@@ -211,3 +211,31 @@ def test_a_sim_that_publishes_its_own_clock_is_fine(node_process, client):
     stamp = arrays[-1].header.stamp
     assert stamp.sec > 0 or stamp.nanosec > 0  # on the node's clock: the sim's time
     alive(proc)
+
+
+# ------------------------------------------------------------------ the messages alone
+
+def test_unknown_parameters_are_named_with_the_nearest_known_one():
+    from tendon_actuator_driver.param_checks import unknown_parameters
+    known = {'biceps.max_tension', 'biceps.kp', 'can.channel', 'use_sim_time'}
+    assert unknown_parameters(['biceps.kp', 'use_sim_time'], known) is None
+    # rclpy's QoS overrides are rclpy's business.
+    assert unknown_parameters(['qos_overrides./diagnostics.publisher.depth'], known) is None
+    assert unknown_parameters(['can.chanel', 'zzz'], known) == (
+        "unknown parameters 'can.chanel' (did you mean 'can.channel'?), 'zzz'")
+
+
+def test_refusals_name_the_parameter_the_value_and_what_is_allowed():
+    from rcl_interfaces.msg import ParameterType
+    from tendon_actuator_driver.param_checks import parameter_descriptor, refusal
+    d = parameter_descriptor('rate', 10.0, 5000.0)
+    d.type = ParameterType.PARAMETER_DOUBLE
+    assert refusal('control_rate', 1, 'DOUBLE', d, wrong_type=True) == (
+        "parameter 'control_rate' must be a floating-point number, got 1 (write 1.0)")
+    assert refusal('control_rate', 1.0, 'DOUBLE', d) == (
+        "parameter 'control_rate' = 1.0 is out of range: allowed 10.0 to 5000.0")
+    assert refusal('x.timeout_action', 'Off', 'STRING', None, 'must be one of hold') == (
+        "parameter 'x.timeout_action' = 'Off' refused: must be one of hold")
+    i = parameter_descriptor('priority', 0, 99, integer=True)
+    assert refusal('realtime_priority', 120, 'INTEGER', i) == (
+        "parameter 'realtime_priority' = 120 is out of range: allowed 0 to 99")
