@@ -10,15 +10,16 @@ why it failed, and this module closes each:
 * An exception inside a transition callback is swallowed by rclpy (the transition
   just fails). `log_transition_exceptions` logs it with its traceback first.
 * Setting ``use_sim_time`` false destroys the /clock subscription while the other
-  executor thread may be waiting on it (``InvalidHandle: cannot use Destroyable because
-  destruction was requested``). `KeepClockTimeSource` keeps the subscription once made,
-  and notes when /clock last arrived, for diagnostics.
+  executor thread may be building its wait set, and Jazzy's executor guards a destroyed
+  subscription but not its QoS event handlers (``event_handler.add_to_wait_set``:
+  ``InvalidHandle: cannot use Destroyable because destruction was requested``).
+  `ClockWatchingTimeSource` subscribes to /clock without event handlers, and notes when
+  /clock last arrived, for diagnostics.
 """
 
 from __future__ import annotations
 
 import functools
-import threading
 import time
 import traceback
 from typing import Optional, Tuple
@@ -27,7 +28,10 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode
-from rclpy.time_source import TimeSource
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time_source import CLOCK_TOPIC, TimeSource
+import rosgraph_msgs.msg
 
 #: /clock older than this (s, on the steady clock) counts as missing under use_sim_time.
 CLOCK_STALE_AFTER = 1.0
@@ -111,33 +115,28 @@ def _logged(node: LifecycleNode, callback):
     return call
 
 
-class KeepClockTimeSource(TimeSource):
-    """rclpy's TimeSource, except that its /clock subscription, once made, stays.
+class ClockWatchingTimeSource(TimeSource):
+    """rclpy's TimeSource, with a /clock subscription that is safe to destroy while spinning.
 
-    Turning use_sim_time off only stops the node's clocks from following /clock; the
-    subscription is never destroyed under a spinning executor. It also notes when the
-    last /clock message arrived (steady time), so diagnostics can tell a missing /clock.
+    The subscription has no QoS event handlers (the default ones only log an
+    incompatible QoS), so use_sim_time may go on and off under a MultiThreadedExecutor.
+    It also notes when the last /clock message arrived (steady time), so that
+    diagnostics can tell a missing /clock.
     """
 
     def __init__(self, *, node=None) -> None:
-        self._lock = threading.Lock()
         self._last_clock_steady: Optional[float] = None
         super().__init__(node=node)
 
-    @property
-    def ros_time_is_active(self) -> bool:
-        return self._ros_time_is_active
-
-    @ros_time_is_active.setter
-    def ros_time_is_active(self, enabled: bool) -> None:
-        with self._lock:
-            if self._ros_time_is_active == enabled:
-                return
-            self._ros_time_is_active = enabled
-            for clock in self._associated_clocks:
-                clock._set_ros_time_is_active(enabled)
-            if enabled:
-                self._subscribe_to_clock_topic()
+    def _subscribe_to_clock_topic(self) -> None:
+        # As rclpy's, but without event handlers: see the module's docstring.
+        if self._clock_sub is None:
+            node = self._get_node()
+            if node is not None:
+                self._clock_sub = node.create_subscription(
+                    rosgraph_msgs.msg.Clock, CLOCK_TOPIC, self.clock_callback,
+                    QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+                    event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
     def clock_callback(self, msg) -> None:
         self._last_clock_steady = time.monotonic()
@@ -149,19 +148,19 @@ class KeepClockTimeSource(TimeSource):
         return None if last is None else time.monotonic() - last
 
 
-def install_time_source(node) -> KeepClockTimeSource:
-    """Replace the node's TimeSource by a KeepClockTimeSource (before it spins)."""
+def install_time_source(node) -> ClockWatchingTimeSource:
+    """Replace the node's TimeSource by a ClockWatchingTimeSource (before it spins)."""
     old = node._time_source
     node.remove_on_set_parameters_callback(old._on_parameter_event)
     old.detach_node()
-    new = KeepClockTimeSource(node=node)
+    new = ClockWatchingTimeSource(node=node)
     new.attach_clock(node.get_clock())
     node._time_source = new
     return new
 
 
 def clock_status(node) -> DiagnosticStatus:
-    """The diagnostic status of a node's clock (with a KeepClockTimeSource installed)."""
+    """The diagnostic status of a node's clock (with a ClockWatchingTimeSource installed)."""
     source = node._time_source
     level, message = clock_health(source.ros_time_is_active, source.clock_age())
     return DiagnosticStatus(level=_LEVELS[level], name=f'{node.get_name()}: clock',
@@ -179,6 +178,6 @@ def clock_health(use_sim_time: bool, age: Optional[float]) -> Tuple[str, str]:
     return 'ok', 'simulated time from /clock'
 
 
-__all__ = ['CLOCK_STALE_AFTER', 'KeepClockTimeSource', 'clock_health', 'clock_status',
+__all__ = ['CLOCK_STALE_AFTER', 'ClockWatchingTimeSource', 'clock_health', 'clock_status',
            'install_time_source',
            'log_transition_exceptions', 'refuse_unavailable_transitions', 'steady_clock']

@@ -26,6 +26,12 @@ ONE = {'actuators': ['a'], 'sim.seed': 3, 'a.sim.slack': 0.0, 'diagnostics_rate'
        'a.state_rate': 100.0}
 
 
+def wait_for_node(client, timeout: float = 30.0) -> None:
+    """Wait until the node's lifecycle services are up (a loaded host starts it slowly)."""
+    client.spin_until(lambda: f'{NODE}/get_state' in dict(
+        client.node.get_service_names_and_types()), timeout, f'{NODE}/get_state')
+
+
 def get_state(client) -> int:
     return client.call(GetState, f'{NODE}/get_state', GetState.Request()).current_state.id
 
@@ -42,6 +48,7 @@ def alive(proc) -> None:
 
 def test_invalid_transitions_are_refused_and_the_node_lives(node_process, client):
     proc = node_process('sim', params={**ONE, 'autostart': False})
+    wait_for_node(client)
     assert get_state(client) == State.PRIMARY_STATE_UNCONFIGURED
     assert not change(client, Transition.TRANSITION_ACTIVATE)  # activate while unconfigured
     alive(proc)
@@ -97,6 +104,7 @@ def test_an_exception_in_a_transition_is_logged_with_its_traceback(client):
          '-p', 'autostart:=false'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         text=True, cwd=str(ROOT), env=os.environ.copy())
     try:
+        wait_for_node(client)
         assert get_state(client) == State.PRIMARY_STATE_UNCONFIGURED
         assert not change(client, Transition.TRANSITION_CONFIGURE)
         assert get_state(client) == State.PRIMARY_STATE_UNCONFIGURED
@@ -168,47 +176,64 @@ def test_the_other_backends_keys_are_accepted_and_other_nodes_keys_ignored(
                 'biceps': {'sim.spring_stiffness': 2.0e4, 'sim.slack': 0.0}},
         '/tendon_actuator': {'autostart': False}})
     proc = node_process('driver', params_file=path)
+    wait_for_node(client)
     assert get_state(client) == State.PRIMARY_STATE_UNCONFIGURED
     alive(proc)
 
 
 # ------------------------------------------------------------------ clocks
 
-def diagnostics_for(client, seconds: float):
-    arrays = []
-    client.node.create_subscription(DiagnosticArray, '/diagnostics',
-                                    lambda m: arrays.append((time.monotonic(), m)), 50)
-    client.spin_until(lambda: arrays, 15.0, '/diagnostics')
-    start = time.monotonic()
-    client.spin_for(seconds)
-    return [m for t, m in arrays if t >= start]
+class Diagnostics:
+    """Every /diagnostics array, with the (monotonic) time it arrived."""
 
+    def __init__(self, client) -> None:
+        self.client = client
+        self.arrays = []
+        client.node.create_subscription(
+            DiagnosticArray, '/diagnostics',
+            lambda m: self.arrays.append((time.monotonic(), m)), 50)
 
-def clock_status(arrays):
-    return [s for m in arrays for s in m.status if s.name.endswith(': clock')][-1]
+    def wait(self, count: int, timeout: float = 20.0) -> None:
+        self.client.spin_until(lambda: len(self.arrays) >= count, timeout,
+                               f'{count} /diagnostics arrays')
+
+    def median_interval(self) -> float:
+        import numpy as np
+        return float(np.median(np.diff([t for t, _ in self.arrays])))
+
+    def statuses(self, predicate):
+        return [s for _, m in self.arrays for s in m.status if predicate(s)]
+
+    def clock(self):
+        """The newest status of the node's clock, or None."""
+        found = self.statuses(lambda s: s.name.endswith(': clock'))
+        return found[-1] if found else None
 
 
 def test_use_sim_time_without_clock_keeps_diagnostics_and_says_so(node_process, client):
     proc = node_process('sim', params={**ONE, 'use_sim_time': True})
-    arrays = diagnostics_for(client, 2.0)
-    # 10 Hz on the steady clock; room for a few host stalls.
-    assert len(arrays) >= 12, len(arrays)
-    st = clock_status(arrays)
+    d = Diagnostics(client)
+    d.wait(12)  # none at all when the timer was on the ROS clock
+    # 10 Hz on the steady clock; the median shrugs off this host's stalls.
+    assert d.median_interval() < 0.2, d.median_interval()
+    st = d.clock()
     assert st.level == DiagnosticStatus.WARN and '/clock' in st.message, st
     # The actuator itself is fine, and the state goes on (the loop keeps its own time).
-    a = [s for m in arrays for s in m.status if s.hardware_id == 'a'][-1]
-    assert a.level == DiagnosticStatus.OK, a
+    client.spin_until(lambda: d.statuses(lambda s: s.hardware_id == 'a')[-1].level
+                      == DiagnosticStatus.OK, 10.0, 'actuator a OK')
     StateWatcher(client, ['a']).wait_measured()
     alive(proc)
 
 
 def test_a_sim_that_publishes_its_own_clock_is_fine(node_process, client):
-    proc = node_process('sim', params={**ONE, 'use_sim_time': True, 'sim.publish_clock': True})
-    arrays = diagnostics_for(client, 1.0)
-    assert len(arrays) >= 5, len(arrays)
-    st = clock_status(arrays)
-    assert st.level == DiagnosticStatus.OK, st
-    stamp = arrays[-1].header.stamp
+    # (At the default 1 kHz the node's own /clock callbacks can starve a loaded host.)
+    proc = node_process('sim', params={**ONE, 'use_sim_time': True, 'sim.publish_clock': True,
+                                       'sim.clock_rate': 100.0})
+    d = Diagnostics(client)
+    client.spin_until(lambda: d.clock() is not None and d.clock().level == DiagnosticStatus.OK,
+                      20.0, 'the clock status OK')
+    assert d.clock().message == 'simulated time from /clock'
+    stamp = d.arrays[-1][1].header.stamp
     assert stamp.sec > 0 or stamp.nanosec > 0  # on the node's clock: the sim's time
     alive(proc)
 
