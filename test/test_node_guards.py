@@ -79,10 +79,12 @@ def test_use_sim_time_toggled_and_the_node_lives(node_process, client):
     proc = node_process('sim', params=ONE)
     w = StateWatcher(client, ['a'])
     w.wait_measured()
-    for value in (True, False, True, False, True, False):
-        results = set_params(client, NODE, {'use_sim_time': value})
+    # A race (the /clock subscription destroyed under the other executor thread): before
+    # the fix the node died within 2 to 14 toggles in each of 6 tries.
+    for i in range(30):
+        results = set_params(client, NODE, {'use_sim_time': i % 2 == 0})
         assert all(r.successful for r in results), [r.reason for r in results]
-        assert get_params(client, NODE, ['use_sim_time']) == [value]
+    assert get_params(client, NODE, ['use_sim_time']) == [False]
     alive(proc)
     count = len(w.states['a'])
     client.spin_until(lambda: len(w.states['a']) > count + 20, 10.0, 'state after toggling')
