@@ -266,3 +266,23 @@ def test_refusals_name_the_parameter_the_value_and_what_is_allowed():
     i = parameter_descriptor('priority', 0, 99, integer=True)
     assert refusal('realtime_priority', 120, 'INTEGER', i) == (
         "parameter 'realtime_priority' = 120 is out of range: allowed 0 to 99")
+
+
+@pytest.mark.parametrize('factory', ['sim', 'driver'])
+def test_each_factory_names_exactly_what_it_declares(factory):
+    """The other backend accepts what parameter_names() lists: it must not drift."""
+    from tendon_actuator_driver.main import CanBackendFactory
+    from tendon_actuator_sim.sim_backend import SimBackendFactory
+    cls = {'sim': SimBackendFactory, 'driver': CanBackendFactory}[factory]
+    other = {'sim': CanBackendFactory, 'driver': SimBackendFactory}[factory]
+
+    class Declarations:
+        def __init__(self):
+            self.names = []
+
+        def declare_parameter(self, name, *args):
+            self.names.append(name)
+    node = Declarations()
+    cls().declare_parameters(node, ['a', 'b'])
+    assert sorted(node.names) == sorted(cls.parameter_names(['a', 'b']))
+    assert other.foreign_parameters(['a', 'b']) == cls.parameter_names(['a', 'b'])
