@@ -14,7 +14,7 @@ import time
 
 import pytest
 import yaml
-from conftest import ROOT, StateWatcher, executable, get_params, set_params
+from conftest import ROOT, StateWatcher, executable, get_params, set_params, stop_process
 
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
@@ -112,8 +112,8 @@ def test_an_exception_in_a_transition_is_logged_with_its_traceback(client):
         assert get_state(client) == State.PRIMARY_STATE_UNCONFIGURED
         assert proc.poll() is None
     finally:
-        proc.terminate()
-        out = proc.communicate(timeout=10)[0]
+        stop_process(proc)  # SIGINT, as every node test stops its node
+        out = proc.stdout.read()
     assert 'on_configure raised' in out, out
     assert 'Traceback' in out and "RuntimeError: injected failure in create" in out, out
 
