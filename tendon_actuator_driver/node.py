@@ -44,8 +44,8 @@ from tendon_actuator_msgs.msg import ActuatorState
 from .backend import Backend
 from .command_intake import COMMAND_QOS, CommandIntake
 from . import guards, length_store
-from .control_loop import (MODE_DISABLED, NO_REFERENCE, ControlLoop, LoopSnapshot,
-                           describe_faults)
+from .control_loop import (MODE_DISABLED, MODE_NAMES, MODE_TENSION, NO_REFERENCE,
+                           ControlLoop, LoopSnapshot, describe_faults)
 from .errors import ConfigurationError, TendonActuatorError
 from .param_checks import CheckedDeclarations, parameter_descriptor
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
@@ -108,6 +108,9 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self.declare_parameter('realtime_priority', 0, parameter_descriptor(
             'SCHED_FIFO priority (1-99) of the control loop thread; 0: normal scheduling',
             0, 99, read_only=True, integer=True))
+        self.declare_parameter('host_stall_limit', 0.5, parameter_descriptor(
+            'on hardware, no control cycle for this long (s) faults every driving actuator; '
+            '0: never', 0.0, 60.0, read_only=True))
         self.declare_parameter('diagnostics_rate', 1.0, parameter_descriptor(
             '/diagnostics publication rate (Hz)', 0.1, 50.0, read_only=True))
         self.declare_parameter('enable_on_activate', True, parameter_descriptor(
@@ -237,7 +240,8 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self.loop = ControlLoop(backend, [self._settings(i) for i in range(len(self.names))],
                                 rate=rate,
                                 real_time_factor=getattr(backend, 'real_time_factor', 1.0),
-                                priority=self.get_parameter('realtime_priority').value)
+                                priority=self.get_parameter('realtime_priority').value,
+                                stall_limit=self.get_parameter('host_stall_limit').value)
         self.loop.on_state = self._on_state
         self._restore_lengths()
         if getattr(backend, 'publish_clock', False):
@@ -520,18 +524,23 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
                     loop.length_status[i] != NO_REFERENCE:
                 level, message = 'warn', f'length {loop.length_status[i]}'
             else:
-                level, message = 'ok', ('enabled' if loop.modes[i] != MODE_DISABLED
-                                        else 'disabled')
+                mode = int(loop.modes[i])
+                level, message = 'ok', {MODE_TENSION: 'enabled', MODE_DISABLED: 'disabled'}.get(
+                    mode, f'{MODE_NAMES.get(mode, mode)} running')
             values = {
                 'backend': self._factory.kind,
                 'mode': str(int(loop.modes[i])),
+                'last stop': loop.safety.stop_reason[i],
                 'faults': describe_faults(faults),
                 'setpoints refused': str(int(c.setpoints_refused[i])),
+                'stale commands': str(int(c.stale_commands[i])),
                 'last refusal': self._last_refusal[i],
                 'watchdog trips': str(int(c.watchdog_trips[i])),
                 'faults latched': str(int(c.faults_latched[i])),
                 'length': loop.length_status[i],
                 'control deadlines missed': str(c.deadlines_missed),
+                'host stalls': str(c.host_stalls),
+                'longest stall (s)': f'{c.longest_stall:.3f}',
                 'control loop scheduling': loop.priority_error or (
                     f'SCHED_FIFO {loop.priority}' if loop.priority else 'normal'),
                 'state messages published': str(self._states_published),

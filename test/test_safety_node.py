@@ -60,6 +60,11 @@ class BackgroundCall:
         cli = self.client.node.create_client(srv_type, name)
         while not cli.service_is_ready() and not self._stop.is_set():
             self.client.executor.spin_once(timeout_sec=0.02)
+        # A server just discovered may not have matched our response reader yet, and
+        # this call is not one to resend (conftest.Client.call): give matching a moment.
+        settle = time.monotonic() + 0.5
+        while time.monotonic() < settle:
+            self.client.executor.spin_once(timeout_sec=0.02)
         future = cli.call_async(request)
         while not future.done() and not self._stop.is_set():
             self.client.executor.spin_once(timeout_sec=0.02)
