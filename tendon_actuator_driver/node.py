@@ -246,7 +246,7 @@ class ActuatorNode(LifecycleNode):
         self._intake = CommandIntake(self)
         for i, n in enumerate(self.names):
             self._intake.subscribe(Float64, f'{n}/tension_command',
-                                   lambda msg, i=i: self._command_callback(i, msg.data))
+                                   lambda msg, t, i=i: self._command_callback(i, msg.data, t))
         self._service_set = ActuatorServices(self)
         prefix = self.get_parameter('joint_prefix').value
         self._joint_names = [prefix + n for n in self.names]
@@ -390,17 +390,18 @@ class ActuatorNode(LifecycleNode):
         super().destroy_node()
 
     # ------------------------------------------------------------- commands
-    def _command_callback(self, index: int, value: float) -> None:
+    def _command_callback(self, index: int, value: float, sent_ns: int = 0) -> None:
         loop = self.loop  # once: cleanup may drop it from another thread
         if loop is None:
             return
+        # sent_ns: wired by the control loop's stale-command check
         reason = loop.command(index, value)
         if reason is not None:
             self._last_refusal[index] = reason
             self.get_logger().warning(f'{self.names[index]}: refused: {reason}',
                                       throttle_duration_sec=1.0)
 
-    def _joint_command_callback(self, msg: JointState) -> None:
+    def _joint_command_callback(self, msg: JointState, sent_ns: int = 0) -> None:
         """Effort commands by joint name; joints that are not ours are someone else's."""
         if len(msg.effort) != len(msg.name):
             self.get_logger().warning(
@@ -410,7 +411,7 @@ class ActuatorNode(LifecycleNode):
         for joint, effort in zip(msg.name, msg.effort):
             index = self._joint_index.get(joint)
             if index is not None:
-                self._command_callback(index, effort)
+                self._command_callback(index, effort, sent_ns)
 
     # ------------------------------------------------------------- state out
     def _on_state(self, snap: LoopSnapshot) -> None:
