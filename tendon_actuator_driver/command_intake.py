@@ -14,6 +14,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import HIDDEN_NODE_PREFIX, Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 
@@ -89,11 +90,15 @@ class CommandIntake:
 
     def __init__(self, parent: Node) -> None:
         self._parent = parent
+        # No type description service: nobody needs one from a node that only subscribes
+        # (a publisher's node describes the type), and in Jazzy each one left about 100 kB
+        # behind when its node was destroyed, on every configure/cleanup cycle.
         self.node = rclpy.create_node(
             f'{HIDDEN_NODE_PREFIX}{parent.get_name()}_commands',
             namespace=parent.get_namespace(),
             context=parent.context, use_global_arguments=False, enable_rosout=False,
-            start_parameter_services=False)
+            start_parameter_services=False,
+            parameter_overrides=[Parameter('start_type_description_service', value=False)])
         self._executor = SingleThreadedExecutor(context=parent.context)
         self._executor.add_node(self.node)
         self.streams: List[_CommandStream] = []
