@@ -1,19 +1,33 @@
 """CommandIntake, the commands' own node and thread, with real rclpy nodes over DDS.
 
-It survives a bad callback, and it closes cleanly while commands stream in.
+It takes every publisher's commands, reliable or best effort: a one-shot setpoint and
+the last of a burst always arrive, each message once and in order, with the time it was
+sent. It survives a bad callback, closes cleanly while commands stream in, and its
+memory does not grow with the number of messages.
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import threading
 import time
+import tracemalloc
 
 import pytest
-from conftest import Client
+from conftest import Client, stop_process
 
 rclpy = pytest.importorskip('rclpy')
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
-from tendon_actuator_driver.command_intake import CommandIntake  # noqa: E402
+from tendon_actuator_driver.command_intake import (  # noqa: E402
+    REORDER_WINDOW_NS, CommandIntake, _CommandStream)
+
+TOPIC = '/ns/x/tension_command'
+BURST = 50  # messages
+RELIABLE = QoSProfile(depth=10)  # the default: `ros2 topic pub`, most user nodes
+BEST_EFFORT = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 @pytest.fixture
@@ -32,10 +46,281 @@ def parent(ros_domain):
     threading.excepthook = previous
 
 
+class Received:
+    """A command callback that keeps (value, sent_ns, time received) and wakes waiters."""
+
+    def __init__(self) -> None:
+        self.items = []
+        self._cond = threading.Condition()
+
+    def __call__(self, msg, sent_ns: int) -> None:
+        with self._cond:
+            self.items.append((msg.data, sent_ns, time.time_ns()))
+            self._cond.notify_all()
+
+    @property
+    def values(self):
+        return [v for v, _, _ in self.items]
+
+    def wait_for(self, value: float, timeout: float) -> bool:
+        """True once `value` has been received; False after `timeout` s without it."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not any(v == value for v, _, _ in self.items):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+            return True
+
+
+@pytest.fixture
+def intake(parent):
+    """An intake subscribed to x/tension_command (`TOPIC`), started; closed afterwards."""
+    received = Received()
+    intake = CommandIntake(parent)
+    intake.subscribe(Float64, 'x/tension_command', received)
+    intake.start()
+    intake.received = received
+    yield intake
+    intake.close()
+    assert parent.thread_errors == []
+
+
+@pytest.fixture
+def cpu_load():
+    """A busy process per core: the commands must get through a loaded host."""
+    burners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+               for _ in range(os.cpu_count() or 1)]
+    yield
+    for p in burners:
+        stop_process(p, timeout=2.0)
+
+
+def wait_matched(pub, count: int, timeout: float = 10.0) -> None:
+    """Wait until `pub` has matched `count` subscriptions (no spinning needed)."""
+    deadline = time.monotonic() + timeout
+    while pub.get_subscription_count() < count:
+        assert time.monotonic() < deadline, f'{count} subscriptions not matched in {timeout} s'
+        time.sleep(0.001)
+
+
+#: A publisher process, as a user's is: between processes, a reader may match a writer
+#: some milliseconds after the writer matched it, and then drops what came before (within
+#: one process, Fast DDS delivers directly, and nothing of that shows). On stdin:
+#: `once K`  as `ros2 topic pub --once`: a fresh reliable publisher waits for one
+#:           matching subscription, publishes K, and is destroyed 0.1 s later (its
+#:           --keep-alive; meanwhile the next command is served);
+#: `burst B` BURST messages B*1000 + j at full speed from one reliable publisher that
+#:           has long matched every subscription;
+#: `fresh_burst B`  the same from a fresh one, as `once` (a script that sends and ends).
+#: Each is answered `sent` on stdout.
+PUBLISHER = r"""
+import os, select, sys, time
+import rclpy
+from rclpy.qos import QoSProfile
+from std_msgs.msg import Float64
+
+def matched(pub, count):
+    deadline = time.monotonic() + 10.0
+    while pub.get_subscription_count() < count:
+        if time.monotonic() > deadline:
+            sys.exit(f'{count} subscriptions not matched in 10 s')
+        time.sleep(0.001)
+
+
+topic = sys.argv[1]
+BURST = int(sys.argv[3])
+rclpy.init()
+node = rclpy.create_node('command_publisher')
+burst_pub = None
+alive = []  # (destroy at, publisher)
+buffer = b''
+print('ready', flush=True)
+while True:
+    now = time.monotonic()
+    while alive and alive[0][0] <= now:
+        node.destroy_publisher(alive.pop(0)[1])
+    if b'\n' not in buffer:
+        wait = alive[0][0] - now if alive else None
+        if select.select([0], [], [], wait)[0]:
+            data = os.read(0, 4096)
+            if not data:
+                break
+            buffer += data
+        continue
+    line, buffer = buffer.split(b'\n', 1)
+    command, arg = line.decode().split()
+    if command == 'once':
+        pub = node.create_publisher(Float64, topic, QoSProfile(depth=10))
+        matched(pub, 1)
+        pub.publish(Float64(data=float(arg)))
+        alive.append((time.monotonic() + 0.1, pub))
+    elif command == 'burst':  # from one publisher, long matched to every subscription
+        if burst_pub is None:
+            burst_pub = node.create_publisher(Float64, topic, QoSProfile(depth=10))
+            matched(burst_pub, int(sys.argv[2]))
+        for j in range(BURST):
+            burst_pub.publish(Float64(data=int(arg) * 1000.0 + j))
+    elif command == 'fresh_burst':  # as a script that starts, sends a burst and ends
+        pub = node.create_publisher(Float64, topic, QoSProfile(depth=10))
+        matched(pub, 1)
+        for j in range(BURST):
+            pub.publish(Float64(data=int(arg) * 1000.0 + j))
+        alive.append((time.monotonic() + 0.1, pub))
+    print('sent', flush=True)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+@pytest.fixture
+def publisher_process(ros_domain):
+    """The PUBLISHER process on `TOPIC`: `send(line)` returns once it answered."""
+    # The intake's two subscriptions: the burst's publisher waits for both to match.
+    proc = subprocess.Popen([sys.executable, '-c', PUBLISHER, TOPIC, '2', str(BURST)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                            env=os.environ.copy())
+
+    def send(line: str) -> None:
+        proc.stdin.write(line + '\n')
+        proc.stdin.flush()
+        assert proc.stdout.readline().strip() == 'sent', 'the publisher process failed'
+    assert proc.stdout.readline().strip() == 'ready', 'the publisher process did not start'
+    yield send
+    proc.stdin.close()
+    stop_process(proc, timeout=5.0)
+
+
+def test_every_one_shot_reliable_setpoint_arrives_under_cpu_load(intake, publisher_process,
+                                                                 cpu_load):
+    lost = []
+    for k in range(100):
+        publisher_process(f'once {k}')
+        if not intake.received.wait_for(float(k), 2.0):
+            lost.append(k)
+    assert lost == [], f'{len(lost)} of 100 one-shot setpoints lost: {lost}'
+    assert intake.received.values == [float(k) for k in range(100)]  # each once, in order
+
+
+def test_the_last_of_every_burst_arrives_under_cpu_load(intake, publisher_process, cpu_load):
+    missed = []
+    for b in range(20):
+        publisher_process(f"{'fresh_burst' if b % 2 else 'burst'} {b}")
+        if not intake.received.wait_for(b * 1000.0 + BURST - 1, 5.0):
+            missed.append(b)
+    assert missed == [], f'the last setpoint of bursts {missed} never arrived'
+    got = intake.received.values
+    assert got == sorted(set(got)), 'a setpoint delivered twice or out of order'
+
+
+def test_a_best_effort_stream_is_delivered(intake, client: Client):
+    pub = client.node.create_publisher(Float64, TOPIC, BEST_EFFORT)
+    wait_matched(pub, 1)  # a best-effort writer matches the best-effort reader only
+    deadline = time.monotonic() + 10.0
+    k = 0
+    while len(intake.received.items) < 100:
+        assert time.monotonic() < deadline, \
+            f'{len(intake.received.items)} of {k} streamed setpoints arrived in 10 s'
+        pub.publish(Float64(data=float(k)))
+        k += 1
+        time.sleep(0.001)
+    got = intake.received.values
+    assert got == sorted(set(got))
+
+
+def test_a_message_on_both_subscriptions_is_delivered_once(intake, client: Client):
+    pub = client.node.create_publisher(Float64, TOPIC, RELIABLE)
+    wait_matched(pub, 2)  # the reliable and the best-effort subscription
+    for k in range(200):
+        pub.publish(Float64(data=float(k)))
+        time.sleep(0.002)
+    assert intake.received.wait_for(199.0, 5.0)
+    got = intake.received.values
+    assert got == sorted(set(got)), 'a setpoint delivered twice or out of order'
+    stream = intake.streams[0]
+    assert stream.delivered == len(got)
+    assert stream.dropped > 0  # copies did come in on both, and were dropped
+
+
+def test_sent_ns_is_the_publishers_source_timestamp(intake, client: Client):
+    pub = client.node.create_publisher(Float64, TOPIC, RELIABLE)
+    wait_matched(pub, 2)
+    for k in range(20):
+        before = time.time_ns()
+        pub.publish(Float64(data=float(k)))
+        after = time.time_ns()
+        assert intake.received.wait_for(float(k), 5.0)
+        _, sent_ns, received_ns = intake.received.items[-1]
+        # The middleware stamps the message inside publish(), by the same system clock.
+        assert before - 1_000_000 <= sent_ns <= after + 1_000_000
+        assert sent_ns <= received_ns
+
+
+@pytest.mark.parametrize('case, infos, delivered', [
+    ('in order', [10, 20, 30], [10, 20, 30]),
+    ('a copy from the other subscription', [10, 10, 20, 20], [10, 20]),
+    ('overtaken on the way', [10, 30, 20, 30], [10, 30]),
+    ('a clock stepped back by more than the window',
+     [10 + REORDER_WINDOW_NS, 5], [10 + REORDER_WINDOW_NS, 5]),
+    ('no source timestamp: every message counts', [0, 0, 0], [0, 0, 0]),
+])
+def test_a_stream_delivers_each_message_once_in_order(case, infos, delivered):
+    got = []
+    stream = _CommandStream('/t', lambda msg, sent_ns: got.append(sent_ns))
+    for ns in infos:
+        stream.receive(object(), {'source_timestamp': ns, 'received_timestamp': ns})
+    assert got == delivered, case
+    assert (stream.delivered, stream.dropped) == (len(delivered), len(infos) - len(delivered))
+
+
+def test_memory_does_not_grow_with_the_message_count(parent, client: Client):
+    # Each message is sent once the previous one is in, so each costs the intake at
+    # least one wait of its executor: about 250 bytes a wait stayed behind while the
+    # intake used spin_until_future_complete (a done callback on its stop future per
+    # wait; 1 MB over these 4000 messages). Only what rclpy's executor and tasks and the
+    # intake allocate is counted; the callback keeps nothing.
+    last = [None]
+    arrived = threading.Condition()
+
+    def callback(msg, sent_ns):
+        with arrived:
+            last[0] = msg.data
+            arrived.notify_all()
+    intake = CommandIntake(parent)
+    intake.subscribe(Float64, 'x/tension_command', callback)
+    intake.start()
+    pub = client.node.create_publisher(Float64, TOPIC, RELIABLE)
+    wait_matched(pub, 2)
+
+    def send(first: int, count: int) -> None:
+        for k in range(first, first + count):
+            pub.publish(Float64(data=float(k)))
+            with arrived:
+                assert arrived.wait_for(lambda: last[0] == k, 5.0), f'setpoint {k} lost'
+    where = [tracemalloc.Filter(True, f'*{os.sep}rclpy{os.sep}executors.py'),
+             tracemalloc.Filter(True, f'*{os.sep}rclpy{os.sep}task.py'),
+             tracemalloc.Filter(True, '*command_intake.py')]
+
+    def traced() -> int:
+        snapshot = tracemalloc.take_snapshot().filter_traces(where)
+        return sum(stat.size for stat in snapshot.statistics('filename'))
+    tracemalloc.start()
+    try:
+        send(0, 1000)  # warm-up: the executor's caches fill
+        before = traced()
+        send(1000, 4000)
+        growth = traced() - before
+    finally:
+        tracemalloc.stop()
+        intake.close()
+    assert growth < 4000 * 10, f'{growth} bytes more after 4000 messages'
+
+
 def test_a_failing_callback_is_logged_and_the_intake_goes_on(parent, client: Client):
     got = []
 
-    def callback(msg):
+    def callback(msg, sent_ns):
         got.append(msg.data)
         if msg.data == 1.0:
             raise ValueError('a bug in a command callback')
@@ -44,11 +329,11 @@ def test_a_failing_callback_is_logged_and_the_intake_goes_on(parent, client: Cli
     intake.subscribe(Float64, 'x/tension_command', callback)
     intake.start()
     try:
-        pub = client.node.create_publisher(Float64, '/ns/x/tension_command', 10)
-        client.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, 'intake subscriber')
+        pub = client.node.create_publisher(Float64, TOPIC, 10)
+        wait_matched(pub, 2)
         for value in (1.0, 2.0):
             deadline = time.monotonic() + 5.0
-            while value not in got:  # best effort: resend until it arrives
+            while value not in got:  # a matched reader may not have matched us yet
                 assert time.monotonic() < deadline, f'{value} never reached the callback'
                 pub.publish(Float64(data=value))
                 client.spin_for(0.05)
@@ -58,7 +343,7 @@ def test_a_failing_callback_is_logged_and_the_intake_goes_on(parent, client: Cli
 
 
 def test_close_while_commands_stream_is_clean(parent, client: Client):
-    pub = client.node.create_publisher(Float64, '/ns/x/tension_command', 10)
+    pub = client.node.create_publisher(Float64, TOPIC, 10)
     stop = threading.Event()
 
     def stream():
@@ -71,7 +356,8 @@ def test_close_while_commands_stream_is_clean(parent, client: Client):
         for _ in range(20):
             received = []
             intake = CommandIntake(parent)
-            intake.subscribe(Float64, 'x/tension_command', received.append)
+            intake.subscribe(Float64, 'x/tension_command',
+                             lambda msg, sent_ns: received.append(msg))
             intake.start()
             deadline = time.monotonic() + 5.0
             while not received:  # close while callbacks are running, not before
@@ -79,7 +365,15 @@ def test_close_while_commands_stream_is_clean(parent, client: Client):
                 time.sleep(0.001)
             intake.close()
             assert not intake._thread.is_alive()
+            intake.close()  # a second close does nothing
     finally:
         stop.set()
         streamer.join()
     assert parent.thread_errors == []
+
+
+def test_close_before_start(parent):
+    intake = CommandIntake(parent)
+    intake.subscribe(Float64, 'x/tension_command', lambda msg, sent_ns: None)
+    intake.close()
+    assert not intake._thread.is_alive()
