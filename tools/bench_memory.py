@@ -153,7 +153,6 @@ def stream(args: argparse.Namespace, workdir: Path) -> bool:
     samples: List[Tuple[float, int]] = []
     try:
         t0 = time.monotonic()
-        print(f'    RSS at launch: {rss_bytes(node.pid) / MB:.1f} MB', flush=True)
         time.sleep(args.warmup)
         c0 = cpu_seconds(node.pid)
         t_start = time.monotonic()
