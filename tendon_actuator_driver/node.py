@@ -5,7 +5,7 @@ a `BackendFactory`: the CAN hardware (`tendon_actuator_driver.can_backend`) or t
 model (`tendon_actuator_sim`). What a user sees is therefore identical by construction.
 
 Per actuator `<a>` (relative names, so a namespace applies):
-  <a>/tension_command  std_msgs/Float64 (N)           subscribed, best effort, depth 1
+  <a>/tension_command  std_msgs/Float64 (N)           subscribed reliable and best effort
                        (by the hidden node _<node>_commands: see CommandIntake)
   <a>/state            tendon_actuator_msgs/ActuatorState  published at <a>.state_rate
   <a>/enable           std_srvs/SetBool
@@ -406,8 +406,7 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         loop = self.loop  # once: cleanup may drop it from another thread
         if loop is None:
             return
-        # sent_ns: wired by the control loop's stale-command check
-        reason = loop.command(index, value)
+        reason = loop.command(index, value, sent_ns)  # refused when stale, by its age
         if reason is not None:
             self._last_refusal[index] = reason
             self.get_logger().warning(f'{self.names[index]}: refused: {reason}',

@@ -14,7 +14,8 @@ import threading
 import time
 
 import pytest
-from conftest import StateWatcher, commander, get_params, set_params, spin_node_time
+from conftest import (StateWatcher, commander, get_params, set_params, spin_node_time,
+                      stamp)
 
 rclpy = pytest.importorskip('rclpy')
 from lifecycle_msgs.msg import Transition  # noqa: E402
@@ -41,7 +42,12 @@ def trigger(client, service):
 
 def undriven_since(w, name, count):
     """True when every state of `name` after the first `count` has zero duty."""
-    return all(m.duty == 0.0 for m in w.states[name][count:])
+    driven = [(round(stamp(m), 3), m.mode, m.duty) for m in w.states[name][count:]
+              if m.duty != 0.0]
+    if driven:
+        print('driven after the stop (stamp, mode, duty):', driven[:20],
+              [(round(stamp(m), 3), m.mode, m.duty) for m in w.states[name][count - 5:count]])
+    return not driven
 
 
 class BackgroundCall:
@@ -140,6 +146,9 @@ def test_a_stop_cancels_the_calibration_sweep(sim, client):
         result = sweep.join(10.0)
         assert result is not None and not result.success
         assert 'cancelled' in result.message, result.message
+        # States computed before the stop may still be on their way: count from the
+        # first one that shows it.
+        w.wait_state('a', lambda m: m.mode == DISABLED, 2.0, 'a disabled')
         count = len(w.states['a'])
         client.spin_for(1.5)  # the sweep's next step would have come within this
         assert undriven_since(w, 'a', count), f'the sweep drove again after {stop}'
