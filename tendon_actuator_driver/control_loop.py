@@ -44,6 +44,8 @@ PRETENSION_DUTY = 0.1   # largest duty while reeling in
 NO_REFERENCE = 'unreferenced: no reference set'
 #: A gap between cycles this many periods long (and at least 20 ms) counts as a host stall.
 STALL_GAP_PERIODS = 20
+#: Time constant of the tension that a lowered over-tension level follows down (s).
+TENSION_FILTER = 0.02
 
 
 @dataclass
@@ -204,6 +206,7 @@ class ControlLoop:
         self._seen_mode = self._mode.copy()
         self._seen_epoch = self.safety.epoch.copy()
         self._fault_level = np.zeros(n)
+        self._smooth_tension = np.full(n, math.nan)
         self._last_driven = np.full(n, -math.inf)
         self._gap = 0.0
         self._command = np.zeros(n)
@@ -256,7 +259,8 @@ class ControlLoop:
                 self.settings.append(s)
             g = s.gains
             self.controller.set_gains(index, **vars(g))
-            self.controller.duty_limit[index] = s.max_duty
+            # Through set_gains: a new limit is bumpless too (max_duty 0 drives nothing).
+            self.controller.set_gains(index, duty_limit=max(abs(s.max_duty), 1e-9))
             self._max_tension[index] = min(s.max_tension, HARDWARE_MAX_TENSION)
             self._fault_tension[index] = self._max_tension[index] + s.tension_fault_margin
             # A higher limit holds at once; a lower one is reached as the tension comes
@@ -299,6 +303,10 @@ class ControlLoop:
         stale. Only the newest command counts: nothing queues behind anything. A command
         never changes the actuator's state: a disabled actuator stays disabled.
         """
+        with self._lock:  # checked and stored at once: a limit cannot change in between
+            return self._command_locked(index, value, sent_ns)
+
+    def _command_locked(self, index: int, value: float, sent_ns: int) -> Optional[str]:
         reason = self.check_setpoint(index, value)
         if reason is None and not self.safety.active:
             reason = 'the node is not active: commands count only while it is'
@@ -478,9 +486,17 @@ class ControlLoop:
                 self._latch(i, FAULT_EMERGENCY_STOP)
             self._cancel_captures()
 
-    def clear_fault(self, index: int) -> Optional[str]:
-        """Clear latched faults into disabled; refused while the cause is still there."""
+    def clear_fault(self, index: int, seen: Optional[int] = None) -> Optional[str]:
+        """Clear latched faults into disabled; refused while the cause is still there.
+
+        `seen`: the fault bits the operator saw when asking (default: those latched now);
+        a fault latched since then is not cleared with them, and the request is refused.
+        """
         with self._lock:
+            bits = int(self._faults[index])
+            if seen is not None and bits & ~seen:
+                return (f'a new fault was latched meanwhile: {describe_faults(bits & ~seen)}; '
+                        'clear_fault again to clear it too')
             try:
                 self.safety.clear_fault(index, self._fault_causes(index))
             except Refused as e:
@@ -525,7 +541,8 @@ class ControlLoop:
                                                 float(ob.length[i]))
                     for i in range(self.n)
                     if self._referenced[i] and ob.initialised[i]
-                    and 0.0 <= sample.hall_angle[i] < 2 * math.pi}
+                    and 0.0 <= sample.hall_angle[i] < 2 * math.pi
+                    and math.isfinite(ob.cumulative_angle[i]) and math.isfinite(ob.length[i])}
 
     def _apply_restore(self, index: int, reading: float) -> None:
         entry, tolerance = self._restore.pop(index)
@@ -626,12 +643,21 @@ class ControlLoop:
 
     # ----------------------------------------------------------------- thread
     def start(self) -> None:
-        """Start the loop thread (idempotent); actuators may then be enabled."""
+        """Start the loop thread (idempotent); actuators may then be enabled.
+
+        Raises RuntimeError while a thread that was told to stop has not yet ended: two
+        loop threads would run the actuators at twice the rate.
+        """
         if self._thread is not None and self._thread.is_alive():
-            return
-        self._stop.clear()
+            if not self._stop.is_set():
+                return
+            self._thread.join(timeout=2.0)
+            if self._thread.is_alive():
+                raise RuntimeError('the previous control loop thread has not stopped')
+        self._stop = threading.Event()  # each thread its own: an old one stays stopped
         self.activate()
-        self._thread = threading.Thread(target=self._run, name='control_loop', daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(self._stop,),
+                                        name='control_loop', daemon=True)
         self._thread.start()
 
     def stop(self, reason: str = 'control loop stopped') -> None:
@@ -642,7 +668,8 @@ class ControlLoop:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-            self._thread = None
+            if not self._thread.is_alive():
+                self._thread = None  # else kept: start() must not run a second one
         self._duty[:] = 0.0
         self.backend.write(np.zeros(self.n), np.zeros(self.n, dtype=bool))
 
@@ -650,7 +677,7 @@ class ControlLoop:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def _run(self) -> None:
+    def _run(self, stop: threading.Event) -> None:
         if self.priority > 0:
             try:
                 # pid 0: this thread. On a PREEMPT_RT kernel this is what keeps the loop
@@ -659,15 +686,20 @@ class ControlLoop:
             except (OSError, AttributeError) as e:
                 self.priority_error = f'SCHED_FIFO {self.priority} refused: {e}'
         try:
-            self._pace()
+            self._pace(stop)
         except BaseException as e:  # noqa: B902 - whatever killed the loop, stop the motors
             self.error = e
             raise
         finally:
+            with self._lock:
+                # Nothing may be enabled, nor any procedure wait, on a loop that is gone.
+                if not stop.is_set():
+                    self.safety.deactivate(f'control loop stopped: {self.error!r}')
+                    self._cancel_captures(all_of_them=True)
             self._duty[:] = 0.0
             self.backend.write(np.zeros(self.n), np.zeros(self.n, dtype=bool))
 
-    def _pace(self) -> None:
+    def _pace(self, stop: threading.Event) -> None:
         """Run cycles at the control period (scaled by the real-time factor)."""
         rtf = self.real_time_factor
         period_wall = self.period / rtf if rtf > 0 and math.isfinite(rtf) else 0.0
@@ -677,7 +709,7 @@ class ControlLoop:
         catch_up = 0.5 if self.backend.simulated else period_wall
         c = self.counters
         next_deadline = time.perf_counter()
-        while not self._stop.is_set():
+        while not stop.is_set():
             started = time.perf_counter()
             if period_wall > 0.0:
                 late = started - next_deadline
@@ -730,8 +762,10 @@ class ControlLoop:
             self._measured |= valid
             self._tension = np.where(valid, tension, self._tension)
             stalled = self._check_stall()
-            self._check_faults(sample, valid)
-            self.observer.update(sample.hall_angle, valid, dt)
+            bad_hall = self._check_faults(sample, valid)
+            # A reading outside [0, 2 pi) latches a fault and never reaches the observer,
+            # whose cumulative angle it would make NaN for good.
+            self.observer.update(sample.hall_angle, valid & ~bad_hall, dt)
             if self._restore:
                 for i in [i for i in self._restore if valid[i]]:
                     self._apply_restore(i, float(sample.hall_angle[i]))
@@ -799,7 +833,8 @@ class ControlLoop:
         gap, self._gap = self._gap, 0.0
         c = self.counters
         c.longest_stall = max(c.longest_stall, gap)
-        if gap < max(STALL_GAP_PERIODS * self.period, 0.02):
+        floor = max(STALL_GAP_PERIODS * self.period, 0.02)
+        if gap < (min(floor, self.stall_limit) if self.stall_limit > 0.0 else floor):
             return False
         c.host_stalls += 1
         if self.stall_limit > 0.0 and gap >= self.stall_limit:
@@ -811,14 +846,22 @@ class ControlLoop:
         self._follow_modes()
         return True
 
-    def _check_faults(self, sample: SensorSample, valid: np.ndarray) -> None:
+    def _check_faults(self, sample: SensorSample, valid: np.ndarray) -> np.ndarray:
+        """Latch every fault this reading shows; returns where the Hall reading is bad."""
         v = sample.load_cell_v
         # The over-tension level: max_tension + margin, or, just after max_tension was
-        # lowered, the tension now + margin while it comes down to the new limit.
+        # lowered, the tension now + margin while it comes down to the new limit. It follows
+        # the tension filtered over ~20 ms, so that the load cell's noise cannot pull it
+        # down under the next noisy reading.
+        alpha = min(1.0, self.period / TENSION_FILTER)
+        self._smooth_tension = np.where(
+            np.isfinite(self._smooth_tension),
+            self._smooth_tension + alpha * (self._tension - self._smooth_tension),
+            self._tension)
         self._fault_level = np.maximum(
             self._fault_tension,
-            np.fmin(self._fault_level, self._tension + (self._fault_tension
-                                                        - self._max_tension)))
+            np.fmin(self._fault_level, self._smooth_tension + (self._fault_tension
+                                                               - self._max_tension)))
         with np.errstate(invalid='ignore'):
             bad_lc = valid & ~((v >= self._lc_min) & (v <= self._lc_max))
             bad_hall = valid & ~((sample.hall_angle >= 0.0) & (sample.hall_angle < 2 * math.pi))
@@ -828,6 +871,14 @@ class ControlLoop:
             self._latch(int(i), FAULT_SENSOR_RANGE)
         for i in np.flatnonzero(over):
             self._latch(int(i), FAULT_OVER_TENSION)
+        # Open loop nothing brings the tension down: a sweep or a pretension that goes
+        # above max_tension ends there, before the fault level is reached.
+        with np.errstate(invalid='ignore'):
+            above = (valid & ((self._mode == MODE_OPEN_LOOP) | (self._mode == MODE_PRETENSION))
+                     & (self._tension > self._max_tension))
+        for i in np.flatnonzero(above):
+            self.safety.disable(int(i), f'tension {self._tension[i]:.1f} N above max_tension '
+                                f'{self._max_tension[i]:g} N in {MODE_NAMES[int(self._mode[i])]}')
         for i in np.flatnonzero(~valid & self._measured):
             self._latch(int(i), FAULT_COMMS_TIMEOUT)
         dev = sample.device_faults
@@ -839,6 +890,7 @@ class ControlLoop:
             for i in np.flatnonzero(dev != 0):
                 self._latch(int(i), FAULT_DEVICE)
         self._current_causes = (bad_lc | bad_hall | bad_current, over, ~valid, dev)
+        return bad_hall
 
     def _fault_causes(self, index: int) -> int:
         """Fault bits whose cause is still present at the latest cycle."""

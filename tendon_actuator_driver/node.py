@@ -30,6 +30,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -152,6 +153,8 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self.add_post_set_parameters_callback(self._apply_parameters_callback)
 
         self.loop: Optional[ControlLoop] = None
+        # The timers (a length-store write syncs a file) share no group with a service.
+        self._timer_group = MutuallyExclusiveCallbackGroup()
         self._backend: Optional[Backend] = None
         self._service_set: Optional[ActuatorServices] = None
         self._intake: Optional[CommandIntake] = None
@@ -272,11 +275,11 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             self._next_joint_ns = 0
         self._diag_timer = self.create_timer(
             1.0 / self.get_parameter('diagnostics_rate').value, self._publish_diagnostics,
-            clock=self._steady)
+            clock=self._steady, callback_group=self._timer_group)
         if self._store_path:
             self._store_timer = self.create_timer(
                 self.get_parameter('length_store_period').value, self._save_lengths,
-                clock=self._steady)
+                clock=self._steady, callback_group=self._timer_group)
         self.get_logger().info(
             f"configured {len(self.names)} actuators ({', '.join(self.names)}) on the "
             f'{self._factory.kind} backend at {rate:g} Hz')
@@ -583,8 +586,9 @@ def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
                 if node.loop is None:
                     return 1
                 node.trigger_activate()
-            # A thread per actuator for its slow services, and two for the quick ones.
-            executor = MultiThreadedExecutor(num_threads=2 + len(node.names))
+            # A thread per actuator for its slow services, and three more: the default
+            # group (parameters), the timers, and enable and the stops.
+            executor = MultiThreadedExecutor(num_threads=3 + len(node.names))
             executor.add_node(node)
             executor.spin()
     finally:

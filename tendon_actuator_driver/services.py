@@ -15,7 +15,7 @@ import math
 import threading
 
 import numpy as np
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
 from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
@@ -32,12 +32,13 @@ HOLD_RANGE = (0.1, 60.0)
 DEFAULT_HOLD = 2.5
 MAX_SWEEP_TIME = 900.0
 #: Tare's evidence that the tendon is at rest and unloaded: the motor unpowered for
-#: TARE_REST s, then over TARE_WINDOW s the reading steady within TARE_STEADY N (first
-#: half against second half) and the spool still within TARE_STILL m/s.
+#: TARE_REST s, then over TARE_WINDOW s the reading steady within TARE_STEADY N and the
+#: spool still within TARE_STILL m/s, both judged on the means of TARE_CHUNKS parts.
 TARE_REST = 1.0
 TARE_WINDOW = 0.5
 TARE_STEADY = 1.0
 TARE_STILL = 0.001
+TARE_CHUNKS = 5
 
 
 class ActuatorServices:
@@ -47,16 +48,24 @@ class ActuatorServices:
         self._node = node
         self._handles: list = []
         h = self._handles
+        # Enable and the stops answer at once and may run side by side, in a group that
+        # nothing slow shares: an emergency stop never waits behind a clear_fault (which
+        # waits for the boards) or a timer. The executor has a thread per actuator for
+        # the slow groups and three more (run()).
+        quick = ReentrantCallbackGroup()
         for i, n in enumerate(node.names):
             # One group per actuator for its slow services: a long sweep on one actuator
-            # never holds up another's tare (the executor has a thread per actuator).
+            # never holds up another's tare.
             slow = MutuallyExclusiveCallbackGroup()
             h.append(node.create_service(SetBool, f'{n}/enable',
-                                         lambda rq, rs, i=i: self._enable_callback(i, rq, rs)))
+                                         lambda rq, rs, i=i: self._enable_callback(i, rq, rs),
+                                         callback_group=quick))
             h.append(node.create_service(Trigger, f'{n}/emergency_stop',
-                                         lambda rq, rs, i=i: self._estop_callback(i, rs)))
+                                         lambda rq, rs, i=i: self._estop_callback(i, rs),
+                                         callback_group=quick))
             h.append(node.create_service(Trigger, f'{n}/clear_fault',
-                                         lambda rq, rs, i=i: self._clear_callback(i, rs)))
+                                         lambda rq, rs, i=i: self._clear_callback(i, rs),
+                                         callback_group=slow))
             h.append(node.create_service(
                 Trigger, f'{n}/tare', lambda rq, rs, i=i: self._tare_callback(i, rs),
                 callback_group=slow))
@@ -71,7 +80,8 @@ class ActuatorServices:
                 lambda rq, rs, i=i: self._calibrate_callback(i, rq, rs),
                 callback_group=slow))
         h.append(node.create_service(Trigger, 'emergency_stop',
-                                     lambda rq, rs: self._estop_callback(None, rs)))
+                                     lambda rq, rs: self._estop_callback(None, rs),
+                                     callback_group=quick))
 
     def destroy(self) -> None:
         """Destroy every service (idempotent)."""
@@ -112,6 +122,7 @@ class ActuatorServices:
         if loop is None or backend is None:
             response.message = 'the node is not configured'
             return response
+        seen = int(loop.faults[index])  # only these: not one latched while we clear
         if not backend.clear_faults(index):
             response.success = False
             response.message = 'the device did not clear its faults'
@@ -122,7 +133,7 @@ class ActuatorServices:
         except (Refused, TimeoutError) as e:
             response.message = f'clear_fault: {e}'
             return response
-        reason = loop.clear_fault(index)
+        reason = loop.clear_fault(index, seen)
         response.success = reason is None
         response.message = reason or 'faults cleared; actuator disabled, enable to drive'
         return response
@@ -149,16 +160,21 @@ class ActuatorServices:
                                 ticket=ticket)
             volts = np.array([v[0] for _, v in rows])
             speed = np.array([v[1] for _, v in rows])
-            if volts.size < 4 or not np.all(np.isfinite(volts)):
+            if volts.size < 2 * TARE_CHUNKS or not np.all(np.isfinite(volts)):
                 raise Refused('no valid load-cell readings')
+            if not np.all(np.isfinite(speed)):
+                raise Refused('no spool angle reading: cannot tell whether the spool is still')
             gain = settings.load_cell_gain
-            half = volts.size // 2
-            drift = abs(volts[half:].mean() - volts[:half].mean()) * gain
-            if drift > TARE_STEADY:
-                raise Refused(f'the reading is not steady: it moved {drift:.2f} N within '
+            # Means over a tenth of a second each: the noise averages out, a tendon that
+            # is being pulled or is still relaxing does not.
+            chunks = np.array_split(volts, TARE_CHUNKS)
+            means = np.array([c.mean() for c in chunks]) * gain
+            if np.ptp(means) > TARE_STEADY:
+                raise Refused(f'the reading is not steady: it moved {np.ptp(means):.2f} N within '
                               f'{TARE_WINDOW:g} s (at most {TARE_STEADY:g} N)')
-            if np.all(np.isfinite(speed)) and abs(speed.mean()) > TARE_STILL:
-                raise Refused(f'the spool is moving ({abs(speed.mean()) * 1e3:.2f} mm/s)')
+            moving = max(abs(c.mean()) for c in np.array_split(speed, TARE_CHUNKS))
+            if moving > TARE_STILL:
+                raise Refused(f'the spool is moving ({moving * 1e3:.2f} mm/s)')
             offset = float(volts.mean())
             change = (offset - settings.load_cell_offset) * gain
             if abs(change) > settings.tare_max_correction:

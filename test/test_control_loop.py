@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import threading
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -11,7 +13,7 @@ import pytest
 from tendon_actuator_driver.backend import Backend, SensorSample
 from tendon_actuator_driver.control_loop import (
     FAULT_COMMS_TIMEOUT, FAULT_EMERGENCY_STOP, FAULT_OVER_TENSION, FAULT_SENSOR_RANGE,
-    MODE_DISABLED, MODE_FAULT, MODE_TENSION, ActuatorSettings, ControlLoop)
+    MODE_DISABLED, MODE_FAULT, MODE_TENSION, ActuatorSettings, ControlLoop, Refused)
 from tendon_actuator_driver.core.plant import PlantParams
 from tendon_actuator_driver.params import default_settings
 from tendon_actuator_sim.sim_backend import SimBackend
@@ -255,3 +257,128 @@ def test_loop_thread_takes_its_realtime_priority():
         assert os.sched_getparam(loop._thread.native_id).sched_priority == 10
     finally:
         loop.stop()
+
+
+# ------------------------------------------------------------ found by the safety review
+
+def test_clear_fault_clears_only_the_faults_it_was_asked_about(sim_loop):
+    sim_loop.emergency_stop(0)
+    seen = int(sim_loop.faults[0])
+    sim_loop._latch(0, FAULT_OVER_TENSION)  # latched while the clear was on its way
+    reason = sim_loop.clear_fault(0, seen)
+    assert reason is not None and 'over-tension' in reason
+    assert sim_loop.faults[0] & FAULT_EMERGENCY_STOP and sim_loop.modes[0] == MODE_FAULT
+    assert sim_loop.clear_fault(0, int(sim_loop.faults[0])) is None
+
+
+def test_a_bad_hall_reading_faults_but_leaves_the_observer_usable():
+    backend = ScriptedBackend()
+    loop = make_loop(backend)
+    run(loop, 0.01)
+    assert loop.set_length_reference(0, 0.3) is None
+    backend.hall[0] = math.nan
+    run(loop, 0.002)
+    assert loop.faults[0] & FAULT_SENSOR_RANGE
+    backend.hall[0] = 1.0
+    run(loop, 0.01)
+    snap = loop.snapshot()
+    assert math.isfinite(snap.length[0]) and math.isfinite(snap.spool_angle[0])
+    assert all(math.isfinite(e.cumulative_angle) for e in loop.stored_lengths().values())
+    assert loop.clear_fault(0) is None and loop.enable(0, True) is None
+
+
+def test_raising_max_duty_after_a_clamp_is_bumpless(sim_loop):
+    s = sim_loop.settings[0]
+    sim_loop.apply_settings(0, replace(s, max_duty=0.2))
+    sim_loop.enable(0, True)
+    sim_loop.command(0, 150.0)
+    run(sim_loop, 1.0)
+    before = sim_loop.snapshot().duty[0]
+    assert before == pytest.approx(0.2)  # clamped: 150 N needs about 0.32
+    sim_loop.apply_settings(0, replace(s, max_duty=0.9))
+    duties = []
+    for _ in range(20):
+        run(sim_loop, 0.001)
+        duties.append(sim_loop.snapshot().duty[0])
+    # Each cycle moves by the velocity damping's quantisation noise (kv times the Hall
+    # steps, ~0.03); without bumpless transfer it would jump to the unclamped ~0.74.
+    assert abs(np.mean(duties) - before) < 0.05, duties
+    run(sim_loop, 2.0)
+    assert sim_loop.snapshot().duty[0] > 0.25  # and the new limit does take effect
+
+
+def test_a_sweep_above_max_tension_ends_before_the_fault(sim_loop):
+    ticket = sim_loop.begin_procedure(0, 'calibration')
+    sim_loop.set_open_loop(ticket, 0.4, 1.0)
+    s = sim_loop.settings[0]
+    # A wide margin: once the motor is cut, the lightly damped tendon rings on for a while.
+    sim_loop.apply_settings(0, replace(s, max_tension=80.0, tension_fault_margin=50.0))
+    run(sim_loop, 1.5)
+    assert sim_loop.modes[0] == MODE_DISABLED and sim_loop.faults[0] == 0
+    with pytest.raises(Refused, match='above max_tension'):
+        sim_loop.set_open_loop(ticket, 0.1)
+
+
+def test_calibration_starts_only_disabled(sim_loop):
+    sim_loop.enable(0, True)
+    with pytest.raises(Refused, match='disabled'):
+        sim_loop.begin_procedure(0, 'calibration')
+
+
+class StallingBackend(ScriptedBackend):
+    """A backend whose read blocks once for `block` s, or raises once."""
+
+    simulated = False
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.block = 0.0
+        self.fail = False
+
+    def read(self):
+        if self.fail:
+            self.fail = False
+            raise OSError('the transport died')
+        if self.block:
+            time.sleep(self.block)
+            self.block = 0.0
+        return super().read()
+
+
+def wait_for(predicate, timeout=3.0):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+
+
+def test_never_two_loop_threads():
+    backend = StallingBackend()
+    loop = ControlLoop(backend, [default_settings()])
+    loop.start()
+    wait_for(lambda: loop.counters.cycles > 5)
+    backend.block = 2.5
+    time.sleep(0.05)
+    loop.stop()  # gives up waiting after 2 s: the thread is still in its read
+    try:
+        loop.start()
+    except RuntimeError:
+        pass  # refused while the old thread lives: fine too
+    time.sleep(1.0)
+    names = [t.name for t in threading.enumerate()]
+    assert names.count('control_loop') <= 1
+    loop.stop()
+    wait_for(lambda: 'control_loop' not in [t.name for t in threading.enumerate()])
+
+
+def test_a_dead_loop_leaves_nothing_enabled():
+    backend = StallingBackend()
+    loop = ControlLoop(backend, [default_settings()])
+    loop.start()
+    wait_for(lambda: loop.counters.cycles > 5)
+    backend.fail = True
+    wait_for(lambda: not loop.running)
+    assert isinstance(loop.error, OSError)
+    assert 'not active' in loop.enable(0, True)
+    with pytest.raises(Refused):
+        loop.begin_procedure(0, 'tare')

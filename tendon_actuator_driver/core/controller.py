@@ -118,6 +118,7 @@ class TensionController:
         self.damping_term = z.copy()
         self.output = z.copy()
         self.transfer = z.copy()
+        self._raw = z.copy()  # the output before the duty limit
         """Bumpless-transfer duty left over from gain changes; fades with TRANSFER_TAU."""
         self._y_prev = z.copy()
         self._deriv = z.copy()            # filtered -dy/dt (N/s)
@@ -138,6 +139,12 @@ class TensionController:
             raise ValueError(f"unknown gain(s): {', '.join(sorted(unknown))}")
         _check_gains(changes)
         j = int(index)
+        if 'duty_limit' in changes and self._enabled[j]:
+            # The output is what was sent, clamped to the old limit: keep it there under a
+            # new limit too, and let the transfer term fade the difference in.
+            old, new = self.duty_limit[j], float(changes['duty_limit'])
+            sent = min(max(self._raw[j], -old), old)
+            self.transfer[j] += min(max(sent, -new), new) - min(max(self._raw[j], -new), new)
         before = (self.kp[j] * self._last_e[j] + self.kff[j] * self._last_r[j]
                   - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
         for name, value in changes.items():
@@ -203,12 +210,13 @@ class TensionController:
         grow = np.where(windup, 0.0, self.ki * dt * e / (1.0 + q * q))
         ilim = self.i_limit
         self.i_term = np.minimum(np.maximum(i_old + grow, -ilim), ilim)
-        u = np.minimum(np.maximum(rest + self.i_term, -lim), lim)
+        self._raw = rest + self.i_term
+        u = np.minimum(np.maximum(self._raw, -lim), lim)
         off = ~en
         if off.any():
             u[off] = 0.0
-            for arr in (self.i_term, self.transfer, self._deriv, self.p_term, self.ff_term,
-                        self.d_term, self.damping_term):
+            for arr in (self.i_term, self.transfer, self._raw, self._deriv, self.p_term,
+                        self.ff_term, self.d_term, self.damping_term):
                 arr[off] = 0.0
         self._enabled = en.copy()
         self._last_e = e
@@ -220,7 +228,7 @@ class TensionController:
     def reset(self, mask: Optional[np.ndarray] = None) -> None:
         """Clear the state of the actuators in `mask` (all when None); gains are kept."""
         sel = slice(None) if mask is None else np.asarray(mask, dtype=bool)
-        for arr in (self.p_term, self.i_term, self.transfer, self.d_term, self.ff_term,
+        for arr in (self.p_term, self.i_term, self.transfer, self._raw, self.d_term, self.ff_term,
                     self.damping_term, self.output, self._y_prev, self._deriv, self._last_e,
                     self._last_r, self._last_v):
             arr[sel] = 0.0

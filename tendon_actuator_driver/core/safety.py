@@ -14,7 +14,7 @@ Rules, each enforced here and nowhere else:
 
 * A tension command never changes the state. Only `enable` enters TENSION, and only
   from DISABLED, with no fault, in an active node, after the first sensor reading.
-* A procedure starts only from DISABLED (calibration and pretension also from TENSION),
+* A procedure starts only from DISABLED (pretension also from TENSION, slack),
   with no fault, in an active node; it is handed a `Ticket`.
 * Every stop (disable, emergency stop, a latched fault, a watchdog that disables,
   deactivation) ends the running procedure at once: its ticket goes stale, and the
@@ -48,7 +48,7 @@ PROCEDURES = {'calibration': MODE_OPEN_LOOP, 'pretension': MODE_PRETENSION,
 #: Modes in which the motor may be powered.
 DRIVING_MODES = (MODE_TENSION, MODE_OPEN_LOOP, MODE_PRETENSION)
 #: Where each procedure may start from.
-_START_MODES = {'calibration': (MODE_DISABLED, MODE_TENSION),
+_START_MODES = {'calibration': (MODE_DISABLED,),
                 'pretension': (MODE_DISABLED, MODE_TENSION),
                 'tare': (MODE_DISABLED,)}
 
