@@ -409,6 +409,11 @@ class Experiment:
                     self.out(f'{(m.stamp_ns - t_first) * 1e-9:7.2f} s  sweep {a.name}: '
                              f'duty {m.duty * 100:5.1f} %  tension {m.tension:7.1f} N')
                     state['next'] = wall + progress_every
+            # A sweep starts from disabled (from tension control it would drop the load).
+            disabled = self.call(a.enable, SetBool.Request(data=False), 10.0)
+            if not disabled.success:
+                raise ExperimentError(f'{a.name}: cannot disable for the sweep: '
+                                      f'{disabled.message}')
             request = CalibrateFeedforward.Request(duties=[float(d) for d in duties],
                                                    hold_time=float(hold), adopt=adopt)
             result = self.call(a.calibrate, request, 30.0 + 3.0 * sum(per_step), progress)

@@ -154,6 +154,8 @@ def test_calibrate_feedforward_adopts_on_good_fit(node_process, client):
     w.wait_measured()
     old = get_params(client, NODE, ['a.kff'])[0]
     set_params(client, NODE, {'a.kff': 0.001})
+    # A sweep starts from disabled; the node enabled `a` on activation.
+    assert client.call(SetBool, '/a/enable', SetBool.Request(data=False)).success
     req = CalibrateFeedforward.Request(duties=[0.08, 0.16, 0.24, 0.32], hold_time=2.0,
                                        adopt=True)
     r = client.call(CalibrateFeedforward, '/a/calibrate_feedforward', req, timeout=60.0,

@@ -134,6 +134,7 @@ def test_a_stop_cancels_the_calibration_sweep(sim, client):
     # or after e-stop + clear_fault (1,400 open-loop states, duty up to 0.30).
     w = sim()
     for stop in ('disable', 'estop'):
+        assert enable(client, 'a', False).success  # a sweep starts from disabled
         req = CalibrateFeedforward.Request(duties=[0.1, 0.2, 0.3], hold_time=1.0)
         sweep = BackgroundCall(CalibrateFeedforward, '/a/calibrate_feedforward', req)
         wait(client, lambda: w.last('a').mode == ActuatorState.MODE_OPEN_LOOP
@@ -281,6 +282,7 @@ def test_bad_calibration_requests_are_refused_before_anything_moves(sim, client)
 
 def test_a_long_sweep_blocks_no_one_and_sigint_stops_it(sim, client):
     w = sim()
+    assert enable(client, 'a', False).success  # a sweep starts from disabled
     req = CalibrateFeedforward.Request(duties=[0.05, 0.1], hold_time=60.0)
     sweep = BackgroundCall(CalibrateFeedforward, '/a/calibrate_feedforward', req)
     wait(client, lambda: w.last('a').mode == ActuatorState.MODE_OPEN_LOOP, 10.0, 'sweeping')
