@@ -112,6 +112,10 @@ def test_a_command_never_reenables_after_a_stop(sim, client):
         assert enable(client, 'a').success
         cmd(100.0)
         w.wait_state('a', lambda m: m.tension > 50.0, 3.0, 'a driving')
+        # The watchdog trips again (0.2 s without a command) and disables a ...
+        w.wait_state('a', lambda m: m.watchdog_tripped and m.mode == DISABLED, 3.0,
+                     'watchdog tripped again')
+        # ... and then the operator stops it.
         if stop == 'disable':
             assert enable(client, 'a', False).success
         else:
@@ -242,21 +246,23 @@ def test_lowering_max_tension_ramps_without_a_fault(sim, client):
                                     {'a.kp': 0.02, 'a.kv': 0.0}])
 def test_gain_and_limit_changes_are_bumpless(sim, client, change):
     # Reproduction: changing kff or i_limit stepped the duty (+0.21 and -0.27 for kff).
-    w = sim()
+    # The feedforward a little low, so that the integral carries part of the duty.
+    w = sim(**{'sim.noise': False, 'a.kff': 0.9 / 465.0})
     cmd = commander(client, 'a', w)
     cmd(150.0)
     client.spin_until(lambda: w.settled('a', 150.0, 3.0, 0.3), 10.0, 'a at 150 N')
-    client.spin_for(0.5)
+    client.spin_for(1.0)
+    before = [m.duty for m in w.states['a'][-10:]]  # the last 50 ms
     count = len(w.states['a'])
-    before = w.states['a'][-100:]
-    normal = max(abs(b.duty - a.duty) for a, b in zip(before, before[1:]))
     assert set_params(client, NODE, change)[0].successful
-    client.spin_for(0.5)
-    after = w.states['a'][count - 1:]
-    moved = max(abs(b.duty - a.duty) for a, b in zip(after, after[1:]))
-    # State at 200 Hz: one message spans 5 cycles of normal (noise-driven) change.
-    assert moved <= max(normal, 0.002) * 1.5, (change, moved, normal)
-    assert all(m.faults == 0 for m in after)
+    client.spin_for(0.3)
+    after = [m.duty for m in w.states['a'][count:count + 10]]
+    # Mean against mean: the Hall angle's quantisation moves the duty each cycle through
+    # the velocity damping; a bump is a step of the mean. Without bumpless transfer, kff
+    # to 0 steps it by about 0.3, i_limit to 0 by the integral's share.
+    step = abs(sum(after) / len(after) - sum(before) / len(before))
+    assert step < 0.03, (change, step, before, after)
+    assert all(m.faults == 0 for m in w.states['a'][count:])
 
 
 def test_bad_calibration_requests_are_refused_before_anything_moves(sim, client):
