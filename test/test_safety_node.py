@@ -304,7 +304,10 @@ def test_a_long_sweep_blocks_no_one_and_sigint_stops_it(sim, client):
     t0 = time.monotonic()
     w.proc.proc.send_signal(signal.SIGINT)
     code = w.proc.proc.wait(10.0)
-    assert time.monotonic() - t0 < 3.0 and code == 0
+    elapsed = time.monotonic() - t0
+    print(f'SIGINT during a sweep: the node exited {code} after {elapsed:.3f} s')
+    # The motors stop on the signal itself; the exit (teardown of DDS and all) follows.
+    assert elapsed < 3.0 and code == 0
     sweep.join(2.0)
 
 
