@@ -18,6 +18,7 @@ and emergency_stop (all actuators), /diagnostics, and /clock from a sim that ask
 from __future__ import annotations
 
 import collections
+import ctypes
 import faulthandler
 import functools
 import re
@@ -30,6 +31,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -60,11 +62,34 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
+#: The event handlers of every publisher made on configure: none. Jazzy's executor skips a
+#: destroyed publisher but not its QoS event handlers, so cleanup under a spinning
+#: executor could end it (`event_handler.add_to_wait_set`: InvalidHandle); the default
+#: handlers only log an incompatible subscriber, which that subscriber's side logs too.
+#: Each handler also left a dead weakref in the callback group on every cycle.
+NO_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+
 #: Snapshots waiting for the state publisher: 0.25 s at a 1 kHz loop.
 STATE_BACKLOG = 250
 NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 _LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
            'error': DiagnosticStatus.ERROR}
+
+
+def _find_malloc_trim() -> Optional[Callable[[int], int]]:
+    """glibc's malloc_trim, or None on another C library."""
+    try:
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+#: A configure takes about 8 MB from malloc (5.5 MB of it the DDS readers and writers of
+#: the services, for 8 actuators), in the arena of whichever executor thread runs the
+#: transition. Cleanup frees it, but glibc keeps it in that arena: each time another
+#: thread ran a configure, RSS went up by several MB and stayed (2-18 MB over 100 cycles,
+#: by which threads ran them). Trimming after cleanup gives it back to the system.
+_MALLOC_TRIM = _find_malloc_trim()
 
 
 class BackendFactory(Protocol):
@@ -245,14 +270,16 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self.loop.on_state = self._on_state
         self._restore_lengths()
         if getattr(backend, 'publish_clock', False):
-            self._clock_pub = self.create_publisher(Clock, '/clock', 10)
+            self._clock_pub = self.create_publisher(Clock, '/clock', 10,
+                                                    event_callbacks=NO_PUBLISHER_EVENTS)
             clock_rate = getattr(backend, 'clock_rate', rate)
             self._clock_every = max(1, int(round(rate / clock_rate)))
             self.loop.on_cycle = self._on_cycle
-        self._state_pubs = [self.create_lifecycle_publisher(ActuatorState, f'{n}/state',
-                                                            STATE_QOS)
-                            for n in self.names]
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._state_pubs = [self.create_lifecycle_publisher(
+            ActuatorState, f'{n}/state', STATE_QOS, event_callbacks=NO_PUBLISHER_EVENTS)
+            for n in self.names]
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10,
+                                               event_callbacks=NO_PUBLISHER_EVENTS)
         self._intake = CommandIntake(self)
         for i, n in enumerate(self.names):
             self._intake.subscribe(Float64, f'{n}/tension_command',
@@ -267,7 +294,8 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self._intake.start()
         topic = self.get_parameter('joint_states_topic').value
         if topic:
-            self._joint_pub = self.create_lifecycle_publisher(JointState, topic, STATE_QOS)
+            self._joint_pub = self.create_lifecycle_publisher(
+                JointState, topic, STATE_QOS, event_callbacks=NO_PUBLISHER_EVENTS)
             self._joint_period_ns = int(1e9 / self.get_parameter('joint_state_rate').value)
             self._next_joint_ns = 0
         self._diag_timer = self.create_timer(
@@ -390,6 +418,12 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
                 self.destroy_timer(timer)
         self._diag_timer = self._store_timer = None
         self.loop = None
+        # rclpy's callback group keeps a weak reference to each entity ever added and never
+        # drops it: without this, about 40 dead ones (5 kB) more on every cycle.
+        group = self.default_callback_group
+        group.entities.difference_update([r for r in list(group.entities) if r() is None])
+        if _MALLOC_TRIM is not None:
+            _MALLOC_TRIM(0)  # see _MALLOC_TRIM
 
     @property
     def backend(self) -> Optional[Backend]:

@@ -34,12 +34,17 @@ ROOT = Path(__file__).resolve().parents[1]
 NODE = '/tendon_actuator'
 
 
+def proc_status(pid: int, key: str) -> int:
+    """A number from /proc/<pid>/status (`VmRSS` in kB, `Threads`, ...)."""
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith(key + ':'):
+            return int(line.split()[1])
+    raise RuntimeError(f'no {key} for pid {pid}')
+
+
 def rss_bytes(pid: int) -> int:
     """Resident set size of a process (bytes), from /proc/<pid>/status."""
-    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-        if line.startswith('VmRSS:'):
-            return int(line.split()[1]) * 1024
-    raise RuntimeError(f'no VmRSS for pid {pid}')
+    return proc_status(pid, 'VmRSS') * 1024
 
 
 def cpu_seconds(pid: int) -> float:
@@ -248,6 +253,7 @@ def lifecycle(args: argparse.Namespace, workdir: Path) -> bool:
             transition(Transition.TRANSITION_CLEANUP)
         time.sleep(1.0)
         before = rss_bytes(node_proc.pid)
+        threads_before = proc_status(node_proc.pid, 'Threads')
         t0 = time.monotonic()
         for _ in range(args.cycles):
             transition(Transition.TRANSITION_CONFIGURE)
@@ -255,6 +261,7 @@ def lifecycle(args: argparse.Namespace, workdir: Path) -> bool:
         wall = time.monotonic() - t0
         time.sleep(1.0)
         after = rss_bytes(node_proc.pid)
+        threads_after = proc_status(node_proc.pid, 'Threads')
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -262,7 +269,8 @@ def lifecycle(args: argparse.Namespace, workdir: Path) -> bool:
     growth = (after - before) / MB
     print(f'    {args.cycles} cycles in {wall:.1f} s; RSS before {before / MB:.2f} MB, after '
           f'{after / MB:.2f} MB: growth {growth:+.2f} MB '
-          f'({(after - before) / args.cycles / 1e3:+.1f} kB per cycle)')
+          f'({(after - before) / args.cycles / 1e3:+.1f} kB per cycle); threads '
+          f'{threads_before} before, {threads_after} after')
     ok = growth < 1.0
     print(f'    growth goal < 1 MB: {"met" if ok else "NOT met"}', flush=True)
     return ok
