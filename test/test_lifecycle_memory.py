@@ -1,0 +1,48 @@
+"""What configure/cleanup cycles must not leave behind in the node (issue #16, item 8).
+
+RSS itself is measured by tools/bench_memory.py; here, in-process with a private
+Context and no executor, the two things that grew on every cycle and that a test can
+count exactly: dead weak references in the default callback group, and QoS event
+handlers of the publishers made on configure (which also raced the executor on cleanup).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from rclpy.parameter import Parameter  # noqa: E402
+
+
+@pytest.fixture
+def node():
+    from tendon_actuator_driver.node import ActuatorNode
+    from tendon_actuator_sim.sim_backend import SimBackendFactory
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    made = None
+    try:
+        made = ActuatorNode(SimBackendFactory(), context=context, parameter_overrides=[
+            Parameter('actuators', value=['a', 'b']), Parameter('autostart', value=False),
+            Parameter('length_store', value='')])
+        yield made
+    finally:
+        if made is not None:
+            made.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_cycles_leave_no_weakrefs_and_publishers_have_no_event_handlers(node):
+    group = node.default_callback_group
+    sizes = []
+    for _ in range(4):
+        node.trigger_configure()
+        assert node.loop is not None
+        publishers = node._state_pubs + [node._diag_pub] + (
+            [node._joint_pub] if node._joint_pub else [])
+        assert [p.event_handlers for p in publishers] == [[]] * len(publishers)
+        node.trigger_cleanup()
+        assert node.loop is None
+        sizes.append(len(group.entities))
+    assert sizes == [sizes[0]] * len(sizes)
+    assert all(ref() is not None for ref in group.entities)
