@@ -77,7 +77,7 @@ _LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
 
 
 def _find_malloc_trim() -> Optional[Callable[[int], int]]:
-    """glibc's malloc_trim, or None on another C library."""
+    """Return glibc's malloc_trim, or None on another C library."""
     try:
         return ctypes.CDLL(None).malloc_trim
     except (OSError, AttributeError):
