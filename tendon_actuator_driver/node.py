@@ -29,7 +29,7 @@ from typing import Callable, Deque, List, Optional, Protocol
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks
@@ -47,8 +47,8 @@ from tendon_actuator_msgs.msg import ActuatorState
 from .backend import Backend
 from .command_intake import COMMAND_QOS, CommandIntake
 from . import guards, length_store
-from .control_loop import (MODE_DISABLED, MODE_NAMES, MODE_TENSION, NO_REFERENCE,
-                           ControlLoop, LoopSnapshot, describe_faults)
+from .control_loop import ControlLoop, LoopSnapshot
+from .diagnostics import actuator_statuses
 from .errors import ConfigurationError, TendonActuatorError
 from .param_checks import CheckedDeclarations, parameter_descriptor
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
@@ -73,8 +73,6 @@ NO_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 #: Snapshots waiting for the state publisher: 0.25 s at a 1 kHz loop.
 STATE_BACKLOG = 250
 NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
-_LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
-           'error': DiagnosticStatus.ERROR}
 
 
 def _find_malloc_trim() -> Optional[Callable[[int], int]]:
@@ -542,58 +540,9 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         arr.header.stamp = self.get_clock().now().to_msg()
         snap = loop.snapshot()
         extra = self._backend.diagnostics() if self._backend is not None else []
-        c = loop.counters
-        running = loop.running
-        for i, name in enumerate(self.names):
-            faults = int(loop.faults[i])
-            tripped = bool(loop.watchdog_tripped[i])
-            if loop.error is not None:
-                level, message = 'error', f'control loop stopped: {loop.error!r}'
-            elif faults:
-                level, message = 'error', f'fault: {describe_faults(faults)}'
-            elif not running:
-                level, message = 'warn', 'inactive: control loop not running'
-            elif tripped:
-                level, message = 'warn', 'command watchdog tripped: no tension command'
-            elif snap is not None and not snap.measured[i]:
-                level, message = 'warn', 'no sensor reading yet'
-            elif loop.length_status[i].startswith('unreferenced: ') and \
-                    loop.length_status[i] != NO_REFERENCE:
-                level, message = 'warn', f'length {loop.length_status[i]}'
-            else:
-                mode = int(loop.modes[i])
-                level, message = 'ok', {MODE_TENSION: 'enabled', MODE_DISABLED: 'disabled'}.get(
-                    mode, f'{MODE_NAMES.get(mode, mode)} running')
-            values = {
-                'backend': self._factory.kind,
-                'mode': str(int(loop.modes[i])),
-                'last stop': loop.safety.stop_reason[i],
-                'faults': describe_faults(faults),
-                'setpoints refused': str(int(c.setpoints_refused[i])),
-                'stale commands': str(int(c.stale_commands[i])),
-                'last refusal': self._last_refusal[i],
-                'watchdog trips': str(int(c.watchdog_trips[i])),
-                'faults latched': str(int(c.faults_latched[i])),
-                'length': loop.length_status[i],
-                'control deadlines missed': str(c.deadlines_missed),
-                'host stalls': str(c.host_stalls),
-                'longest stall (s)': f'{c.longest_stall:.3f}',
-                'control loop scheduling': loop.priority_error or (
-                    f'SCHED_FIFO {loop.priority}' if loop.priority else 'normal'),
-                'state messages published': str(self._states_published),
-                'state messages dropped': str(self._states_dropped),
-                'control cycles': str(c.cycles),
-                'max cycle time (s)': f'{c.max_cycle_time:.6f}',
-            }
-            if snap is not None:
-                values['tension (N)'] = f'{snap.tension[i]:.3f}'
-                values['setpoint (N)'] = f'{snap.setpoint[i]:.3f}'
-            if i < len(extra):
-                values.update(extra[i])
-            arr.status.append(DiagnosticStatus(
-                level=_LEVELS[level], name=f'{self.get_name()}: {name}', message=message,
-                hardware_id=name,
-                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
+        arr.status.extend(actuator_statuses(
+            self.get_name(), self.names, self._factory.kind, loop, snap, extra,
+            self._last_refusal, self._states_published, self._states_dropped))
         arr.status.append(guards.clock_status(self))
         self._diag_pub.publish(arr)
 

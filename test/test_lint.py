@@ -7,6 +7,8 @@ ament linter, ament_copyright, is not published on PyPI, so it runs only where R
 installed from its own packages.
 """
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -18,9 +20,17 @@ PATHS = [str(ROOT / p) for p in ('tendon_actuator_driver', 'tendon_actuator_sim'
 
 @pytest.mark.linter
 def test_flake8():
-    main_with_errors = pytest.importorskip('ament_flake8.main').main_with_errors
-    rc, errors = main_with_errors(argv=PATHS)
-    assert rc == 0, f'{len(errors)} flake8 errors:\n' + '\n'.join(map(str, errors))
+    pytest.importorskip('ament_flake8.main')
+    # In a fresh interpreter: flake8 forks its workers, and a fork of this test process,
+    # which earlier tests left with DDS threads running, hung in the child.
+    code = ('import sys\n'
+            'from ament_flake8.main import main_with_errors\n'
+            'rc, errors = main_with_errors(argv=sys.argv[1:])\n'
+            'print("\\n".join(map(str, errors)), file=sys.stderr)\n'
+            'sys.exit(rc)\n')
+    done = subprocess.run([sys.executable, '-c', code, *PATHS], capture_output=True,
+                          text=True, timeout=150, cwd=str(ROOT))
+    assert done.returncode == 0, f'flake8 errors:\n{done.stderr}'
 
 
 @pytest.mark.linter

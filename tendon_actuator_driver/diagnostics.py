@@ -1,0 +1,79 @@
+"""The node's per-actuator diagnostics: one DiagnosticStatus per actuator.
+
+Level and message say the one thing an operator needs first (a fault, the loop stopped,
+inactive, the watchdog, no reading yet, an unreferenced length, or the mode); the values
+carry every counter, as diagnostic_updater's example reports them.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, List, Optional, Sequence
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+from .control_loop import (MODE_DISABLED, MODE_NAMES, MODE_TENSION, NO_REFERENCE,
+                           ControlLoop, LoopSnapshot, describe_faults)
+
+_LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
+           'error': DiagnosticStatus.ERROR}
+
+
+def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: ControlLoop,
+                      snap: Optional[LoopSnapshot], extra: List[Dict[str, str]],
+                      last_refusal: Sequence[str], states_published: int,
+                      states_dropped: int) -> List[DiagnosticStatus]:
+    """One status per actuator of `loop`; `extra`: the backend's own values per actuator."""
+    c = loop.counters
+    running = loop.running
+    statuses = []
+    for i, name in enumerate(names):
+        faults = int(loop.faults[i])
+        tripped = bool(loop.watchdog_tripped[i])
+        if loop.error is not None:
+            level, message = 'error', f'control loop stopped: {loop.error!r}'
+        elif faults:
+            level, message = 'error', f'fault: {describe_faults(faults)}'
+        elif not running:
+            level, message = 'warn', 'inactive: control loop not running'
+        elif tripped:
+            level, message = 'warn', 'command watchdog tripped: no tension command'
+        elif snap is not None and not snap.measured[i]:
+            level, message = 'warn', 'no sensor reading yet'
+        elif loop.length_status[i].startswith('unreferenced: ') and \
+                loop.length_status[i] != NO_REFERENCE:
+            level, message = 'warn', f'length {loop.length_status[i]}'
+        else:
+            mode = int(loop.modes[i])
+            level, message = 'ok', {MODE_TENSION: 'enabled', MODE_DISABLED: 'disabled'}.get(
+                mode, f'{MODE_NAMES.get(mode, mode)} running')
+        values = {
+            'backend': kind,
+            'mode': str(int(loop.modes[i])),
+            'last stop': loop.safety.stop_reason[i],
+            'faults': describe_faults(faults),
+            'setpoints refused': str(int(c.setpoints_refused[i])),
+            'stale commands': str(int(c.stale_commands[i])),
+            'last refusal': last_refusal[i],
+            'watchdog trips': str(int(c.watchdog_trips[i])),
+            'faults latched': str(int(c.faults_latched[i])),
+            'length': loop.length_status[i],
+            'control deadlines missed': str(c.deadlines_missed),
+            'host stalls': str(c.host_stalls),
+            'longest stall (s)': f'{c.longest_stall:.3f}',
+            'control loop scheduling': loop.priority_error or (
+                f'SCHED_FIFO {loop.priority}' if loop.priority else 'normal'),
+            'state messages published': str(states_published),
+            'state messages dropped': str(states_dropped),
+            'control cycles': str(c.cycles),
+            'max cycle time (s)': f'{c.max_cycle_time:.6f}',
+        }
+        if snap is not None:
+            values['tension (N)'] = f'{snap.tension[i]:.3f}'
+            values['setpoint (N)'] = f'{snap.setpoint[i]:.3f}'
+        if i < len(extra):
+            values.update(extra[i])
+        statuses.append(DiagnosticStatus(
+            level=_LEVELS[level], name=f'{node_name}: {name}', message=message,
+            hardware_id=name,
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
+    return statuses
