@@ -31,7 +31,6 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -176,8 +175,6 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self.add_post_set_parameters_callback(self._apply_parameters_callback)
 
         self.loop: Optional[ControlLoop] = None
-        # The timers (a length-store write syncs a file) share no group with a service.
-        self._timer_group = MutuallyExclusiveCallbackGroup()
         self._backend: Optional[Backend] = None
         self._service_set: Optional[ActuatorServices] = None
         self._intake: Optional[CommandIntake] = None
@@ -301,11 +298,11 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             self._next_joint_ns = 0
         self._diag_timer = self.create_timer(
             1.0 / self.get_parameter('diagnostics_rate').value, self._publish_diagnostics,
-            clock=self._steady, callback_group=self._timer_group)
+            clock=self._steady)
         if self._store_path:
             self._store_timer = self.create_timer(
                 self.get_parameter('length_store_period').value, self._save_lengths,
-                clock=self._steady, callback_group=self._timer_group)
+                clock=self._steady)
         self.get_logger().info(
             f"configured {len(self.names)} actuators ({', '.join(self.names)}) on the "
             f'{self._factory.kind} backend at {rate:g} Hz')
@@ -421,8 +418,8 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self.loop = None
         # rclpy's callback group keeps a weak reference to each entity ever added and never
         # drops it: without this, about 40 dead ones (5 kB) more on every cycle.
-        for group in (self.default_callback_group, self._timer_group):
-            group.entities.difference_update([r for r in list(group.entities) if r() is None])
+        group = self.default_callback_group
+        group.entities.difference_update([r for r in list(group.entities) if r() is None])
         if _MALLOC_TRIM is not None:
             _MALLOC_TRIM(0)  # see _MALLOC_TRIM
 
@@ -533,8 +530,10 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self._states_published += len(due)
 
     def _publish_diagnostics(self) -> None:
-        loop = self.loop
-        if loop is None or self._diag_pub is None:
+        # The timer shares the default group with the lifecycle transitions, so cleanup
+        # cannot run under it; the handles are still taken once.
+        loop, pub = self.loop, self._diag_pub
+        if loop is None or pub is None:
             return
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -544,7 +543,7 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             self.get_name(), self.names, self._factory.kind, loop, snap, extra,
             self._last_refusal, self._states_published, self._states_dropped))
         arr.status.append(guards.clock_status(self))
-        self._diag_pub.publish(arr)
+        pub.publish(arr)
 
 
 def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
@@ -570,7 +569,8 @@ def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
                     return 1
                 node.trigger_activate()
             # A thread per actuator for its slow services, and three more: the default
-            # group (parameters), the timers, and enable and the stops.
+            # group (lifecycle, parameters, timers), and enable and the stops (two may
+            # run at once).
             executor = MultiThreadedExecutor(num_threads=3 + len(node.names))
             executor.add_node(node)
             executor.spin()
