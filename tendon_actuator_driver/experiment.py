@@ -53,7 +53,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 from tendon_actuator_driver.core import report
 from tendon_actuator_driver.core.bag import is_complete_mcap, METADATA_FILE
-from tendon_actuator_driver.core.calibration import PAPER_DUTIES
+from tendon_actuator_driver.core.calibration import PAPER_DUTIES, sweep_step_time
 from tendon_actuator_driver.signals import ignore_signals
 from tendon_actuator_msgs.msg import ActuatorState
 from tendon_actuator_msgs.srv import CalibrateFeedforward
@@ -67,8 +67,6 @@ PAPER_REST = 2.0
 MIN_LEAD_IN = 1.0
 #: How long an actuator may take to show a new setpoint in its state (s).
 SETPOINT_TAKE_TIME = 1.0
-#: Duty ramp of the node's sweep (1/s), for estimating how long a sweep takes.
-SWEEP_RAMP_RATE = 1.0
 STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
 
@@ -394,7 +392,7 @@ class Experiment:
                   progress_every: float) -> List[CalibrateFeedforward.Response]:
         """Run the open-loop sweep on each actuator in turn, through calibrate_feedforward."""
         results = []
-        per_step = [hold + 2 * d / SWEEP_RAMP_RATE + min(hold, 1.0) for d in duties]
+        per_step = [sweep_step_time(d, hold) for d in duties]
         for a in self.actuators:
             self.out(f'experiment: {a.name}: open-loop sweep, duties '
                      f'{", ".join(f"{d * 100:g} %" for d in duties)}, {hold:g} s each, '

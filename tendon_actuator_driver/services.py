@@ -21,11 +21,8 @@ from std_srvs.srv import SetBool, Trigger
 from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
 
 from .control_loop import MODE_PRETENSION, Refused
-from .core.calibration import fit_feedforward
+from .core.calibration import PAPER_DUTIES, SWEEP_RAMP_RATE, fit_feedforward, sweep_step_time
 
-PAPER_SWEEP = (0.08, 0.16, 0.24, 0.32, 0.40, 0.48)
-#: Duty ramp of the calibration sweep (1/s): no step excites the spring mode.
-SWEEP_RAMP_RATE = 1.0
 #: Bounds of a calibration request: steps, hold time per step (s), the whole sweep (s).
 MAX_SWEEP_STEPS = 20
 HOLD_RANGE = (0.1, 60.0)
@@ -229,37 +226,33 @@ class ActuatorServices:
 
     @staticmethod
     def check_sweep(request, max_duty: float):
-        """The sweep a calibration request asks for, or the reason it is refused.
+        """The sweep a calibration request asks for: (duties, hold, min_r2).
 
-        Returns (duties, hold, min_r2, None) or (None, None, None, reason); nothing has
-        moved when it refuses.
+        Raises Refused with the reason; nothing has moved when it refuses.
         """
-        duties = [float(d) for d in request.duties] or list(PAPER_SWEEP)
+        duties = [float(d) for d in request.duties] or list(PAPER_DUTIES)
         hold = float(request.hold_time)
         min_r2 = float(request.min_r_squared)
         if not math.isfinite(hold) or hold < 0.0:
-            return None, None, None, f'hold_time {hold!r} must be finite and >= 0 (0: default)'
+            raise Refused(f'hold_time {hold!r} must be finite and >= 0 (0: default)')
         hold = hold or DEFAULT_HOLD
         if not HOLD_RANGE[0] <= hold <= HOLD_RANGE[1]:
-            return None, None, None, (f'hold_time {hold:g} s is outside [{HOLD_RANGE[0]:g}, '
-                                      f'{HOLD_RANGE[1]:g}] s')
+            raise Refused(f'hold_time {hold:g} s is outside [{HOLD_RANGE[0]:g}, '
+                          f'{HOLD_RANGE[1]:g}] s')
         if not math.isfinite(min_r2) or not 0.0 <= min_r2 <= 1.0:
-            return None, None, None, f'min_r_squared {min_r2!r} must be in [0, 1] (0: default)'
+            raise Refused(f'min_r_squared {min_r2!r} must be in [0, 1] (0: default)')
         min_r2 = min_r2 or 0.99
         if len(duties) > MAX_SWEEP_STEPS:
-            return None, None, None, (f'{len(duties)} duty steps: at most '
-                                      f'{MAX_SWEEP_STEPS}')
+            raise Refused(f'{len(duties)} duty steps: at most {MAX_SWEEP_STEPS}')
         bad = [d for d in duties if not (math.isfinite(d) and 0.0 < d <= max_duty)]
         if bad:
-            return None, None, None, f'duties must be in (0, max_duty={max_duty:g}]: {bad}'
+            raise Refused(f'duties must be in (0, max_duty={max_duty:g}]: {bad}')
         if len(set(duties)) < 2:
-            return None, None, None, ('a fit needs at least two distinct duties, got '
-                                      f'{sorted(set(duties))}')
-        total = sum(hold + 2 * d / SWEEP_RAMP_RATE + min(hold, 1.0) for d in duties)
+            raise Refused(f'a fit needs at least two distinct duties, got {sorted(set(duties))}')
+        total = sum(sweep_step_time(d, hold) for d in duties)
         if total > MAX_SWEEP_TIME:
-            return None, None, None, (f'the sweep would take {total:.0f} s, more than '
-                                      f'{MAX_SWEEP_TIME:g} s')
-        return duties, hold, min_r2, None
+            raise Refused(f'the sweep would take {total:.0f} s, more than {MAX_SWEEP_TIME:g} s')
+        return duties, hold, min_r2
 
     def _calibrate_callback(self, index, request, response):
         """Open-loop duty sweep, steady state per step, linear fit, Kff on a good fit.
@@ -272,11 +265,8 @@ class ActuatorServices:
         if loop is None:
             return response
         name = self._node.names[index]
-        duties, hold, min_r2, reason = self.check_sweep(request, loop.settings[index].max_duty)
-        if reason is not None:
-            response.message = f'calibration refused: {reason}'
-            return response
         try:
+            duties, hold, min_r2 = self.check_sweep(request, loop.settings[index].max_duty)
             ticket = loop.begin_procedure(index, 'calibration')
         except Refused as e:
             response.message = f'calibration refused: {e}'

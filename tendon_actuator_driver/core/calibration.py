@@ -13,6 +13,13 @@ import numpy as np
 
 #: The paper's sweep: 8 % ... 48 % in 8 % increments.
 PAPER_DUTIES: Tuple[float, ...] = (0.08, 0.16, 0.24, 0.32, 0.40, 0.48)
+#: Duty ramp of the node's calibration sweep (1/s): no step excites the spring mode.
+SWEEP_RAMP_RATE = 1.0
+
+
+def sweep_step_time(duty: float, hold: float) -> float:
+    """How long one step of the node's sweep takes (s): ramp up, hold, ramp down, rest."""
+    return hold + 2.0 * duty / SWEEP_RAMP_RATE + min(hold, 1.0)
 
 
 @dataclass(frozen=True)
