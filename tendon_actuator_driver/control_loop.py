@@ -129,7 +129,7 @@ class Counters:
     stale_commands: np.ndarray
     deadlines_missed: int = 0
     host_stalls: int = 0
-    """Cycles that started more than STALL_GAP late (hardware)."""
+    """Gaps between cycles of STALL_GAP_PERIODS or more (hardware)."""
     longest_stall: float = 0.0
     """The longest gap between two cycles (s)."""
     cycles: int = 0
@@ -437,9 +437,9 @@ class ControlLoop:
     def begin_procedure(self, index: int, kind: str) -> Ticket:
         """Start a procedure ('calibration' or 'tare'); raises Refused with the reason.
 
-        Calibration needs no fault and the actuator disabled or in tension control; tare
-        needs it disabled, unpowered for at least `rest` (see tare()). Every stop
-        cancels the procedure: its ticket goes stale.
+        Both need the actuator disabled, with no fault, in an active loop (the evidence
+        that the tendon may be tared is the tare service's to judge). Every stop cancels
+        the procedure: its ticket goes stale.
         """
         with self._lock:
             ticket = self.safety.begin(index, kind)
@@ -571,8 +571,8 @@ class ControlLoop:
         """Collect (t, value) of one actuator for `duration` seconds of loop time.
 
         Blocks the caller (not the loop); `pick` chooses the value (default: tension).
-        With a `ticket`, raises Refused as soon as its procedure is cancelled; any
-        capture raises Refused when the loop stops or an emergency stop is latched.
+        With a `ticket`, raises Refused as soon as its procedure is cancelled (any stop,
+        an emergency stop included); any capture raises Refused when the loop stops.
         """
         if not (math.isfinite(duration) and duration >= 0.0):
             raise ValueError(f'capture duration {duration!r} must be finite and >= 0')
@@ -786,7 +786,7 @@ class ControlLoop:
 
             # A zero setpoint means relax: no duty, and no integral winding up against a
             # slack tendon whose load cell reads a hair below zero.
-            closed = tension_mode & valid & (self._setpoint > 0.0) & self.safety.active
+            closed = tension_mode & valid & (self._setpoint > 0.0)
             measured = np.where(valid, self._tension, self._setpoint)
             duty = self.controller.update(
                 self._setpoint, measured, self.observer.velocity, closed, dt)
@@ -799,9 +799,10 @@ class ControlLoop:
                 # The readings this duty came from may predate the stall: send nothing
                 # computed from them; the next cycle starts afresh.
                 duty = np.zeros(self.n)
-            self._duty = self._limit_duty(duty)
+            driving = self._driving()  # no mode changes after this in the cycle
+            self._duty = self._limit_duty(duty, driving)
             self._t = self._next_time(dt)
-            self._last_driven = np.where(self._driving() & (self._duty != 0.0), self._t,
+            self._last_driven = np.where(driving & (self._duty != 0.0), self._t,
                                          self._last_driven)
             if self._captures:
                 self._cancel_captures()
@@ -811,7 +812,6 @@ class ControlLoop:
                 due = self._due()
                 if due.any():
                     snap = self._make_snapshot(sample, due)
-            driving = self._driving()
         self.backend.write(self._duty, driving)
         if snap is not None:
             self.on_state(snap)
@@ -822,11 +822,11 @@ class ControlLoop:
         """Which motors may be powered: the state machine's word, in an active loop."""
         return self.safety.driving()
 
-    def _limit_duty(self, duty: np.ndarray) -> np.ndarray:
+    def _limit_duty(self, duty: np.ndarray, driving: np.ndarray) -> np.ndarray:
         """The last word on what reaches a motor: finite, within max_duty, 0 unless driving."""
         duty = np.where(np.isfinite(duty), duty, 0.0)
         duty = np.clip(duty, -self._max_duty, self._max_duty)
-        return np.where(self._driving(), duty, 0.0)
+        return np.where(driving, duty, 0.0)
 
     def _check_stall(self) -> bool:
         """On hardware, a gap between cycles of stall_limit or more faults the driving."""
