@@ -48,6 +48,20 @@ STALL_GAP_PERIODS = 20
 TENSION_FILTER = 0.02
 
 
+@dataclass(eq=False)
+class _Capture:
+    """One caller's request for readings, served by the loop cycle by cycle."""
+
+    index: int
+    t_end: float
+    pick: Optional[Callable[[SensorSample, int], float]]
+    ticket: Optional[Ticket]
+    rows: list = field(default_factory=list)
+    done: threading.Event = field(default_factory=threading.Event)
+    cancelled: Optional[str] = None
+    """Why it ended early (its procedure cancelled, the loop stopped), if it did."""
+
+
 @dataclass
 class ActuatorSettings:
     """Everything the loop needs to know about one actuator (SI units)."""
@@ -228,7 +242,7 @@ class ControlLoop:
             faults_latched=np.zeros(n, dtype=np.int64),
             stale_commands=np.zeros(n, dtype=np.int64),
         )
-        self._captures: List[tuple] = []
+        self._captures: List[_Capture] = []
         self._restore: Dict[int, tuple] = {}
         self._pt_start = np.zeros(n)
         self._pt_integral = np.zeros(n)
@@ -576,9 +590,7 @@ class ControlLoop:
         """
         if not (math.isfinite(duration) and duration >= 0.0):
             raise ValueError(f'capture duration {duration!r} must be finite and >= 0')
-        done = threading.Event()
-        rows: list = []
-        entry = [index, self._t + duration, pick, rows, done, ticket, None]
+        entry = _Capture(index, self._t + duration, pick, ticket)
         with self._lock:
             if not self.safety.active:
                 raise Refused('the control loop is not running')
@@ -587,25 +599,25 @@ class ControlLoop:
             self._captures.append(entry)
         wall = timeout if timeout is not None else 10.0 + duration / max(
             self.real_time_factor if self.real_time_factor > 0 else 1.0, 1e-3) * 2.0
-        if not done.wait(wall):
+        if not entry.done.wait(wall):
             with self._lock:
                 if entry in self._captures:
                     self._captures.remove(entry)
             raise TimeoutError(f'capture of {duration} s did not finish in {wall:.1f} s')
-        if entry[6] is not None:
-            raise Refused(entry[6])
-        return rows
+        if entry.cancelled is not None:
+            raise Refused(entry.cancelled)
+        return entry.rows
 
     def _cancel_captures(self, all_of_them: bool = False) -> None:
         """End the captures of cancelled procedures (every capture when `all_of_them`)."""
         for entry in list(self._captures):
-            ticket = entry[5]
+            ticket = entry.ticket
             if all_of_them or (ticket is not None and not self.safety.valid(ticket)):
-                entry[6] = (f'{ticket.kind} cancelled: {self.safety.stop_reason[ticket.index]}'
-                            if ticket is not None else 'stopped: ' + self.safety.stop_reason[
-                                entry[0]])
+                reason = self.safety.stop_reason[entry.index]
+                entry.cancelled = (f'{ticket.kind} cancelled: {reason}' if ticket is not None
+                                   else f'stopped: {reason}')
                 self._captures.remove(entry)
-                entry[4].set()
+                entry.done.set()
 
     # ----------------------------------------------------------------- state
     @property
@@ -940,12 +952,12 @@ class ControlLoop:
 
     def _serve_captures(self, sample: SensorSample) -> None:
         for entry in list(self._captures):
-            index, t_end, pick, rows, done = entry[:5]
-            value = self._tension[index] if pick is None else pick(sample, index)
-            rows.append((self._t, value))
-            if self._t >= t_end - 1e-12:
+            i = entry.index
+            value = self._tension[i] if entry.pick is None else entry.pick(sample, i)
+            entry.rows.append((self._t, value))
+            if self._t >= entry.t_end - 1e-12:
                 self._captures.remove(entry)
-                done.set()
+                entry.done.set()
 
     def _due(self) -> np.ndarray:
         """Which actuators' state is due for publication now (and schedule the next)."""
