@@ -10,8 +10,9 @@ from typing import List
 
 from rcl_interfaces.msg import IntegerRange
 
-from . import can_backend
-from .node import make_main, parameter_descriptor
+from .canbus import can_backend
+from .canbus import parameters as can_parameters
+from .runtime.node import make_main, parameter_descriptor
 
 
 class CanBackendFactory:
@@ -20,23 +21,26 @@ class CanBackendFactory:
     kind = 'can'
 
     def declare_parameters(self, node, names: List[str]) -> None:
-        for spec in can_backend.BUS_PARAMETERS:
+        for spec in can_parameters.BUS_PARAMETERS:
             self._declare(node, spec.name, spec)
         for name in names:
-            for spec in can_backend.ACTUATOR_PARAMETERS:
+            for spec in can_parameters.ACTUATOR_PARAMETERS:
                 self._declare(node, f'{name}.{spec.name}', spec)
 
     @staticmethod
     def parameter_names(names: List[str]) -> List[str]:
         """Every parameter this factory declares for actuators `names`."""
-        return [s.name for s in can_backend.BUS_PARAMETERS] + [
-            f'{n}.{s.name}' for n in names for s in can_backend.ACTUATOR_PARAMETERS]
+        return [s.name for s in can_parameters.BUS_PARAMETERS] + [
+            f'{n}.{s.name}' for n in names for s in can_parameters.ACTUATOR_PARAMETERS]
 
     @staticmethod
-    def foreign_parameters(names: List[str]) -> List[str]:
-        """The sim's parameters: one YAML file drives both, so the driver ignores them."""
-        from tendon_actuator_sim.sim_backend import SimBackendFactory
-        return SimBackendFactory.parameter_names(names)
+    def foreign_namespaces(names: List[str]) -> List[str]:
+        """The sim's namespaces: one YAML file drives both, so the driver ignores them.
+
+        By namespace, not by name: the sim builds on the driver, never the reverse, so
+        the driver does not know the sim's parameters (the sim checks its own).
+        """
+        return ['sim.'] + [f'{n}.sim.' for n in names]
 
     @staticmethod
     def _declare(node, full_name: str, spec) -> None:
@@ -49,7 +53,7 @@ class CanBackendFactory:
         node.declare_parameter(full_name, spec.default, d)
 
     def create(self, node, names: List[str]) -> can_backend.CanBackend:
-        return can_backend.from_parameters(names, lambda n: node.get_parameter(n).value)
+        return can_parameters.from_parameters(names, lambda n: node.get_parameter(n).value)
 
 
 main = make_main(CanBackendFactory)

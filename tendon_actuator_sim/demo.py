@@ -24,8 +24,8 @@ from std_msgs.msg import Float64
 from tendon_actuator_msgs.msg import ActuatorState
 
 from tendon_actuator_driver.core.metrics import step_metrics
-from tendon_actuator_driver.experiment import default_sim_config
-from tendon_actuator_driver.signals import stop_on_signal
+from tendon_actuator_driver.lab.experiment import default_sim_config
+from tendon_actuator_driver.runtime.signals import stop_on_signal
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -1,6 +1,6 @@
 """`ros2 run tendon_actuator sim`: the actuator node over the plant model."""
 
-from tendon_actuator_driver.node import make_main
+from tendon_actuator_driver.runtime.node import make_main
 
 from .sim_backend import SimBackendFactory
 

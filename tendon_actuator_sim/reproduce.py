@@ -36,7 +36,7 @@ from tendon_actuator_driver.core.controller import (ControllerGains, PAPER_FF_PI
 from tendon_actuator_driver.core.metrics import step_metrics, StepMetrics
 from tendon_actuator_driver.core.observer import calibrate_ks, KsFit, LengthObserver
 from tendon_actuator_driver.core.plant import Plant, PlantParams
-from tendon_actuator_driver.core.report import PAPER_RISE_MS, PAPER_SSE_PCT
+from tendon_actuator_driver.lab.report import PAPER_RISE_MS, PAPER_SSE_PCT
 
 DT = 1e-3
 SETPOINTS: Tuple[float, ...] = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0)

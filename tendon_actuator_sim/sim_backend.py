@@ -13,9 +13,9 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from tendon_actuator_driver.backend import Backend, SensorSample
+from tendon_actuator_driver.runtime.backend import Backend, SensorSample
 from tendon_actuator_driver.core.plant import Plant, PlantParams
-from tendon_actuator_driver.params import ParamSpec
+from tendon_actuator_driver.runtime.params import ParamSpec
 
 
 #: The plant's sensor-noise parameters, zeroed by `sim.noise: false`.
@@ -98,7 +98,7 @@ class SimBackendFactory:
     kind = 'sim'
 
     def declare_parameters(self, node, names: List[str]) -> None:
-        from tendon_actuator_driver.node import parameter_descriptor as _descriptor
+        from tendon_actuator_driver.runtime.node import parameter_descriptor as _descriptor
         for prefix, specs in [('', SIM_PARAMETERS)] + [(f'{n}.', SIM_ACTUATOR_PARAMETERS)
                                                        for n in names]:
             for spec in specs:

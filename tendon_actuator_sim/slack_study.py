@@ -19,9 +19,9 @@ from typing import List, Optional
 
 import numpy as np
 
-from tendon_actuator_driver.control_loop import MODE_PRETENSION, ControlLoop
+from tendon_actuator_driver.runtime.control_loop import MODE_PRETENSION, ControlLoop
 from tendon_actuator_driver.core.metrics import step_metrics
-from tendon_actuator_driver.params import default_settings
+from tendon_actuator_driver.runtime.params import default_settings
 
 from .sim_backend import SimBackend
 

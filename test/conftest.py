@@ -36,7 +36,7 @@ def executable(name: str) -> List[str]:
     except (ImportError, LookupError, OSError):
         pass
     module = {'sim': 'tendon_actuator_sim.main', 'driver': 'tendon_actuator_driver.main',
-              'recorder': 'tendon_actuator_driver.recorder',
+              'recorder': 'tendon_actuator_driver.lab.recorder',
               'demo': 'tendon_actuator_sim.demo'}[name]
     return [sys.executable, '-m', module]
 

@@ -36,7 +36,7 @@ REQUEST = ['--actuator', 'a', '--rise-time', str(RISE_TIME), '--overshoot', str(
 def autotune(client, *args: str, timeout: float = 60.0):
     """Run autotune to its end while `client` spins (so its watcher keeps recording)."""
     with tempfile.TemporaryFile('w+') as log:
-        proc = subprocess.Popen([sys.executable, '-m', 'tendon_actuator_driver.autotune',
+        proc = subprocess.Popen([sys.executable, '-m', 'tendon_actuator_driver.lab.autotune',
                                  *args], stdout=log, stderr=subprocess.STDOUT, text=True,
                                 cwd=str(ROOT), env=os.environ.copy())
         try:
@@ -130,7 +130,7 @@ def test_autotune_meets_the_request_and_adopts_only_when_asked(node_process, cli
      'initial'),
 ])
 def test_bad_arguments_exit_2(args, words):
-    proc = subprocess.run([sys.executable, '-m', 'tendon_actuator_driver.autotune', *args],
+    proc = subprocess.run([sys.executable, '-m', 'tendon_actuator_driver.lab.autotune', *args],
                           capture_output=True, text=True, cwd=str(ROOT),
                           env=os.environ.copy(), timeout=30)
     assert proc.returncode == 2

@@ -25,8 +25,8 @@ from rosbags.rosbag2.errors import ReaderError
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 import yaml
 
-from tendon_actuator_driver.core import bag
-from tendon_actuator_driver.core.bag import Rosbag2Writer
+from tendon_actuator_driver.lab import bag
+from tendon_actuator_driver.lab.bag import Rosbag2Writer
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE_NS = 1_700_000_000_000_000_000
@@ -318,7 +318,7 @@ def test_default_name_is_ros2_bags():
 
 KILLED_WRITER = textwrap.dedent('''
     import struct, sys, time
-    from tendon_actuator_driver.core.bag import Rosbag2Writer
+    from tendon_actuator_driver.lab.bag import Rosbag2Writer
     writer = Rosbag2Writer(sys.argv[1], chunk_size=4096, flush_interval=None)
     writer.add_topic('/c', 'std_msgs/msg/Float64', 'float64 data\\n')
     i = 0

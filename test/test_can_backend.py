@@ -9,10 +9,11 @@ import can
 import numpy as np
 import pytest
 
-from tendon_actuator_driver.can_backend import (LINK_TIMEOUT, LINK_UP, CanBackend)
-from tendon_actuator_driver.core import protocol as p
-from tendon_actuator_driver.emulator import ActuatorBoardEmulator, FaultInjectingBus
-from tendon_actuator_driver.errors import BusError, ConfigurationError
+from tendon_actuator_driver.canbus.can_backend import (LINK_TIMEOUT, LINK_UP, CanBackend)
+from tendon_actuator_driver.canbus import protocol as p
+from tendon_actuator_driver.canbus.emulator import ActuatorBoardEmulator
+from tendon_actuator_driver.canbus.fault_injection import FaultInjectingBus
+from tendon_actuator_driver.core.errors import BusError, ConfigurationError
 
 IDS = [1, 2, 3, 4]
 NAMES = ["a", "b", "c", "d"]
@@ -172,8 +173,8 @@ def test_emulate_option_needs_no_bus(make_backend):
 
 
 def test_control_loop_holds_tension_over_the_emulated_bus():
-    from tendon_actuator_driver.control_loop import ControlLoop
-    from tendon_actuator_driver.params import default_settings
+    from tendon_actuator_driver.runtime.control_loop import ControlLoop
+    from tendon_actuator_driver.runtime.params import default_settings
     be = CanBackend(NAMES, IDS, emulate=True, emulator_options={"seed": 3})
     assert be.status_timeout == 0.5  # lenient on a shared host
     with be:
@@ -453,8 +454,8 @@ def test_unknown_interface_is_a_bus_error():
 
 
 def test_from_parameters_builds_the_backend_a_node_describes():
-    from tendon_actuator_driver.can_backend import (ACTUATOR_PARAMETERS, BUS_PARAMETERS,
-                                                    from_parameters)
+    from tendon_actuator_driver.canbus.parameters import (
+        ACTUATOR_PARAMETERS, BUS_PARAMETERS, from_parameters)
     values = {prm.name: prm.default for prm in BUS_PARAMETERS}
     for a in NAMES:
         values.update({f"{a}.{prm.name}": prm.default for prm in ACTUATOR_PARAMETERS})

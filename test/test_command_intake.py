@@ -21,7 +21,7 @@ from conftest import Client, stop_process
 rclpy = pytest.importorskip('rclpy')
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
-from tendon_actuator_driver.command_intake import (  # noqa: E402
+from tendon_actuator_driver.runtime.command_intake import (  # noqa: E402
     REORDER_WINDOW_NS, CommandIntake, _CommandStream)
 
 TOPIC = '/ns/x/tension_command'

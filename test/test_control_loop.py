@@ -10,12 +10,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tendon_actuator_driver.backend import Backend, SensorSample
-from tendon_actuator_driver.control_loop import (
+from tendon_actuator_driver.runtime.backend import Backend, SensorSample
+from tendon_actuator_driver.runtime.control_loop import (
     FAULT_COMMS_TIMEOUT, FAULT_EMERGENCY_STOP, FAULT_OVER_TENSION, FAULT_SENSOR_RANGE,
     MODE_DISABLED, MODE_FAULT, MODE_TENSION, ActuatorSettings, ControlLoop, Refused)
 from tendon_actuator_driver.core.plant import PlantParams
-from tendon_actuator_driver.params import default_settings
+from tendon_actuator_driver.runtime.params import default_settings
 from tendon_actuator_sim.sim_backend import SimBackend
 
 GAIN = PlantParams().load_cell_gain

@@ -11,7 +11,7 @@
 The boards are emulated inside the driver process (python-can's virtual bus connects
 buses of one process only). To reach them, the fault and shutdown tests run this file as
 a harness (``python test_driver_node.py --harness --ros-args ...``): the driver's own entry
-point, `tendon_actuator_driver.node.run`, with the driver's own backend factory, which only
+point, `tendon_actuator_driver.runtime.node.run`, with the driver's own backend factory, which only
 keeps a handle on the emulator, answers requests to it on stdin/stdout (inject a fault,
 show a board) and, once `run` has returned, prints what every board last received.
 """
@@ -55,10 +55,10 @@ def harness() -> int:
     """Run the driver as its executable does, with its emulated boards in reach."""
     import can
     from dataclasses import asdict
-    from tendon_actuator_driver import can_backend
-    from tendon_actuator_driver.emulator import FaultInjectingBus
+    from tendon_actuator_driver.canbus import parameters as can_parameters
+    from tendon_actuator_driver.canbus.fault_injection import FaultInjectingBus
     from tendon_actuator_driver.main import CanBackendFactory
-    from tendon_actuator_driver.node import run
+    from tendon_actuator_driver.runtime.node import run
 
     made = {'buses': []}
 
@@ -71,7 +71,7 @@ def harness() -> int:
 
     class Factory(CanBackendFactory):
         def create(self, node, names):
-            be = can_backend.from_parameters(
+            be = can_parameters.from_parameters(
                 names, lambda n: node.get_parameter(n).value, bus_factory=bus_factory,
                 emulator_options={'record_commands': 100_000})
             made['backend'] = be

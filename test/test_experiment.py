@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-from tendon_actuator_driver import analyze, experiment  # noqa: E402
-from tendon_actuator_driver.core import report  # noqa: E402
+from tendon_actuator_driver.lab import analyze, experiment  # noqa: E402
+from tendon_actuator_driver.lab import report, tables  # noqa: E402
 from tendon_actuator_msgs.msg import ActuatorState  # noqa: E402
 
 # rosbags' parser (lark) imports modules Python 3.11 deprecates; not ours to fix.
@@ -149,7 +149,7 @@ def test_experiment_runs_the_protocol_and_closes_the_bag(recorded):
     assert f'bag closed: {recorded["bag"]}' in output
     bag = recorded['bag']
     assert (bag / 'metadata.yaml').exists()
-    from tendon_actuator_driver.core.bag import is_complete_mcap
+    from tendon_actuator_driver.lab.bag import is_complete_mcap
     assert [is_complete_mcap(f) for f in bag.glob('*.mcap')] == [True]
 
 
@@ -259,7 +259,7 @@ def test_analyze_reads_what_an_independent_reader_reads(recorded, analyzed):
         [m.tendon_length for _, m in rows], [m.duty for _, m in rows],
         [m.mode for _, m in rows], [m.measured for _, m in rows])
     t0 = int(theirs.stamp_ns[theirs.measured].min())
-    expected = report.steps_csv([('bag', report.analyze_steps(theirs, t0).steps)])
+    expected = tables.steps_csv([('bag', report.analyze_steps(theirs, t0).steps)])
     assert (analyzed['out'] / 'report.csv').read_text() == expected
 
 

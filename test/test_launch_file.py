@@ -14,7 +14,7 @@ LAUNCH = ROOT / 'launch' / 'tendon_actuator.launch.py'
 
 def entry_points():
     text = (ROOT / 'setup.py').read_text()
-    return set(re.findall(r"'(\w+) = tendon_actuator_\w+\.\w+:main'", text))
+    return set(re.findall(r"'(\w+) = tendon_actuator_\w+(?:\.\w+)+:main'", text))
 
 
 def test_launch_file_names_installed_executables_and_config():

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from tendon_actuator_driver import length_store
-from tendon_actuator_driver.length_store import StoredLength, StoreError, check
+from tendon_actuator_driver.runtime import length_store
+from tendon_actuator_driver.runtime.length_store import StoredLength, StoreError, check
 
 TWO_PI = 2 * math.pi
 

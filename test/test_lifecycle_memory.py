@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 @pytest.fixture
 def node():
-    from tendon_actuator_driver.node import ActuatorNode
+    from tendon_actuator_driver.runtime.node import ActuatorNode
     from tendon_actuator_sim.sim_backend import SimBackendFactory
     context = rclpy.Context()
     rclpy.init(context=context)

@@ -96,7 +96,7 @@ def test_an_exception_in_a_transition_is_logged_with_its_traceback(client):
     """A backend whose create() raises: configure fails, says why, and the node lives."""
     code = ('import sys\n'
             'from tendon_actuator_sim.sim_backend import SimBackendFactory\n'
-            'from tendon_actuator_driver.node import run\n'
+            'from tendon_actuator_driver.runtime.node import run\n'
             'class Broken(SimBackendFactory):\n'
             '    def create(self, node, names):\n'
             "        raise RuntimeError('injected failure in create')\n"
@@ -243,7 +243,7 @@ def test_a_sim_that_publishes_its_own_clock_is_fine(node_process, client):
 # ------------------------------------------------------------------ the messages alone
 
 def test_unknown_parameters_are_named_with_the_nearest_known_one():
-    from tendon_actuator_driver.param_checks import unknown_parameters
+    from tendon_actuator_driver.runtime.param_checks import unknown_parameters
     known = {'biceps.max_tension', 'biceps.kp', 'can.channel', 'use_sim_time'}
     assert unknown_parameters(['biceps.kp', 'use_sim_time'], known) is None
     # rclpy's QoS overrides are rclpy's business.
@@ -254,7 +254,7 @@ def test_unknown_parameters_are_named_with_the_nearest_known_one():
 
 def test_refusals_name_the_parameter_the_value_and_what_is_allowed():
     from rcl_interfaces.msg import ParameterType
-    from tendon_actuator_driver.param_checks import parameter_descriptor, refusal
+    from tendon_actuator_driver.runtime.param_checks import parameter_descriptor, refusal
     d = parameter_descriptor('rate', 10.0, 5000.0)
     d.type = ParameterType.PARAMETER_DOUBLE
     assert refusal('control_rate', 1, 'DOUBLE', d, wrong_type=True) == (
@@ -274,7 +274,6 @@ def test_each_factory_names_exactly_what_it_declares(factory):
     from tendon_actuator_driver.main import CanBackendFactory
     from tendon_actuator_sim.sim_backend import SimBackendFactory
     cls = {'sim': SimBackendFactory, 'driver': CanBackendFactory}[factory]
-    other = {'sim': CanBackendFactory, 'driver': SimBackendFactory}[factory]
 
     class Declarations:
         def __init__(self):
@@ -285,4 +284,10 @@ def test_each_factory_names_exactly_what_it_declares(factory):
     node = Declarations()
     cls().declare_parameters(node, ['a', 'b'])
     assert sorted(node.names) == sorted(cls.parameter_names(['a', 'b']))
-    assert other.foreign_parameters(['a', 'b']) == cls.parameter_names(['a', 'b'])
+    # The sim knows the driver's parameters by name; the driver (which never imports the
+    # sim) knows the sim's by their namespaces.
+    if factory == 'driver':
+        assert SimBackendFactory.foreign_parameters(['a', 'b']) == cls.parameter_names(['a', 'b'])
+    else:
+        spaces = tuple(CanBackendFactory.foreign_namespaces(['a', 'b']))
+        assert all(name.startswith(spaces) for name in cls.parameter_names(['a', 'b']))

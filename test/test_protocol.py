@@ -8,8 +8,8 @@ import cantools
 import numpy as np
 import pytest
 
-from tendon_actuator_driver.core import protocol as p
-from tendon_actuator_driver.errors import ConfigurationError
+from tendon_actuator_driver.canbus import protocol as p
+from tendon_actuator_driver.core.errors import ConfigurationError
 
 DBC = Path(__file__).resolve().parents[1] / "tendon_actuator_driver" / "data" / \
     "tendon_actuator.dbc"

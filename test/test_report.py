@@ -10,8 +10,8 @@ import struct
 import numpy as np
 import pytest
 
-from tendon_actuator_driver.core import report
-from tendon_actuator_driver.core.report import ActuatorSeries
+from tendon_actuator_driver.lab import plots, report, tables
+from tendon_actuator_driver.lab.report import ActuatorSeries
 
 DT = 1e-3
 T0_NS = 1_700_000_000_000_000_000
@@ -185,7 +185,7 @@ def test_compare_steps_by_setpoint_and_occurrence():
 
 
 def test_text_and_markdown_tables():
-    table = report.step_table(_results('a', [100.0, 300.0]))
+    table = tables.step_table(_results('a', [100.0, 300.0]))
     text = table.text().splitlines()
     assert text[0].split()[:3] == ['actuator', 'step', 'setpoint']
     assert set(text[1]) <= {'-', ' '}
@@ -195,28 +195,28 @@ def test_text_and_markdown_tables():
     assert '–' in text[3]                                      # never settled: NaN
     md = table.markdown().splitlines()
     assert md[1].startswith('| --- | ---: |') and len(md) == 4
-    assert 'paper' not in report.step_table(_results('a', [120.0])).markdown()
-    assert 'paper' not in report.step_table(_results('a', [100.0]), paper=False).markdown()
+    assert 'paper' not in tables.step_table(_results('a', [120.0])).markdown()
+    assert 'paper' not in tables.step_table(_results('a', [100.0]), paper=False).markdown()
 
 
 def test_comparison_and_summary_tables():
     pairs = report.compare_steps(_results('a', [100.0, 200.0], rise=0.3),
                                  _results('a', [100.0], rise=0.15))
-    table = report.comparison_table(pairs, ('PID', 'FF-PID'))
+    table = tables.comparison_table(pairs, ('PID', 'FF-PID'))
     assert table.headers[2:4] == ['rise (ms) PID', 'rise (ms) FF-PID']
     assert table.rows[0][2:4] == ['300', '150']
     assert table.rows[1][2:4] == ['300', '–']
-    summary = report.summary_table([('PID', _results('a', [100.0, 300.0], err=0.02)),
+    summary = tables.summary_table([('PID', _results('a', [100.0, 300.0], err=0.02)),
                                     ('FF-PID', _results('a', [100.0], err=0.01))])
     assert [r[:3] for r in summary.rows] == [['a', 'PID', '2'], ['a', 'FF-PID', '1']]
     assert summary.rows[0][-2:] == ['2.00', '2.00']
-    single = report.summary_table([('run', _results('a', [100.0, 200.0]))])
+    single = tables.summary_table([('run', _results('a', [100.0, 200.0]))])
     assert len(single.rows) == 1 and single.rows[0][:2] == ['a', '2']
 
 
 def test_csv_is_long_and_full_precision():
     runs = [('PID', _results('a', [100.0, 300.0])), ('FF-PID', _results('b', [50.0]))]
-    rows = list(csv.DictReader(io.StringIO(report.steps_csv(runs))))
+    rows = list(csv.DictReader(io.StringIO(tables.steps_csv(runs))))
     assert [(r['run'], r['actuator'], r['setpoint_N']) for r in rows] == [
         ('PID', 'a', '100'), ('PID', 'a', '300'), ('FF-PID', 'b', '50')]
     assert float(rows[0]['rise_time_ms']) == pytest.approx(200.0)
@@ -226,21 +226,21 @@ def test_csv_is_long_and_full_precision():
 
 
 def test_reports_one_run_and_two():
-    one = report.RunReport('sim', 'a bag', {'a': _results('a', [100.0, 200.0])},
+    one = tables.RunReport('sim', 'a bag', {'a': _results('a', [100.0, 200.0])},
                            notes=['a: something left out'])
-    text = report.terminal_report([one])
+    text = tables.terminal_report([one])
     assert 'Steps' in text and 'Per actuator' in text and 'note: a: something' in text
-    md = report.markdown_report([one], ['tension.png'])
+    md = tables.markdown_report([one], ['tension.png'])
     assert md.startswith('# Step responses\n') and '![tension](tension.png)' in md
     assert '## Steps' in md and 'Table 4' in md
-    other = report.RunReport('bench', 'another bag', {'biceps': _results('biceps', [100.0])})
-    md2 = report.markdown_report([one, other])
+    other = tables.RunReport('bench', 'another bag', {'biceps': _results('biceps', [100.0])})
+    md2 = tables.markdown_report([one, other])
     assert '# Step responses: sim against bench' in md2
     assert '| a \\| biceps |' in md2                           # a pipe in a cell, escaped
     assert 'rise (ms) sim | rise (ms) bench' in md2
-    assert 'a | biceps' in report.terminal_report([one, other])
-    empty = report.RunReport('x', 'nothing', {'a': []})
-    assert 'Steps' not in report.terminal_report([empty])
+    assert 'a | biceps' in tables.terminal_report([one, other])
+    empty = tables.RunReport('x', 'nothing', {'a': []})
+    assert 'Steps' not in tables.terminal_report([empty])
 
 
 def png_size(path):
@@ -254,12 +254,12 @@ def test_plots_are_pngs(tmp_path, paper_run):
     t, r, y = paper_run
     s = series(t, r, y, length=np.cumsum(np.gradient(y)) * 1e-4)
     steps = report.analyze_steps(s, T0_NS).steps
-    one = [[report.traces_for('sim', s, T0_NS, steps)]]
-    two = [[report.traces_for('sim', s, T0_NS, steps, align_on_first_step=True),
-            report.traces_for('bench', s, T0_NS, steps[:3], align_on_first_step=True)]]
+    one = [[plots.traces_for('sim', s, T0_NS, steps)]]
+    two = [[plots.traces_for('sim', s, T0_NS, steps, align_on_first_step=True),
+            plots.traces_for('bench', s, T0_NS, steps[:3], align_on_first_step=True)]]
     assert two[0][0].t[0] == pytest.approx(-2.0, abs=DT)
     for panels, tag in ((one, 'one'), (two, 'two')):
-        for plot in (report.plot_tension, report.plot_steps, report.plot_length):
+        for plot in (plots.plot_tension, plots.plot_steps, plots.plot_length):
             path = tmp_path / f'{plot.__name__}_{tag}.png'
             plot(panels, path)
             width, height = png_size(path)

@@ -25,10 +25,10 @@ hypothesis = pytest.importorskip('hypothesis')
 from hypothesis import HealthCheck, settings, strategies as st  # noqa: E402
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule  # noqa: E402
 
-from tendon_actuator_driver.control_loop import (  # noqa: E402
+from tendon_actuator_driver.runtime.control_loop import (  # noqa: E402
     DRIVING_MODES, MODE_DISABLED, MODE_FAULT, MODE_PRETENSION, MODE_TENSION, ControlLoop,
     Refused)
-from tendon_actuator_driver.params import default_settings  # noqa: E402
+from tendon_actuator_driver.runtime.params import default_settings  # noqa: E402
 from tendon_actuator_sim.sim_backend import SimBackend  # noqa: E402
 
 N = 2

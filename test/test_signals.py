@@ -7,7 +7,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy  # noqa: E402
-from tendon_actuator_driver.signals import stop_on_signal  # noqa: E402
+from tendon_actuator_driver.runtime.signals import stop_on_signal  # noqa: E402
 
 
 @pytest.fixture

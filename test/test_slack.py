@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 from conftest import StateWatcher
 
-from tendon_actuator_driver.control_loop import MODE_PRETENSION, MODE_TENSION, ControlLoop
-from tendon_actuator_driver.params import default_settings
+from tendon_actuator_driver.runtime.control_loop import MODE_PRETENSION, MODE_TENSION, ControlLoop
+from tendon_actuator_driver.runtime.params import default_settings
 from tendon_actuator_sim import slack_study
 from tendon_actuator_sim.sim_backend import SimBackend
 

@@ -9,7 +9,7 @@ pytest.importorskip('rclpy')
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from tendon_actuator_msgs.msg import ActuatorState  # noqa: E402
 
-from tendon_actuator_driver.state_cdr import (  # noqa: E402
+from tendon_actuator_driver.runtime.state_cdr import (  # noqa: E402
     MIDDLE_FIELDS, TERM_FIELDS, ActuatorStateEncoder)
 
 FIELDS = [f for f in ActuatorState.get_fields_and_field_types() if f != 'header']

@@ -119,7 +119,7 @@ def dds_sink(seconds: float) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
-    from tendon_actuator_driver.command_intake import COMMAND_QOS
+    from tendon_actuator_driver.runtime.command_intake import COMMAND_QOS
 
     rclpy.init()
     node = rclpy.create_node('bench_driver_floor_sink')
@@ -169,9 +169,9 @@ def dds_floor(count: int, spacing: float) -> dict:
 # ------------------------------------------------------------------ 1. loop jitter
 
 def loop_jitter(n: int, seconds: float) -> dict:
-    from tendon_actuator_driver.can_backend import CanBackend
-    from tendon_actuator_driver.control_loop import ControlLoop
-    from tendon_actuator_driver.params import default_settings
+    from tendon_actuator_driver.canbus.can_backend import CanBackend
+    from tendon_actuator_driver.runtime.control_loop import ControlLoop
+    from tendon_actuator_driver.runtime.params import default_settings
 
     names = [f'act{i}' for i in range(n)]
     be = CanBackend(names, list(range(1, n + 1)), emulate=True, emulator_options={'seed': n})
@@ -212,16 +212,16 @@ def loop_jitter(n: int, seconds: float) -> dict:
 
 def driver_child(report: str) -> int:
     """Run the driver as its executable does; on exit, write what the boards received."""
-    from tendon_actuator_driver import can_backend
+    from tendon_actuator_driver.canbus import parameters as can_parameters
     from tendon_actuator_driver.main import CanBackendFactory
-    from tendon_actuator_driver.node import ActuatorNode, run
+    from tendon_actuator_driver.runtime.node import ActuatorNode, run
 
     made: dict = {}
 
     class Factory(CanBackendFactory):
         def create(self, node, names):
-            be = can_backend.from_parameters(names, lambda k: node.get_parameter(k).value,
-                                             emulator_options={'record_commands': 2_000_000})
+            be = can_parameters.from_parameters(names, lambda k: node.get_parameter(k).value,
+                                                emulator_options={'record_commands': 2_000_000})
             made['node'], made['backend'] = node, be
             return be
 

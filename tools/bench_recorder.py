@@ -3,7 +3,7 @@
 
     python tools/bench_recorder.py [--actuators 8] [--rate 500] [--seconds 10]
 
-Runs three processes: the recorder (`python -m tendon_actuator_driver.recorder`), a
+Runs three processes: the recorder (`python -m tendon_actuator_driver.lab.recorder`), a
 publisher process (this script with --publisher) that publishes one state message per
 actuator every 1/R s for the given time, and this one, which measures the recorder's
 CPU time from /proc while the publisher runs, then stops the recorder with SIGINT,
@@ -67,7 +67,7 @@ def driver_state_depth() -> int:
     """History depth the driver's state publishers use (its STATE_QOS), 10 if unknown."""
     sys.path.insert(0, str(REPO))
     try:
-        from tendon_actuator_driver.node import STATE_QOS
+        from tendon_actuator_driver.runtime.node import STATE_QOS
     except ImportError:
         return 10
     finally:
@@ -192,7 +192,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(args.keep) if args.keep else Path(tmp) / 'bench_bag'
         recorder = subprocess.Popen(
-            [sys.executable, '-m', 'tendon_actuator_driver.recorder', '-o', str(bag),
+            [sys.executable, '-m', 'tendon_actuator_driver.lab.recorder', '-o', str(bag),
              '--discovery-interval', '0.2', '--poll-interval', str(args.poll_interval),
              *topic_names(args.actuators)],
             cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

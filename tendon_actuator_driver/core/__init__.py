@@ -1,7 +1,9 @@
-"""Pure physics and algorithms shared by the driver and the sim.
+"""The actuator's physics and algorithms, pure: shared by the driver, the sim and the lab.
 
-Nothing in this package imports rclpy or python-can: it is plain Python and numpy, so it
-is tested on its own and used by every backend alike.
+The plant, the tension controller, the length observer, calibration, step metrics,
+tuning and the safety state machine. Plain Python and numpy: nothing here imports rclpy,
+python-can, a file format (mcap, yaml) or matplotlib, nor any other room of the package,
+so it is tested on its own and used by every backend alike.
 """
 
 from .calibration import (FeedforwardFit, fit_feedforward, PAPER_DUTIES, steady_state_value,

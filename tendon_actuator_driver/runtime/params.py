@@ -12,8 +12,8 @@ from dataclasses import dataclass, replace
 from typing import Dict, Optional, Tuple, Union
 
 from .control_loop import HARDWARE_MAX_TENSION, TIMEOUT_ACTIONS, ActuatorSettings
-from .core.controller import TUNED
-from .core.plant import PlantParams
+from ..core.controller import TUNED
+from ..core.plant import PlantParams
 
 Value = Union[bool, int, float, str]
 

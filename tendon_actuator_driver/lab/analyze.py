@@ -15,7 +15,7 @@ against setpoint), steps.png (each step from its start) and length.png (tendon l
 into --out. With two bags: one comparison table, BAG against BAG2, and overlaid plots.
 
 Messages are decoded with the installed message classes (rclpy.serialization); the
-pure work is in tendon_actuator_driver.core.report. Exit status: 0 on a report, 1 when
+pure work is in tendon_actuator_driver.lab.report. Exit status: 0 on a report, 1 when
 no step or sweep was found, 2 when a bag cannot be read.
 """
 
@@ -32,8 +32,9 @@ from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tupl
 from mcap.exceptions import McapError
 from mcap.reader import make_reader, NonSeekingReader
 import numpy as np
-from tendon_actuator_driver.core import report
 import yaml
+
+from . import plots, report, tables
 
 STATE_TYPE = 'tendon_actuator_msgs/msg/ActuatorState'
 COMMAND_TYPE = 'std_msgs/msg/Float64'
@@ -213,7 +214,7 @@ def _origin(bag: BagData) -> int:
     return int(min(int(x.min()) for x in stamps)) if stamps else bag.start_ns
 
 
-def run_report(bag: BagData, label: str, options: argparse.Namespace) -> report.RunReport:
+def run_report(bag: BagData, label: str, options: argparse.Namespace) -> tables.RunReport:
     """Find the steps and sweeps of every actuator of one bag."""
     t0 = _origin(bag)
     steps: Dict[str, List[report.StepResult]] = {}
@@ -240,7 +241,7 @@ def run_report(bag: BagData, label: str, options: argparse.Namespace) -> report.
     n_state = sum(len(s) for s in bag.series.values())
     source = (f'`{bag.path}`: {duration:.1f} s, {n_state} state messages of '
               f'{len(bag.series)} actuator(s) ({", ".join(bag.series)})')
-    return report.RunReport(label, source, steps, sweeps, notes)
+    return tables.RunReport(label, source, steps, sweeps, notes)
 
 
 def _labels(paths: Sequence[Path], given: Optional[Sequence[str]]) -> List[str]:
@@ -252,20 +253,20 @@ def _labels(paths: Sequence[Path], given: Optional[Sequence[str]]) -> List[str]:
     return labels
 
 
-def _panels(bags: Sequence[BagData], runs: Sequence[report.RunReport]
-            ) -> List[List[report.Trace]]:
+def _panels(bags: Sequence[BagData], runs: Sequence[tables.RunReport]
+            ) -> List[List[plots.Trace]]:
     if len(bags) == 1:
         t0 = _origin(bags[0])
-        return [[report.traces_for(runs[0].label, s, t0, runs[0].steps.get(n, []))]
+        return [[plots.traces_for(runs[0].label, s, t0, runs[0].steps.get(n, []))]
                 for n, s in bags[0].series.items()]
     panels = []
     for a, b in report.pair_actuators(list(bags[0].series), list(bags[1].series)):
         panel = []
         for bag, run, name in ((bags[0], runs[0], a), (bags[1], runs[1], b)):
             if name is not None:
-                panel.append(report.traces_for(run.label, bag.series[name], _origin(bag),
-                                               run.steps.get(name, []),
-                                               align_on_first_step=True))
+                panel.append(plots.traces_for(run.label, bag.series[name], _origin(bag),
+                                              run.steps.get(name, []),
+                                              align_on_first_step=True))
         panels.append(panel)
     return panels
 
@@ -334,27 +335,27 @@ def main(argv: Optional[List[str]] = None) -> int:
                               else f'{labels[0]}_vs_{labels[1]}'.replace(' ', '_'))
     out.mkdir(parents=True, exist_ok=True)
     paper = not options.no_paper
-    plots: List[str] = []
+    figures: List[str] = []
     if not options.no_plots:
         panels = _panels(bags, runs)
-        for name, plot in (('tension.png', report.plot_tension),
-                           ('steps.png', report.plot_steps),
-                           ('length.png', report.plot_length)):
+        for name, plot in (('tension.png', plots.plot_tension),
+                           ('steps.png', plots.plot_steps),
+                           ('length.png', plots.plot_length)):
             if name == 'steps.png' and not any(r.all_steps() for r in runs):
                 continue
             plot(panels, out / name)
-            plots.append(name)
+            figures.append(name)
     written = []
     if options.format in ('md', 'both'):
-        (out / 'report.md').write_text(report.markdown_report(runs, plots, paper),
+        (out / 'report.md').write_text(tables.markdown_report(runs, figures, paper),
                                        encoding='utf-8')
         written.append('report.md')
     if options.format in ('csv', 'both'):
-        (out / 'report.csv').write_text(report.steps_csv([(r.label, r.all_steps())
+        (out / 'report.csv').write_text(tables.steps_csv([(r.label, r.all_steps())
                                                           for r in runs]), encoding='utf-8')
         written.append('report.csv')
-    sys.stdout.write(report.terminal_report(runs, paper))
-    print(f'\nwrote {", ".join(written + plots)} into {out}')
+    sys.stdout.write(tables.terminal_report(runs, paper))
+    print(f'\nwrote {", ".join(written + figures)} into {out}')
     if not any(r.all_steps() or r.sweeps for r in runs):
         print('analyze: no tension step and no open-loop sweep found '
               f'(smallest step counted: {options.min_step:g} N)', file=sys.stderr)

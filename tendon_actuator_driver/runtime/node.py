@@ -1,7 +1,7 @@
 """The one node both the driver and the sim present: topics, parameters, services, lifecycle.
 
 `ActuatorNode` owns every ROS interface and runs a `ControlLoop` over a backend made by
-a `BackendFactory`: the CAN hardware (`tendon_actuator_driver.can_backend`) or the plant
+a `BackendFactory`: the CAN hardware (`tendon_actuator_driver.canbus.can_backend`) or the plant
 model (`tendon_actuator_sim`). What a user sees is therefore identical by construction.
 
 Per actuator `<a>` (relative names, so a namespace applies):
@@ -45,10 +45,11 @@ from tendon_actuator_msgs.msg import ActuatorState
 
 from .backend import Backend
 from .command_intake import COMMAND_QOS, CommandIntake
-from . import guards, length_store
+from . import guards
+from . import length_store
 from .control_loop import ControlLoop, LoopSnapshot
 from .diagnostics import actuator_statuses
-from .errors import ConfigurationError, TendonActuatorError
+from ..core.errors import ConfigurationError, TendonActuatorError
 from .param_checks import CheckedDeclarations, parameter_descriptor
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
 from .services import ActuatorServices
@@ -101,6 +102,9 @@ class BackendFactory(Protocol):
 
     def foreign_parameters(self, names: List[str]) -> List[str]:
         """Optional: other backends' parameters, accepted and ignored (one YAML, both)."""
+
+    def foreign_namespaces(self, names: List[str]) -> List[str]:
+        """Optional: name prefixes another backend owns, accepted and ignored."""
 
     def create(self, node: Node, names: List[str]) -> Backend:
         """Build the (unopened) backend from the node's parameters (on configure)."""
@@ -171,7 +175,8 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
                     spec.description, spec.low, spec.high))
         factory.declare_parameters(self, self.names)
         foreign = getattr(factory, 'foreign_parameters', lambda names: [])
-        self.refuse_unknown_overrides(foreign(self.names))
+        foreign_namespaces = getattr(factory, 'foreign_namespaces', lambda names: [])
+        self.refuse_unknown_overrides(foreign(self.names), foreign_namespaces(self.names))
         self.add_post_set_parameters_callback(self._apply_parameters_callback)
 
         self.loop: Optional[ControlLoop] = None

@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Dict, Tuple
 
-from .errors import TendonActuatorError
+from ..core.errors import TendonActuatorError
 
 FORMAT = 'tendon_actuator/length_store'
 VERSION = 1

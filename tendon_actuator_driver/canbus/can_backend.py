@@ -3,7 +3,7 @@
 One `can.BusABC` is built from parameters with ``can.Bus(channel=..., interface=...,
 ignore_config=True)``, so any interface python-can supports (socketcan, pcan, slcan,
 gs_usb, virtual, ...) is a matter of configuration. The protocol is in
-:mod:`tendon_actuator_driver.core.protocol` and ``doc/can_protocol.md``.
+:mod:`tendon_actuator_driver.canbus.protocol` and ``doc/can_protocol.md``.
 
 Threads: the control loop calls :meth:`CanBackend.read` and :meth:`CanBackend.write` from
 its own thread. ``read()`` never touches the bus: it copies the latest status of every
@@ -40,16 +40,17 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Set
+from dataclasses import replace
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 import can
 import numpy as np
 
-from .backend import Backend, SensorSample
-from .core import protocol as p
-from .errors import BusError, ConfigurationError
-from .params import ParamSpec
+from ..runtime.backend import Backend, SensorSample
+from . import protocol as p
+from .link import (BoardLink, BusStats, LINK_DOWN, LINK_TIMEOUT, LINK_UP,  # noqa: F401
+                   LINK_WAITING, LinkStats)
+from ..core.errors import BusError, ConfigurationError
 
 _LOG = logging.getLogger(__name__)
 
@@ -76,75 +77,6 @@ not a bus fault, and should not latch one."""
 
 BusFactory = Callable[[], can.BusABC]
 
-# Link states of one actuator.
-LINK_DOWN = "bus down"
-LINK_WAITING = "waiting for status"
-LINK_UP = "up"
-LINK_TIMEOUT = "timeout"
-
-
-@dataclass
-class LinkStats:
-    """Counters of one actuator's link (monotonic since `open()`)."""
-
-    status_frames: int = 0
-    status_lost: int = 0
-    """Status frames missed, from gaps of their counter."""
-    malformed: int = 0
-    """Frames with this board's identifiers but an invalid payload."""
-    fault_frames: int = 0
-    heartbeats: int = 0
-    timeouts: int = 0
-    board_resets: int = 0
-    """Times the board was seen to have lost its configuration (reboot)."""
-    config_pushes: int = 0
-    config_rejected: int = 0
-    commands_lost_at_board: int = 0
-    """Duty commands the board missed, from its heartbeat (wrapping at 65536)."""
-    last_fault: int = 0
-    """The latest nonzero fault bits the board reported."""
-
-
-@dataclass
-class BusStats:
-    """Counters of the bus as a whole."""
-
-    opens: int = 0
-    reconnects: int = 0
-    errors: int = 0
-    """Bus errors that made the bus reopen (send/receive errors, bus-off)."""
-    error_frames: int = 0
-    unknown: int = 0
-    """Frames whose identifier is not ours (foreign, extended, other nodes)."""
-    tx_errors: int = 0
-    tx_dropped: int = 0
-    """Frames not sent because the bus was down."""
-    last_error: str = ""
-
-
-@dataclass
-class _Actuator:
-    index: int
-    node_id: int
-    group: int
-    slot: int
-    settings: Dict[int, float]
-    stats: LinkStats = field(default_factory=LinkStats)
-    link: str = LINK_DOWN
-    latched: bool = False
-    last_rx: float = -math.inf
-    counter: Optional[int] = None
-    status: Optional[p.Status] = None
-    faults: int = 0
-    heartbeat: Optional[p.Heartbeat] = None
-    configured: bool = False
-    awaiting: Set[int] = field(default_factory=set)
-    config_sent_at: float = -math.inf
-    config_error: str = ""
-    clear_acked: bool = False
-    duty: float = 0.0
-    enable: bool = False
-
 
 class CanBackend(Backend):
     """Actuator boards on one CAN bus.
@@ -166,7 +98,7 @@ class CanBackend(Backend):
         when emulating, the watchdog defaults to `EMULATED_TIMEOUT`.
     :param bus_kwargs: extra keyword arguments for ``can.Bus`` (``fd``, ``serial``, ...).
     :param bus_factory: builds the bus instead of ``can.Bus`` (tests, wrappers).
-    :param emulate: run an :class:`~tendon_actuator_driver.emulator.ActuatorBoardEmulator`
+    :param emulate: run an :class:`~tendon_actuator_driver.canbus.emulator.ActuatorBoardEmulator`
         for the boards on a private virtual bus, opened and closed with this backend.
     :param emulator_options: keyword arguments of the emulator (``seed``, ``params``...).
     """
@@ -240,7 +172,7 @@ class CanBackend(Backend):
         self._acts = []
         for i, k in enumerate(ids):
             g, s = p.group_of(k)
-            self._acts.append(_Actuator(i, k, g, s, dict(wire)))
+            self._acts.append(BoardLink(i, k, g, s, dict(wire)))
         self._by_node = {a.node_id: a for a in self._acts}
         self._groups = p.groups_for(ids)
         self._cmd_counter = {g: 0 for g in self._groups}
@@ -417,43 +349,9 @@ class CanBackend(Backend):
     def diagnostics(self) -> List[Dict[str, str]]:
         """Per-actuator key/values for /diagnostics: link, counters, device faults."""
         now = time.monotonic()
-        out = []
         with self._lock:
-            b = self._bus_stats
-            for a in self._acts:
-                s = a.stats
-                st = a.status
-                hb = a.heartbeat
-                faults = a.faults | (int(p.DeviceFault.COMM_TIMEOUT) if a.latched else 0)
-                out.append({
-                    "can interface": f"{self.interface} {self.channel}",
-                    "can node id": str(a.node_id),
-                    "can bus": self._bus_state,
-                    "can link": a.link + (" (latched)" if a.latched else ""),
-                    "status age (ms)": (f"{(now - a.last_rx) * 1e3:.1f}"
-                                        if math.isfinite(a.last_rx) else "never"),
-                    "status frames": str(s.status_frames),
-                    "status frames lost": str(s.status_lost),
-                    "malformed frames": str(s.malformed),
-                    "unknown frames (bus)": str(b.unknown),
-                    "bus reconnects": str(b.reconnects),
-                    "bus errors": str(b.errors),
-                    "last bus error": b.last_error,
-                    "tx errors (bus)": str(b.tx_errors),
-                    "link timeouts": str(s.timeouts),
-                    "board resets": str(s.board_resets),
-                    "board state": hb.state.name if hb is not None else "unknown",
-                    "board configured": str(a.configured).lower(),
-                    "board flags": p.flag_names(st.flags) if st is not None else "",
-                    "commands lost at board": str(s.commands_lost_at_board),
-                    "config pushes": str(s.config_pushes),
-                    "config error": a.config_error,
-                    "device faults": f"0x{faults:08X} {p.fault_names(faults)}".strip(),
-                    "last device fault": (f"0x{s.last_fault:08X} {p.fault_names(s.last_fault)}"
-                                          .strip()),
-                    "fault frames": str(s.fault_frames),
-                })
-        return out
+            return [a.diagnostics(self._bus_stats, f"{self.interface} {self.channel}",
+                                  self._bus_state, now) for a in self._acts]
 
     # ------------------------------------------------------------------ internals
 
@@ -518,7 +416,7 @@ class CanBackend(Backend):
             a.configured = False
             self._push_config(a, now)
 
-    def _push_config(self, a: _Actuator, now: float,
+    def _push_config(self, a: BoardLink, now: float,
                      keys: Optional[Sequence[int]] = None) -> None:
         """Queue settings `keys` (default: all) and a commit for board `a` (lock held)."""
         keys = list(a.settings) if keys is None else list(keys)
@@ -649,7 +547,7 @@ class CanBackend(Backend):
             self._delay = self.reconnect_delay  # a board talks: the bus works
             return False
 
-    def _on_status(self, a: _Actuator, st: p.Status, now: float) -> None:
+    def _on_status(self, a: BoardLink, st: p.Status, now: float) -> None:
         lost_config = not (st.flags & p.StatusFlag.CONFIGURED)
         if lost_config and a.configured:
             _LOG.warning("node %d lost its configuration (reset); sending it again",
@@ -682,7 +580,7 @@ class CanBackend(Backend):
         elif not a.awaiting:
             a.configured = True
 
-    def _on_fault(self, a: _Actuator, f: p.Fault) -> None:
+    def _on_fault(self, a: BoardLink, f: p.Fault) -> None:
         a.stats.fault_frames += 1
         if f.active and f.active != a.faults:
             _LOG.error("node %d reports device fault 0x%08X %s", a.node_id, f.active,
@@ -692,7 +590,7 @@ class CanBackend(Backend):
             a.stats.last_fault = f.active
         self._changed.notify_all()
 
-    def _on_heartbeat(self, a: _Actuator, hb: p.Heartbeat, now: float) -> None:
+    def _on_heartbeat(self, a: BoardLink, hb: p.Heartbeat, now: float) -> None:
         prev = a.heartbeat
         a.stats.heartbeats += 1
         if prev is not None:
@@ -705,7 +603,7 @@ class CanBackend(Backend):
                 a.stats.commands_lost_at_board += (hb.cmd_lost - prev.cmd_lost) & 0xFFFF
         a.heartbeat = hb
 
-    def _on_config_ack(self, a: _Actuator, ack: p.ConfigAck) -> None:
+    def _on_config_ack(self, a: BoardLink, ack: p.ConfigAck) -> None:
         if ack.key == p.ConfigKey.CLEAR_FAULTS:
             a.clear_acked = True
         elif ack.result != p.ConfigResult.OK:
@@ -716,70 +614,6 @@ class CanBackend(Backend):
         if not a.awaiting and a.status is not None and a.link == LINK_UP:
             a.configured = True
         self._changed.notify_all()
-
-
-# ---------------------------------------------------------------------- node parameters
-
-
-BUS_PARAMETERS = (
-    ParamSpec("can.interface", "socketcan",
-              "python-can interface: socketcan, pcan, slcan, gs_usb, virtual, ..."),
-    ParamSpec("can.channel", "can0",
-              "interface channel: can0, PCAN_USBBUS1, /dev/ttyACM0, ..."),
-    ParamSpec("can.bitrate", p.BITRATE,
-              "bus bit rate (bit/s); socketcan takes it from 'ip link' instead",
-              10_000, 1_000_000),
-    ParamSpec("can.emulate", False,
-              "emulate the boards on a private virtual bus: no hardware needed"),
-    ParamSpec("can.status_timeout", 0.0,
-              "board status older than this latches a comms fault (s); "
-              "0: 0.1, or 0.5 when emulating", 0.0, 10.0),
-    ParamSpec("can.reconnect_delay", 0.1,
-              "first wait before reopening a failed bus (s)", 0.001, 10.0),
-    ParamSpec("can.reconnect_max_delay", 5.0,
-              "longest wait between attempts to reopen the bus (s)", 0.001, 60.0),
-)
-"""Bus-wide parameters, all read-only once the node is configured."""
-
-ACTUATOR_PARAMETERS = (
-    ParamSpec("node_id", 0, "CAN node id of this actuator's board (1..63); "
-              "0: its position in 'actuators' plus one", 0, p.MAX_NODE_ID),
-    ParamSpec("board_watchdog_timeout", 0.0,
-              "the board cuts the motor when duty commands stop this long (s); "
-              "0: 0.1, or 0.5 when emulating", 0.0, 1.0),
-    ParamSpec("board_current_limit", DEFAULT_SETTINGS["current_limit"],
-              "the board latches OVERCURRENT above this motor current (A)", 0.1, 30.0),
-)
-"""Per-actuator parameters, declared as ``<actuator>.<name>``. The board also enforces
-the node's ``<actuator>.max_duty`` as its duty limit."""
-
-
-def from_parameters(names: Sequence[str], get: Callable[[str], Any],
-                    **extra: Any) -> CanBackend:
-    """Build an unopened CanBackend from a node's parameter values.
-
-    `get(name)` returns the value of a parameter of `BUS_PARAMETERS`, or of
-    ``<actuator>.<name>`` for `ACTUATOR_PARAMETERS` and ``<actuator>.max_duty``; this
-    keeps rclpy out of this module (pass ``lambda n: node.get_parameter(n).value``).
-    `extra` are further `CanBackend` keyword arguments that no parameter sets
-    (``emulator_options``, ``bus_factory``), for tools and tests.
-    """
-    ids = [int(get(f"{a}.node_id")) or i + 1 for i, a in enumerate(names)]
-    emulate = bool(get("can.emulate"))
-    timeout = float(get("can.status_timeout")) or None
-    be = CanBackend(names, ids, interface=str(get("can.interface")),
-                    channel=get("can.channel"), bitrate=int(get("can.bitrate")),
-                    status_timeout=timeout, reconnect_delay=float(get("can.reconnect_delay")),
-                    reconnect_max_delay=float(get("can.reconnect_max_delay")),
-                    emulate=emulate, **extra)
-    for i, a in enumerate(names):
-        settings = {"current_limit": float(get(f"{a}.board_current_limit")),
-                    "duty_limit": min(abs(float(get(f"{a}.max_duty"))), 1.0)}
-        watchdog = float(get(f"{a}.board_watchdog_timeout"))
-        if watchdog > 0.0:
-            settings["watchdog_timeout"] = watchdog
-        be.configure_actuator(i, settings)
-    return be
 
 
 def _key_name(key: int) -> str:

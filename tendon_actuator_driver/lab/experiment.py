@@ -37,9 +37,7 @@ import math
 import os
 from pathlib import Path
 import signal
-import subprocess
 import sys
-import tempfile
 import time
 from typing import Callable, Dict, List, NamedTuple, Optional, Sequence
 
@@ -51,76 +49,20 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
-from tendon_actuator_driver.core import report
-from tendon_actuator_driver.core.bag import is_complete_mcap, METADATA_FILE
-from tendon_actuator_driver.core.calibration import PAPER_DUTIES, sweep_step_time
-from tendon_actuator_driver.signals import ignore_signals
+from . import report, tables
+from .processes import (default_sim_config, ExperimentError,  # noqa: F401
+                        Recording, SimProcess)
+from .schedule import (MIN_LEAD_IN, PAPER_HOLD, PAPER_REST, PAPER_SETPOINTS,  # noqa: F401
+                       Phase, ramp_value, schedule_duration, step_schedule)
+from ..core.calibration import PAPER_DUTIES, sweep_step_time
+from ..runtime.signals import ignore_signals
 from tendon_actuator_msgs.msg import ActuatorState
 from tendon_actuator_msgs.srv import CalibrateFeedforward
 
 STATE_TYPE = 'tendon_actuator_msgs/msg/ActuatorState'
-PAPER_SETPOINTS = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0)
-#: The paper's closed-loop timing: 0 N until the step at 2 s, held until 5 s.
-PAPER_HOLD = 3.0
-PAPER_REST = 2.0
-#: Lead-in at 0 N before the first step when --rest is 0 (a baseline for the metrics).
-MIN_LEAD_IN = 1.0
 #: How long an actuator may take to show a new setpoint in its state (s).
 SETPOINT_TAKE_TIME = 1.0
 STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-
-
-class ExperimentError(Exception):
-    """The experiment cannot go on: say what is wrong and stop."""
-
-
-# ------------------------------------------------------------------------ schedule (pure)
-
-
-@dataclass(frozen=True)
-class Phase:
-    """Hold one setpoint: ramp to it (if ramping), then hold it for `duration` s."""
-
-    setpoint: float
-    duration: float
-    label: str
-
-
-def step_schedule(setpoints: Sequence[float], hold: float, rest: float) -> List[Phase]:
-    """Return the phases of a step protocol.
-
-    Rest at 0 N, then each setpoint held, with a rest at 0 N after each one when `rest` >
-    0 (a staircase otherwise), ending at 0 N.
-    """
-    if hold <= 0:
-        raise ValueError(f'hold must be positive, got {hold}')
-    if rest < 0:
-        raise ValueError(f'rest must not be negative, got {rest}')
-    n = len(setpoints)
-    phases = [Phase(0.0, rest if rest > 0 else MIN_LEAD_IN, 'rest')]
-    for k, sp in enumerate(setpoints, 1):
-        phases.append(Phase(float(sp), hold, f'step {k}/{n}'))
-        if rest > 0:
-            phases.append(Phase(0.0, rest, 'rest'))
-    if rest == 0:
-        phases.append(Phase(0.0, MIN_LEAD_IN, 'rest'))
-    return phases
-
-
-def schedule_duration(phases: Sequence[Phase], ramp: float) -> float:
-    """Return the total time of the phases (s), ramps included, starting from 0 N."""
-    total, value = 0.0, 0.0
-    for p in phases:
-        total += p.duration + (abs(p.setpoint - value) / ramp if ramp > 0 else 0.0)
-        value = p.setpoint
-    return total
-
-
-def ramp_value(start: float, target: float, rate: float, elapsed: float) -> float:
-    """Return the setpoint `elapsed` s into a ramp from `start` to `target` at `rate` N/s."""
-    if rate <= 0 or elapsed * rate >= abs(target - start):
-        return target
-    return start + math.copysign(elapsed * rate, target - start)
 
 
 # ------------------------------------------------------------------------ ROS side
@@ -417,7 +359,7 @@ class Experiment:
             result = self.call(a.calibrate, request, 30.0 + 3.0 * sum(per_step), progress)
             if not result.success:
                 raise ExperimentError(f'{a.name}: sweep failed: {result.message}')
-            self.out(report.Table(
+            self.out(tables.Table(
                 ['duty (%)', 'steady tension (N)'],
                 [[f'{d * 100:g}', f'{f:.1f}']
                  for d, f in zip(result.duty_steps, result.steady_tension)]).text())
@@ -427,85 +369,6 @@ class Experiment:
 
     def series(self) -> Dict[str, report.ActuatorSeries]:
         return {a.name: a.series() for a in self.actuators}
-
-
-# ------------------------------------------------------------------------ recording
-
-
-class Recording:
-    """The `recorder` executable in its own process, for the duration of a run."""
-
-    def __init__(self, bag: Path, topics: Sequence[str], use_sim_time: bool) -> None:
-        self.bag = bag
-        cmd = [sys.executable, '-m', 'tendon_actuator_driver.recorder', '-o', str(bag),
-               '--discovery-interval', '0.25', *topics,
-               '--ros-args', '-p', f'use_sim_time:={"true" if use_sim_time else "false"}']
-        self.process = subprocess.Popen(cmd)
-
-    def wait_ready(self, experiment: Experiment, topics: Sequence[str], timeout: float) -> None:
-        """Wait until the recorder subscribes to every one of `topics`."""
-        def ready() -> bool:
-            if self.process.poll() is not None:
-                raise ExperimentError(f'the recorder exited with {self.process.returncode} '
-                                      'before recording')
-            return all(any(info.node_name == 'recorder'
-                           for info in experiment.node.get_subscriptions_info_by_topic(t))
-                       for t in topics)
-        experiment.spin_until(ready, timeout, f'the recorder to subscribe to {", ".join(topics)}')
-
-    def stop(self, timeout: float = 30.0) -> int:
-        """Ask the recorder to close the bag (SIGINT) and wait; its exit status."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5)
-        return self.process.returncode
-
-    def complete(self) -> bool:
-        """Whether the bag was closed: metadata.yaml and every MCAP file with its footer."""
-        files = sorted(self.bag.glob('*.mcap'))
-        return (self.bag / METADATA_FILE).exists() and bool(files) and all(
-            is_complete_mcap(f) for f in files)
-
-
-def default_sim_config() -> Path:
-    """Return the package's two-actuator configuration, installed or in the source tree."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        path = Path(get_package_share_directory('tendon_actuator')) / 'config'
-    except (ImportError, LookupError):
-        path = Path(__file__).resolve().parents[1] / 'config'
-    return path / 'two_actuators.yaml'
-
-
-class SimProcess:
-    """The sim node in its own process, for --sim; its output kept for when it fails."""
-
-    def __init__(self, params_file: Path) -> None:
-        self.log = tempfile.TemporaryFile('w+')
-        self.process = subprocess.Popen(
-            [sys.executable, '-m', 'tendon_actuator_sim.main', '--ros-args',
-             '--params-file', str(params_file)], stdout=self.log, stderr=subprocess.STDOUT)
-
-    def check(self) -> None:
-        """Raise ExperimentError, with the sim's last output, if it has exited."""
-        if self.process.poll() is not None:
-            self.log.seek(0)
-            tail = ''.join(self.log.readlines()[-10:])
-            raise ExperimentError(f'the sim exited with {self.process.returncode}:\n{tail}')
-
-    def stop(self) -> None:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(10)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5)
-        self.log.close()
 
 
 # ------------------------------------------------------------------------ entry point
@@ -588,7 +451,7 @@ def _print_live_table(experiment: Experiment, t0_ns: int, out: Callable[[str], N
     found = [s for v in steps.values() for s in v]
     if not found:
         return False
-    out('\n' + report.step_table(found).text())
+    out('\n' + tables.step_table(found).text())
     return True
 
 

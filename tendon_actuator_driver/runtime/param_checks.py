@@ -17,7 +17,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.parameter import Parameter
 
-from .errors import ConfigurationError
+from ..core.errors import ConfigurationError
 
 #: Overrides rclpy itself reads without declaring them beforehand.
 STANDARD_PREFIXES = ('qos_overrides.',)
@@ -76,12 +76,15 @@ def refusal(name: str, value, expected_type: str, descriptor=None,
     return f"parameter '{name}' = {shown} refused"
 
 
-def unknown_parameters(given: Iterable[str], known: Collection[str]) -> Optional[str]:
+def unknown_parameters(given: Iterable[str], known: Collection[str],
+                       namespaces: Iterable[str] = ()) -> Optional[str]:
     """Name the `given` parameters that are not `known`, each with the nearest known name.
 
-    None when every one is known (or one of rclpy's own, `STANDARD_PREFIXES`).
+    None when every one is known, one of rclpy's own (`STANDARD_PREFIXES`), or in one of
+    `namespaces` (prefixes such as ``'sim.'`` that another backend owns).
     """
-    unknown = sorted(n for n in given if n not in known and not n.startswith(STANDARD_PREFIXES))
+    skip = STANDARD_PREFIXES + tuple(namespaces)
+    unknown = sorted(n for n in given if n not in known and not n.startswith(skip))
     if not unknown:
         return None
     parts: List[str] = []
@@ -130,14 +133,15 @@ class CheckedDeclarations:
                     break
         return refusal(name, value, expected, descriptor, reason, wrong_type)
 
-    def refuse_unknown_overrides(self, also_known: Iterable[str] = ()) -> None:
+    def refuse_unknown_overrides(self, also_known: Iterable[str] = (),
+                                 namespaces: Iterable[str] = ()) -> None:
         """Raise ConfigurationError naming every override no declaration took.
 
-        `also_known`: names that may be given but are not declared here (those of the
-        other backend, as one YAML file drives both).
+        `also_known` and `namespaces` (name prefixes): what may be given but is not
+        declared here (the other backend's parameters, as one YAML file drives both).
         """
         message = unknown_parameters(self._parameter_overrides,
-                                     set(self._parameters) | set(also_known))
+                                     set(self._parameters) | set(also_known), namespaces)
         if message is not None:
             raise ConfigurationError(message)
 

@@ -21,7 +21,7 @@ from std_srvs.srv import SetBool, Trigger
 from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
 
 from .control_loop import MODE_PRETENSION, Refused
-from .core.calibration import PAPER_DUTIES, SWEEP_RAMP_RATE, fit_feedforward, sweep_step_time
+from ..core.calibration import PAPER_DUTIES, SWEEP_RAMP_RATE, fit_feedforward, sweep_step_time
 
 #: Bounds of a calibration request: steps, hold time per step (s), the whole sweep (s).
 MAX_SWEEP_STEPS = 20

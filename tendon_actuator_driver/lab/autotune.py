@@ -49,12 +49,11 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 from tendon_actuator_msgs.msg import ActuatorState
 
-from tendon_actuator_driver.core.controller import ControllerGains, TUNED
-from tendon_actuator_driver.core.metrics import StepMetrics
-from tendon_actuator_driver.core.tuning import (design_gains, fit_plant,
-                                                identification_setpoints, MEASURED_SMOOTHING,
-                                                measure_step, Request, step_timing)
-from tendon_actuator_driver.signals import ignore_signals
+from ..core.controller import ControllerGains, TUNED
+from ..core.metrics import StepMetrics
+from ..core.tuning import (design_gains, fit_plant, identification_setpoints,
+                           MEASURED_SMOOTHING, measure_step, Request, step_timing)
+from ..runtime.signals import ignore_signals
 
 #: Gains the design sets; d_filter is kept as it is.
 DESIGNED = ('kp', 'ki', 'kd', 'kff', 'kv')

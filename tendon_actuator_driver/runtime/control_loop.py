@@ -4,7 +4,9 @@ It runs in a thread of its own at the configured rate, whatever the ROS executor
 doing, over any `Backend`. It imports no rclpy: the node hands it commands through
 `command()` and takes its state from `snapshot()` or the `on_state` callback, neither of
 which blocks the loop. Everything sent to a motor passes through `_limit_duty()`, the one
-place that enforces each actuator's duty limit, enable and fault state.
+place that enforces each actuator's duty limit, enable and fault state. The procedures
+callers ask of it (pretension, the calibration's drive, length references, captures) are
+in `procedures`; its settings, snapshot and counters in `loop_types`.
 """
 
 from __future__ import annotations
@@ -13,157 +15,25 @@ import math
 import os
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
 from .backend import COMMS_TIMEOUT_BIT, Backend, SensorSample
-from .core.controller import TUNED, ControllerGains, TensionController
-from .core.observer import LengthObserver
-from .core.safety import (DRIVING_MODES, FAULT_COMMS_TIMEOUT, FAULT_DEVICE,  # noqa: F401
-                          FAULT_EMERGENCY_STOP, FAULT_HOST_STALL, FAULT_NAMES,
-                          FAULT_OVER_TENSION, FAULT_SENSOR_RANGE, MODE_DISABLED, MODE_FAULT,
-                          MODE_NAMES, MODE_OPEN_LOOP, MODE_PRETENSION, MODE_TARE,
-                          MODE_TENSION, Refused, SafetyStateMachine, Ticket, describe_faults)
-from .length_store import StoredLength
-from .length_store import check as check_stored
-
-#: Hardware limit of the actuator (paper: maximum tension 350 N).
-HARDWARE_MAX_TENSION = 350.0
-
-TIMEOUT_ACTIONS = ('hold', 'zero', 'disable')
-
-# Slack take-up: a velocity loop on the observed tendon speed. The reflected mass is
-# large (the paper's inertias give ~240 kg at the tendon), so a gentle proportional
-# gain with an integral for the friction, and a small duty ceiling so a tendon that
-# never goes taut cannot be hauled hard.
-PRETENSION_KP = 4.0     # duty per m/s
-PRETENSION_KI = 20.0    # duty per m
-PRETENSION_DUTY = 0.1   # largest duty while reeling in
-NO_REFERENCE = 'unreferenced: no reference set'
-#: A gap between cycles this many periods long (and at least 20 ms) counts as a host stall.
-STALL_GAP_PERIODS = 20
-#: Time constant of the tension that a lowered over-tension level follows down (s).
-TENSION_FILTER = 0.02
+from ..core.controller import TensionController
+from ..core.observer import LengthObserver
+from ..core.safety import (DRIVING_MODES, FAULT_COMMS_TIMEOUT, FAULT_DEVICE,  # noqa: F401
+                           FAULT_EMERGENCY_STOP, FAULT_HOST_STALL, FAULT_NAMES,
+                           FAULT_OVER_TENSION, FAULT_SENSOR_RANGE, MODE_DISABLED, MODE_FAULT,
+                           MODE_NAMES, MODE_OPEN_LOOP, MODE_PRETENSION, MODE_TARE,
+                           MODE_TENSION, Refused, SafetyStateMachine, Ticket, describe_faults)
+from .loop_types import (HARDWARE_MAX_TENSION, NO_REFERENCE, STALL_GAP_PERIODS,  # noqa: F401
+                         TENSION_FILTER, TIMEOUT_ACTIONS, ActuatorSettings, Capture, Counters,
+                         LoopSnapshot)
+from .procedures import Procedures
 
 
-@dataclass(eq=False)
-class _Capture:
-    """One caller's request for readings, served by the loop cycle by cycle."""
-
-    index: int
-    t_end: float
-    pick: Optional[Callable[[SensorSample, int], float]]
-    ticket: Optional[Ticket]
-    rows: list = field(default_factory=list)
-    done: threading.Event = field(default_factory=threading.Event)
-    cancelled: Optional[str] = None
-    """Why it ended early (its procedure cancelled, the loop stopped), if it did."""
-
-
-@dataclass
-class ActuatorSettings:
-    """Everything the loop needs to know about one actuator (SI units)."""
-
-    gains: ControllerGains = field(default_factory=lambda: TUNED)
-    max_tension: float = 300.0
-    """Largest setpoint accepted (N); at most HARDWARE_MAX_TENSION."""
-    tension_fault_margin: float = 20.0
-    """Measured tension above max_tension + margin latches an over-tension fault (N)."""
-    max_duty: float = 0.9
-    """Largest duty magnitude ever sent to the motor driver (fraction)."""
-    max_setpoint_rate: float = 5000.0
-    """Rate limit applied to setpoint changes (N/s)."""
-    spool_radius: float = 0.004
-    ks_slope: float = 0.0
-    initial_length: float = 0.0
-    load_cell_gain: float = 100.0
-    """Tension per volt of the load-cell amplifier (N/V)."""
-    load_cell_offset: float = 0.0
-    """Amplifier output at zero tension (V)."""
-    load_cell_range: tuple = (-0.1, 5.1)
-    """Physical range of the amplifier output (V); outside it the reading is a fault."""
-    command_timeout: float = 0.0
-    """Watchdog on tension commands (s); 0 disables it."""
-    timeout_action: str = 'hold'
-    """What the watchdog does: 'hold' the last setpoint, ramp to 'zero' N, or 'disable'."""
-    state_rate: float = 100.0
-    """State publication rate (Hz, loop time)."""
-    pretension_tension: float = 5.0
-    """Tension at which slack counts as taken up (N)."""
-    pretension_speed: float = 0.005
-    """Tendon speed while reeling in slack (m/s); the jolt on going taut grows with it."""
-    pretension_timeout: float = 10.0
-    """Give up taking up slack after this long (s)."""
-    pretension_on_enable: bool = False
-    """Take up slack before closed-loop control every time the actuator is enabled."""
-    command_max_age: float = 0.5
-    """A command sent longer ago than this (source timestamp) is refused as stale (s);
-    0 accepts any age."""
-    tare_max_correction: float = 10.0
-    """Largest change of the zero (N) that tare accepts without an explicit override."""
-
-
-@dataclass
-class LoopSnapshot:
-    """A consistent copy of the loop's state after one cycle (arrays of length n)."""
-
-    stamp_ns: int
-    measured: np.ndarray
-    mode: np.ndarray
-    faults: np.ndarray
-    watchdog_tripped: np.ndarray
-    tension: np.ndarray
-    setpoint: np.ndarray
-    command: np.ndarray
-    duty: np.ndarray
-    motor_current: np.ndarray
-    spool_angle: np.ndarray
-    spool_angle_raw: np.ndarray
-    length: np.ndarray
-    velocity: np.ndarray
-    length_referenced: np.ndarray
-    p_term: np.ndarray
-    i_term: np.ndarray
-    d_term: np.ndarray
-    ff_term: np.ndarray
-    damping_term: np.ndarray
-    due: np.ndarray
-    """True for each actuator whose state is due for publication at this cycle."""
-
-
-@dataclass
-class Counters:
-    """Per-actuator event counters (arrays) and loop-wide timing figures."""
-
-    setpoints_refused: np.ndarray
-    watchdog_trips: np.ndarray
-    faults_latched: np.ndarray
-    stale_commands: np.ndarray
-    deadlines_missed: int = 0
-    host_stalls: int = 0
-    """Gaps between cycles of STALL_GAP_PERIODS or more (hardware)."""
-    longest_stall: float = 0.0
-    """The longest gap between two cycles (s)."""
-    cycles: int = 0
-    max_cycle_time: float = 0.0
-    wakeup_lateness: np.ndarray = field(default_factory=lambda: np.zeros(20000))
-    """Ring of the most recent cycle start delays after their deadline (s)."""
-    _wakeups: int = 0
-
-    def record_wakeup(self, late: float) -> None:
-        self.wakeup_lateness[self._wakeups % self.wakeup_lateness.size] = late
-        self._wakeups += 1
-
-    def lateness(self) -> np.ndarray:
-        """The recorded wake-up delays, oldest first (s)."""
-        ring = self.wakeup_lateness
-        k = self._wakeups
-        return ring[:k].copy() if k <= ring.size else np.roll(ring, -(k % ring.size))
-
-
-class ControlLoop:
+class ControlLoop(Procedures):
     """Closed-loop tension control of every actuator of one backend."""
 
     def __init__(
@@ -242,7 +112,7 @@ class ControlLoop:
             faults_latched=np.zeros(n, dtype=np.int64),
             stale_commands=np.zeros(n, dtype=np.int64),
         )
-        self._captures: List[_Capture] = []
+        self._captures: List[Capture] = []
         self._restore: Dict[int, tuple] = {}
         self._pt_start = np.zeros(n)
         self._pt_integral = np.zeros(n)
@@ -374,124 +244,6 @@ class ControlLoop:
             self._tripped[index] = False
         return None
 
-    def start_pretension(self, index: int) -> Optional[str]:
-        """Reel in slack gently until the load cell sees pretension_tension, then hold it.
-
-        Only for a slack tendon (below pretension_tension), with no fault, from disabled
-        or tension control. On going taut the length reference is set to the actuator's
-        `initial_length` and closed-loop control holds the pretension. Returns why not,
-        if it cannot start; `pretension_result(index)` tells how it ended.
-        """
-        with self._lock:
-            try:
-                self._pretension_preconditions(index)
-                self._begin_pretension(index)
-            except Refused as e:
-                return str(e)
-        return None
-
-    def _pretension_preconditions(self, index: int) -> None:
-        if not self._measured[index] or not self.observer.initialised[index]:
-            raise Refused('no sensor reading yet')
-        taut = self.settings[index].pretension_tension
-        if self._tension[index] >= taut:
-            raise Refused(f'the tendon is already taut: {self._tension[index]:.1f} N, at or '
-                          f'above pretension_tension {taut:g} N; relax it first (disable, '
-                          'or command 0 N)')
-
-    def _begin_pretension(self, index: int) -> None:
-        self._pt_ticket[index] = self.safety.begin(index, 'pretension')
-        self._pt_start[index] = self._t
-        self._pt_integral[index] = 0.0
-        self._pt_result[index] = None
-
-    def pretension_result(self, index: int) -> Optional[str]:
-        """None while taking up slack (or never asked); else 'ok: ...' or the failure."""
-        ticket = self._pt_ticket[index]
-        if self._pt_result[index] is None and ticket is not None \
-                and not self.safety.valid(ticket):
-            return f'failed: pretension cancelled: {self.safety.stop_reason[index]}'
-        return self._pt_result[index]
-
-    def _pretension(self, duty: np.ndarray, dt: float) -> np.ndarray:
-        """Velocity control at pretension_speed for actuators taking up slack."""
-        active = self._mode == MODE_PRETENSION
-        if not active.any():
-            return duty
-        for i in np.flatnonzero(active):
-            i = int(i)
-            s = self.settings[i]
-            ticket = self._pt_ticket[i]
-            if self._tension[i] >= s.pretension_tension:
-                self.observer.set_reference(i, s.initial_length)
-                self._referenced[i] = True
-                self._restore.pop(i, None)
-                self.length_status[i] = (f'referenced by pretension at '
-                                         f'{self._tension[i]:.1f} N')
-                self._pt_result[i] = (f'ok: taut at {self._tension[i]:.1f} N after '
-                                      f'{self._t - self._pt_start[i]:.2f} s; length set to '
-                                      f'{s.initial_length:.4f} m')
-                self._command[i] = s.pretension_tension
-                self._command_time[i] = math.inf  # its own setpoint: no stream to watch
-                self.safety.finish(ticket, into_tension=True,
-                                   reason='pretension done: holding the pretension')
-                self._follow_modes()
-            elif self._t - self._pt_start[i] > s.pretension_timeout:
-                self._pt_result[i] = (f'failed: no tension after {s.pretension_timeout:g} s '
-                                      'of reeling in')
-                self.safety.finish(ticket, reason='pretension timed out')
-        active = self._mode == MODE_PRETENSION
-        error = self._pt_speed - self.observer.velocity
-        self._pt_integral = np.where(active, self._pt_integral + PRETENSION_KI * error * dt, 0.0)
-        self._pt_integral = np.clip(self._pt_integral, 0.0, PRETENSION_DUTY)
-        reel = np.clip(PRETENSION_KP * error + self._pt_integral, 0.0, PRETENSION_DUTY)
-        return np.where(active, reel, duty)
-
-    # ----------------------------------------------------------------- procedures
-    def begin_procedure(self, index: int, kind: str) -> Ticket:
-        """Start a procedure ('calibration' or 'tare'); raises Refused with the reason.
-
-        Both need the actuator disabled, with no fault, in an active loop (the evidence
-        that the tendon may be tared is the tare service's to judge). Every stop cancels
-        the procedure: its ticket goes stale.
-        """
-        with self._lock:
-            ticket = self.safety.begin(index, kind)
-            if kind == 'calibration':
-                self._open_loop_duty[index] = 0.0
-                self._open_loop_target[index] = 0.0
-            return ticket
-
-    def finish_procedure(self, ticket: Ticket, reason: Optional[str] = None) -> None:
-        """End a procedure into DISABLED (a stale ticket changes nothing)."""
-        with self._lock:
-            self.safety.finish(ticket, reason=reason)
-
-    def procedure_valid(self, ticket: Ticket) -> bool:
-        """True while the procedure of `ticket` may go on."""
-        return self.safety.valid(ticket)
-
-    def set_open_loop(self, ticket: Ticket, duty: float, ramp_rate: float = math.inf) -> None:
-        """Drive the calibration's actuator open loop towards `duty`, at most `ramp_rate`/s.
-
-        Raises Refused if the procedure was cancelled (a stop, a fault, deactivation):
-        a cancelled sweep never drives again. A finite ramp keeps the lightly damped
-        motor-and-spring mode from ringing up to twice the steady tension.
-        """
-        if not math.isfinite(duty) or not ramp_rate > 0.0:
-            raise ValueError(f'duty {duty!r} must be finite and ramp_rate positive')
-        if ticket.kind != 'calibration':
-            raise Refused(f'open-loop duty needs a calibration ticket, not {ticket.kind}')
-        with self._lock:
-            self.safety.check(ticket)
-            index = ticket.index
-            self._open_loop_target[index] = float(duty)
-            self._open_loop_rate[index] = ramp_rate
-
-    def unpowered_for(self, index: int) -> float:
-        """How long actuator `index`'s motor has been unpowered (s of loop time)."""
-        return self._t - float(self._last_driven[index])
-
     def emergency_stop(self, index: Optional[int] = None) -> None:
         """Latch an emergency-stop fault: duty 0 until clear_fault."""
         indices = range(self.n) if index is None else [index]
@@ -516,108 +268,6 @@ class ControlLoop:
             except Refused as e:
                 return str(e)
         return None
-
-    def set_length_reference(self, index: int, length: float) -> Optional[str]:
-        """Declare the current tendon length of actuator `index` (m)."""
-        if not math.isfinite(length):
-            return f'length {length!r} is not finite'
-        if not self.observer.initialised[index]:
-            return 'no spool angle reading yet'
-        with self._lock:
-            self.observer.set_reference(index, float(length))
-            self._referenced[index] = True
-            self._restore.pop(index, None)
-            self.length_status[index] = 'referenced by set_length_reference'
-        return None
-
-    def restore_length(self, index: int, entry: StoredLength, tolerance: float) -> None:
-        """Restore a saved length reference at the first reading, if it is consistent."""
-        with self._lock:
-            self._restore[index] = (entry, tolerance)
-            if self.observer.initialised[index] and self._sample is not None:
-                self._apply_restore(index, float(self._sample.hall_angle[index]))
-
-    def refuse_length_store(self, reason: str) -> None:
-        """Say why no length could be restored (e.g. the store failed its checksum)."""
-        for i in range(self.n):
-            if not self._referenced[i]:
-                self.length_status[i] = f'unreferenced: {reason}'
-
-    def stored_lengths(self) -> Dict[str, StoredLength]:
-        """What to persist: every referenced actuator's angle, reading and length."""
-        with self._lock:
-            sample = self._sample
-            if sample is None:
-                return {}
-            ob = self.observer
-            return {self.names[i]: StoredLength(float(ob.cumulative_angle[i]),
-                                                float(sample.hall_angle[i]),
-                                                float(ob.length[i]))
-                    for i in range(self.n)
-                    if self._referenced[i] and ob.initialised[i]
-                    and 0.0 <= sample.hall_angle[i] < 2 * math.pi
-                    and math.isfinite(ob.cumulative_angle[i]) and math.isfinite(ob.length[i])}
-
-    def _apply_restore(self, index: int, reading: float) -> None:
-        entry, tolerance = self._restore.pop(index)
-        ok, offset, reason = check_stored(entry, reading, tolerance)
-        if ok:
-            ob = self.observer
-            ob.cumulative_angle[index] = entry.cumulative_angle
-            ob.set_reference(index, entry.length)
-            ob.cumulative_angle[index] = entry.cumulative_angle + offset
-            self._referenced[index] = True
-            self.length_status[index] = reason
-        else:
-            self.length_status[index] = f'unreferenced: {reason}'
-
-    def mean_load_cell_v(self, index: int, duration: float) -> float:
-        """Average raw load-cell voltage of one actuator over `duration` of loop time."""
-        samples = self.capture(index, duration, lambda s, i: s.load_cell_v[i])
-        values = np.array([v for _, v in samples])
-        if values.size == 0 or not np.all(np.isfinite(values)):
-            raise RuntimeError('no valid load-cell readings')
-        return float(values.mean())
-
-    def capture(self, index: int, duration: float,
-                pick: Callable[[SensorSample, int], float] = None,
-                timeout: Optional[float] = None, ticket: Optional[Ticket] = None) -> list:
-        """Collect (t, value) of one actuator for `duration` seconds of loop time.
-
-        Blocks the caller (not the loop); `pick` chooses the value (default: tension).
-        With a `ticket`, raises Refused as soon as its procedure is cancelled (any stop,
-        an emergency stop included); any capture raises Refused when the loop stops.
-        """
-        if not (math.isfinite(duration) and duration >= 0.0):
-            raise ValueError(f'capture duration {duration!r} must be finite and >= 0')
-        entry = _Capture(index, self._t + duration, pick, ticket)
-        with self._lock:
-            if not self.safety.active:
-                raise Refused('the control loop is not running')
-            if ticket is not None:
-                self.safety.check(ticket)
-            self._captures.append(entry)
-        wall = timeout if timeout is not None else 10.0 + duration / max(
-            self.real_time_factor if self.real_time_factor > 0 else 1.0, 1e-3) * 2.0
-        if not entry.done.wait(wall):
-            with self._lock:
-                if entry in self._captures:
-                    self._captures.remove(entry)
-            raise TimeoutError(f'capture of {duration} s did not finish in {wall:.1f} s')
-        if entry.cancelled is not None:
-            raise Refused(entry.cancelled)
-        return entry.rows
-
-    def _cancel_captures(self, all_of_them: bool = False) -> None:
-        """End the captures of cancelled procedures (every capture when `all_of_them`)."""
-        for entry in list(self._captures):
-            ticket = entry.ticket
-            if all_of_them or (ticket is not None and not self.safety.valid(ticket)):
-                reason = self.safety.stop_reason[entry.index]
-                entry.cancelled = (f'{ticket.kind} cancelled: {reason}' if ticket is not None
-                                   else f'stopped: {reason}')
-                self._captures.remove(entry)
-                entry.done.set()
 
     # ----------------------------------------------------------------- state
     @property
@@ -949,15 +599,6 @@ class ControlLoop:
             self.counters.watchdog_trips[i] += 1
             if self._timeout_action[i] == 'disable':
                 self.safety.watchdog_disable(i)
-
-    def _serve_captures(self, sample: SensorSample) -> None:
-        for entry in list(self._captures):
-            i = entry.index
-            value = self._tension[i] if entry.pick is None else entry.pick(sample, i)
-            entry.rows.append((self._t, value))
-            if self._t >= entry.t_end - 1e-12:
-                self._captures.remove(entry)
-                entry.done.set()
 
     def _due(self) -> np.ndarray:
         """Which actuators' state is due for publication now (and schedule the next)."""

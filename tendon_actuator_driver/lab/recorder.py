@@ -9,14 +9,14 @@ into the bag unchanged, with the middleware's reception time as log time and the
 publisher's source time as publish time. Each topic is subscribed once a publisher
 offers it, with a QoS that matches every publisher (rosbag2's rule), and the offered QoS
 profiles are recorded. SIGINT or SIGTERM finishes the bag; see
-tendon_actuator_driver.core.bag for what survives a SIGKILL.
+tendon_actuator_driver.lab.bag for what survives a SIGKILL.
 
 The hot path: rclpy's executor costs about 100 us of Python per message it dispatches,
 which at 8 x 500 Hz is nearly half a core. The subscriptions are therefore kept out of the
 executor (`DrainedCallbackGroup`) and a timer takes every waiting message in one go
 every few milliseconds, about 30 us per message including the middleware's own work.
 
-The bag format lives in tendon_actuator_driver.core.bag; this module is the ROS glue.
+The bag format lives in tendon_actuator_driver.lab.bag; this module is the ROS glue.
 """
 
 from __future__ import annotations
@@ -40,10 +40,10 @@ from rclpy.task import Future
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 from rclpy.utilities import remove_ros_args
 
-from tendon_actuator_driver.core.bag import (
+from .bag import (
     Rosbag2Writer, default_bag_name, message_definition, recover, type_description_hash,
 )
-from tendon_actuator_driver.signals import ignore_signals, stop_on_signal
+from ..runtime.signals import ignore_signals, stop_on_signal
 
 STATE_TYPE = 'tendon_actuator_msgs/msg/ActuatorState'
 """Type whose topics are recorded by default."""

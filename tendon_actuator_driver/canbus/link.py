@@ -1,0 +1,116 @@
+"""The CAN backend's bookkeeping of each board's link: its state, counters and report."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from typing import Dict, Optional, Set
+
+from . import protocol as p
+
+# Link states of one actuator.
+LINK_DOWN = "bus down"
+LINK_WAITING = "waiting for status"
+LINK_UP = "up"
+LINK_TIMEOUT = "timeout"
+
+
+@dataclass
+class LinkStats:
+    """Counters of one actuator's link (monotonic since `open()`)."""
+
+    status_frames: int = 0
+    status_lost: int = 0
+    """Status frames missed, from gaps of their counter."""
+    malformed: int = 0
+    """Frames with this board's identifiers but an invalid payload."""
+    fault_frames: int = 0
+    heartbeats: int = 0
+    timeouts: int = 0
+    board_resets: int = 0
+    """Times the board was seen to have lost its configuration (reboot)."""
+    config_pushes: int = 0
+    config_rejected: int = 0
+    commands_lost_at_board: int = 0
+    """Duty commands the board missed, from its heartbeat (wrapping at 65536)."""
+    last_fault: int = 0
+    """The latest nonzero fault bits the board reported."""
+
+
+@dataclass
+class BusStats:
+    """Counters of the bus as a whole."""
+
+    opens: int = 0
+    reconnects: int = 0
+    errors: int = 0
+    """Bus errors that made the bus reopen (send/receive errors, bus-off)."""
+    error_frames: int = 0
+    unknown: int = 0
+    """Frames whose identifier is not ours (foreign, extended, other nodes)."""
+    tx_errors: int = 0
+    tx_dropped: int = 0
+    """Frames not sent because the bus was down."""
+    last_error: str = ""
+
+
+@dataclass
+class BoardLink:
+    """What the backend knows of one board: its address, settings, link state and counters."""
+
+    index: int
+    node_id: int
+    group: int
+    slot: int
+    settings: Dict[int, float]
+    stats: LinkStats = field(default_factory=LinkStats)
+    link: str = LINK_DOWN
+    latched: bool = False
+    last_rx: float = -math.inf
+    counter: Optional[int] = None
+    status: Optional[p.Status] = None
+    faults: int = 0
+    heartbeat: Optional[p.Heartbeat] = None
+    configured: bool = False
+    awaiting: Set[int] = field(default_factory=set)
+    config_sent_at: float = -math.inf
+    config_error: str = ""
+    clear_acked: bool = False
+    duty: float = 0.0
+    enable: bool = False
+
+    def diagnostics(self, b: "BusStats", interface: str, bus_state: str,
+                    now: float) -> Dict[str, str]:
+        """This board's key/values for /diagnostics, with the bus's counters `b`."""
+        s = self.stats
+        st = self.status
+        hb = self.heartbeat
+        faults = self.faults | (int(p.DeviceFault.COMM_TIMEOUT) if self.latched else 0)
+        return {
+            "can interface": interface,
+            "can node id": str(self.node_id),
+            "can bus": bus_state,
+            "can link": self.link + (" (latched)" if self.latched else ""),
+            "status age (ms)": (f"{(now - self.last_rx) * 1e3:.1f}"
+                                if math.isfinite(self.last_rx) else "never"),
+            "status frames": str(s.status_frames),
+            "status frames lost": str(s.status_lost),
+            "malformed frames": str(s.malformed),
+            "unknown frames (bus)": str(b.unknown),
+            "bus reconnects": str(b.reconnects),
+            "bus errors": str(b.errors),
+            "last bus error": b.last_error,
+            "tx errors (bus)": str(b.tx_errors),
+            "link timeouts": str(s.timeouts),
+            "board resets": str(s.board_resets),
+            "board state": hb.state.name if hb is not None else "unknown",
+            "board configured": str(self.configured).lower(),
+            "board flags": p.flag_names(st.flags) if st is not None else "",
+            "commands lost at board": str(s.commands_lost_at_board),
+            "config pushes": str(s.config_pushes),
+            "config error": self.config_error,
+            "device faults": f"0x{faults:08X} {p.fault_names(faults)}".strip(),
+            "last device fault": (f"0x{s.last_fault:08X} {p.fault_names(s.last_fault)}"
+                                  .strip()),
+            "fault frames": str(s.fault_frames),
+        }

@@ -1,0 +1,150 @@
+"""What the control loop is configured with and what it reports: settings, snapshots, counters.
+
+Plain data (numpy arrays), no rclpy: the node reads them, the parameter table builds
+`ActuatorSettings`, the tests construct them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import threading
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..core.controller import ControllerGains, TUNED
+from ..core.safety import Ticket
+from .backend import SensorSample
+
+#: Hardware limit of the actuator (paper: maximum tension 350 N).
+HARDWARE_MAX_TENSION = 350.0
+
+TIMEOUT_ACTIONS = ('hold', 'zero', 'disable')
+
+# Slack take-up: a velocity loop on the observed tendon speed. The reflected mass is
+# large (the paper's inertias give ~240 kg at the tendon), so a gentle proportional
+# gain with an integral for the friction, and a small duty ceiling so a tendon that
+# never goes taut cannot be hauled hard.
+PRETENSION_KP = 4.0     # duty per m/s
+PRETENSION_KI = 20.0    # duty per m
+PRETENSION_DUTY = 0.1   # largest duty while reeling in
+NO_REFERENCE = 'unreferenced: no reference set'
+#: A gap between cycles this many periods long (and at least 20 ms) counts as a host stall.
+STALL_GAP_PERIODS = 20
+#: Time constant of the tension that a lowered over-tension level follows down (s).
+TENSION_FILTER = 0.02
+
+
+@dataclass(eq=False)
+class Capture:
+    """One caller's request for readings, served by the loop cycle by cycle."""
+
+    index: int
+    t_end: float
+    pick: Optional[Callable[[SensorSample, int], float]]
+    ticket: Optional[Ticket]
+    rows: list = field(default_factory=list)
+    done: threading.Event = field(default_factory=threading.Event)
+    cancelled: Optional[str] = None
+    """Why it ended early (its procedure cancelled, the loop stopped), if it did."""
+
+
+@dataclass
+class ActuatorSettings:
+    """Everything the loop needs to know about one actuator (SI units)."""
+
+    gains: ControllerGains = field(default_factory=lambda: TUNED)
+    max_tension: float = 300.0
+    """Largest setpoint accepted (N); at most HARDWARE_MAX_TENSION."""
+    tension_fault_margin: float = 20.0
+    """Measured tension above max_tension + margin latches an over-tension fault (N)."""
+    max_duty: float = 0.9
+    """Largest duty magnitude ever sent to the motor driver (fraction)."""
+    max_setpoint_rate: float = 5000.0
+    """Rate limit applied to setpoint changes (N/s)."""
+    spool_radius: float = 0.004
+    ks_slope: float = 0.0
+    initial_length: float = 0.0
+    load_cell_gain: float = 100.0
+    """Tension per volt of the load-cell amplifier (N/V)."""
+    load_cell_offset: float = 0.0
+    """Amplifier output at zero tension (V)."""
+    load_cell_range: tuple = (-0.1, 5.1)
+    """Physical range of the amplifier output (V); outside it the reading is a fault."""
+    command_timeout: float = 0.0
+    """Watchdog on tension commands (s); 0 disables it."""
+    timeout_action: str = 'hold'
+    """What the watchdog does: 'hold' the last setpoint, ramp to 'zero' N, or 'disable'."""
+    state_rate: float = 100.0
+    """State publication rate (Hz, loop time)."""
+    pretension_tension: float = 5.0
+    """Tension at which slack counts as taken up (N)."""
+    pretension_speed: float = 0.005
+    """Tendon speed while reeling in slack (m/s); the jolt on going taut grows with it."""
+    pretension_timeout: float = 10.0
+    """Give up taking up slack after this long (s)."""
+    pretension_on_enable: bool = False
+    """Take up slack before closed-loop control every time the actuator is enabled."""
+    command_max_age: float = 0.5
+    """A command sent longer ago than this (source timestamp) is refused as stale (s);
+    0 accepts any age."""
+    tare_max_correction: float = 10.0
+    """Largest change of the zero (N) that tare accepts without an explicit override."""
+
+
+@dataclass
+class LoopSnapshot:
+    """A consistent copy of the loop's state after one cycle (arrays of length n)."""
+
+    stamp_ns: int
+    measured: np.ndarray
+    mode: np.ndarray
+    faults: np.ndarray
+    watchdog_tripped: np.ndarray
+    tension: np.ndarray
+    setpoint: np.ndarray
+    command: np.ndarray
+    duty: np.ndarray
+    motor_current: np.ndarray
+    spool_angle: np.ndarray
+    spool_angle_raw: np.ndarray
+    length: np.ndarray
+    velocity: np.ndarray
+    length_referenced: np.ndarray
+    p_term: np.ndarray
+    i_term: np.ndarray
+    d_term: np.ndarray
+    ff_term: np.ndarray
+    damping_term: np.ndarray
+    due: np.ndarray
+    """True for each actuator whose state is due for publication at this cycle."""
+
+
+@dataclass
+class Counters:
+    """Per-actuator event counters (arrays) and loop-wide timing figures."""
+
+    setpoints_refused: np.ndarray
+    watchdog_trips: np.ndarray
+    faults_latched: np.ndarray
+    stale_commands: np.ndarray
+    deadlines_missed: int = 0
+    host_stalls: int = 0
+    """Gaps between cycles of STALL_GAP_PERIODS or more (hardware)."""
+    longest_stall: float = 0.0
+    """The longest gap between two cycles (s)."""
+    cycles: int = 0
+    max_cycle_time: float = 0.0
+    wakeup_lateness: np.ndarray = field(default_factory=lambda: np.zeros(20000))
+    """Ring of the most recent cycle start delays after their deadline (s)."""
+    _wakeups: int = 0
+
+    def record_wakeup(self, late: float) -> None:
+        self.wakeup_lateness[self._wakeups % self.wakeup_lateness.size] = late
+        self._wakeups += 1
+
+    def lateness(self) -> np.ndarray:
+        """The recorded wake-up delays, oldest first (s)."""
+        ring = self.wakeup_lateness
+        k = self._wakeups
+        return ring[:k].copy() if k <= ring.size else np.roll(ring, -(k % ring.size))
