@@ -17,7 +17,9 @@ import sys
 import textwrap
 from typing import Any, Dict, List
 
+from bag_order import assert_bags_in_log_time_order, log_times_in_file_order
 from mcap.reader import make_reader
+from mcap.writer import Writer as McapWriter
 import pytest
 from conftest import intact_messages
 from rosbags.rosbag2 import Reader
@@ -71,6 +73,13 @@ def typestore_from_bag(reader: Reader) -> Any:
 def load_metadata(path: Path) -> Dict[str, Any]:
     with open(path / 'metadata.yaml') as f:
         return yaml.safe_load(f)['rosbag2_bagfile_information']
+
+
+@pytest.fixture(autouse=True)
+def bags_in_log_time_order(tmp_path):
+    """After each test: every bag it wrote holds its messages in log-time order."""
+    yield
+    assert_bags_in_log_time_order(tmp_path)
 
 
 @pytest.fixture
@@ -292,6 +301,8 @@ def test_chunks_are_written_by_size_and_by_age(tmp_path, monkeypatch):
     (lambda w: (w.add_topic('/c', 'std_msgs/msg/Float64'),
                 w.add_topic('/c', 'std_msgs/msg/Float64')), 'already added'),
     (lambda w: w.write('/nope', b'', 0), 'not added'),
+    (lambda w: (w.add_topic('/c', 'std_msgs/msg/Float64'), w.write('/c', b'', 20),
+                w.write('/c', b'', 19)), 'log-time order'),
 ])
 def test_bad_arguments_are_refused(tmp_path, call, message):
     with Rosbag2Writer(tmp_path / 'bag') as writer:
@@ -422,3 +433,31 @@ def test_sigkill_keeps_every_complete_chunk(tmp_path, mode):
     assert values == [float(i) for i in range(len(intact))]
     assert load_metadata(path)['message_count'] == len(intact)
     assert not bag.recover(path)  # complete now: left alone
+
+
+def test_recover_puts_an_older_recorders_bag_in_log_time_order(tmp_path):
+    """A killed bag whose topics were written batch after batch, as the recorder once did."""
+    path = tmp_path / 'bag'
+    path.mkdir()
+    mcap_path = path / 'bag_0.mcap'
+    with open(mcap_path, 'wb') as f:
+        writer = McapWriter(f, chunk_size=1024)
+        writer.start(profile='ros2', library='old recorder')
+        schema = writer.register_schema('std_msgs/msg/Float64', 'ros2msg', b'float64 data\n')
+        channels = [writer.register_channel(t, 'cdr', schema, {}) for t in ('/a', '/b')]
+        for batch in range(20):  # each topic's batch of 5 in turn, 1 ms apart within it
+            for k, channel in enumerate(channels):
+                for i in range(5):
+                    t = BASE_NS + (batch * 5 + i) * 1_000_000 + k
+                    writer.add_message(channel, t, float64_cdr(t - BASE_NS), t)
+        f.flush()  # killed: no summary, no footer
+    times = log_times_in_file_order(mcap_path)
+    assert times != sorted(times) and len(times) >= 150
+    assert bag.recover(path)
+    reordered = log_times_in_file_order(mcap_path)
+    assert reordered == sorted(times)  # every intact message, in log-time order
+    with Reader(path) as reader:
+        got = [(c.topic, t, JAZZY.deserialize_cdr(d, 'std_msgs/msg/Float64').data)
+               for c, t, d in reader.messages()]
+    assert [t for _, t, _ in got] == reordered
+    assert all(value == t - BASE_NS for _, t, value in got)

@@ -8,6 +8,8 @@ SIGKILL a bag whose written chunks are intact and which `--recover` completes.
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import subprocess
 import time
@@ -15,6 +17,7 @@ from pathlib import Path
 from typing import Any, Dict, List
 
 import pytest
+from bag_order import assert_bags_in_log_time_order, log_times_in_file_order
 from conftest import ROOT, executable, intact_messages
 
 rclpy = pytest.importorskip('rclpy')
@@ -37,7 +40,19 @@ except ImportError:
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 N = 20
-FAST = ['--discovery-interval', '0.1', '--flush-interval', '0.1']
+FAST = ['--flush-interval', '0.1', '--diagnostics-period', '0']
+
+
+@pytest.fixture(autouse=True)
+def bags_in_log_time_order(tmp_path):
+    """After each test: every bag it wrote holds its messages in log-time order."""
+    yield
+    assert_bags_in_log_time_order(tmp_path)
+
+
+def load_info(bag: Path) -> Dict[str, Any]:
+    with open(bag / 'metadata.yaml') as f:
+        return yaml.safe_load(f)['rosbag2_bagfile_information']
 
 
 def provisional_count(bag: Path) -> int:
@@ -119,6 +134,10 @@ def test_default_topics_recorded_until_signal(client, node_process, tmp_path, si
     t1 = time.time_ns()
     assert client.node.count_subscribers('/other/thing') == 0
     assert recorder.stop(sig) == 0, recorder.output()
+    assert f'closed {bag}: {expected} messages, 0 dropped' in recorder.output()
+    custom = load_info(bag)['custom_data']
+    assert json.loads(custom['recorder.dropped_messages']) == {
+        '/act1/state': 0, '/act1/tension_command': 0, '/diagnostics': 0}
 
     with Reader(bag) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
@@ -197,3 +216,200 @@ def test_duration_stops_and_closes_an_empty_bag(node_process, tmp_path):
     refused = subprocess.run(executable('recorder') + ['-o', str(bag)], cwd=ROOT,
                              capture_output=True, text=True, timeout=60)
     assert refused.returncode == 1 and 'already exists' in refused.stderr
+
+
+# --- log-time order ----------------------------------------------------------------------
+
+
+def test_merge_writes_in_log_time_order_up_to_the_watermark():
+    from tendon_actuator_driver.lab.recorder import LogTimeMerge
+    written = []
+    merge = LogTimeMerge(lambda *args: written.append(args))
+    for topic, log in (('/a', 10), ('/a', 30), ('/b', 20), ('/b', 30), ('/c', 5)):
+        merge.push(topic, b'x', log, log - 1, 0)
+    assert merge.release(20) == 3 and len(merge) == 2
+    assert [(w[0], w[2]) for w in written] == [('/c', 5), ('/a', 10), ('/b', 20)]
+    merge.push('/c', b'y', 15, 14, 7)  # later than what was written: moved up, kept
+    assert merge.release() == 3
+    assert [(w[0], w[2], w[3]) for w in written[3:]] == [
+        ('/c', 20, 14), ('/a', 30, 29), ('/b', 30, 29)]  # equal log times: taken order
+    assert merge.late == 1 and merge.last_ns == 30
+
+
+def test_busy_topics_are_merged_in_log_time_order(client, node_process, tmp_path):
+    """Four topics at once, in bursts: the file is in log-time order, nothing missing."""
+    bag = tmp_path / 'bag'
+    topics = [f'/act{i}/tension_command' for i in range(4)]
+    publishers = [client.node.create_publisher(Float64, t, QOS) for t in topics]
+    recorder = node_process('recorder', args=[*topics, '-o', str(bag), *FAST])
+    client.spin_until(lambda: all(p.get_subscription_count() for p in publishers), 30.0,
+                      'the recorder subscribing to every topic')
+    for burst in range(10):
+        for i in range(50):
+            for publisher in publishers:
+                publisher.publish(Float64(data=float(burst * 50 + i)))
+        time.sleep(0.02)
+    for publisher in publishers:
+        assert publisher.wait_for_all_acked(Duration(seconds=10))
+    client.spin_until(lambda: provisional_count(bag) == 4 * 500, 20.0, 'every message')
+    assert recorder.stop() == 0, recorder.output()
+    times = log_times_in_file_order(next(bag.glob('*.mcap')))
+    assert len(times) == 2000 and times == sorted(times)
+    with Reader(bag) as reader:
+        assert {c.topic: c.msgcount for c in reader.connections} == dict.fromkeys(topics, 500)
+
+
+# --- a kill in the first seconds --------------------------------------------------------
+
+
+@pytest.mark.parametrize('after', [0.5, 1.0, 2.0, 5.0])
+def test_sigkill_soon_after_the_first_message_loses_at_most_the_last_second(
+        client, node_process, tmp_path, after):
+    """Messages at 200 Hz from the moment the recorder subscribes; SIGKILL `after` s later.
+
+    With the default flush interval every message published more than 1 s before the
+    kill is on disk, from the very first one.
+    """
+    bag = tmp_path / 'bag'
+    publisher = client.node.create_publisher(Float64, '/act1/tension_command', QOS)
+    recorder = node_process('recorder', args=['/act1/tension_command', '-o', str(bag)])
+    client.spin_until(lambda: publisher.get_subscription_count() > 0, 30.0,
+                      'the recorder subscribing')
+    sent = []  # publish time (ns) of message i
+    start = time.monotonic()
+    while time.monotonic() - start < after:
+        sent.append(time.time_ns())
+        publisher.publish(Float64(data=float(len(sent) - 1)))
+        client.executor.spin_once(timeout_sec=0.005)
+    killed_ns = time.time_ns()
+    assert recorder.stop(signal.SIGKILL) == -signal.SIGKILL
+
+    mcap_path = next(bag.glob('*.mcap'))
+    values = [float64_value(m.data) for m in intact_messages(mcap_path)]
+    due = [i for i, t in enumerate(sent) if t <= killed_ns - 1_000_000_000]
+    assert values[:len(due)] == [float(i) for i in due], (
+        f'{len(sent)} published, {len(due)} more than 1 s before the kill, '
+        f'{len(values)} on disk')
+    assert values == [float(i) for i in range(len(values))]  # from the first, in order
+    assert provisional_count(bag) <= len(values)  # metadata.yaml never claims too much
+
+
+# --- late and short-lived publishers ----------------------------------------------------
+
+
+def test_a_publisher_that_comes_late_and_goes_soon_is_recorded(client, node_process, tmp_path):
+    """A tension_command publisher appears 5 s into the recording and lives 2 s."""
+    bag = tmp_path / 'bag'
+    state_type = JointState if ActuatorState is None else ActuatorState
+    state = client.node.create_publisher(state_type, '/act1/state', QOS)
+    args = ['-o', str(bag), '--diagnostics-period', '0']  # the default discovery interval
+    if ActuatorState is None:
+        args += ['--state-type', 'sensor_msgs/msg/JointState']
+    recorder = node_process('recorder', args=args)
+    client.spin_until(lambda: state.get_subscription_count() > 0, 30.0,
+                      'the recorder subscribing to the state')
+    client.spin_for(5.0)
+    command = client.node.create_publisher(Float64, '/act1/tension_command', QOS)
+    sent = []  # (value, whether the recorder was subscribed when it was published)
+    start = time.monotonic()
+    while time.monotonic() - start < 2.0:
+        value = float(len(sent))
+        matched = command.get_subscription_count() > 0
+        command.publish(Float64(data=value))
+        sent.append((value, matched))
+        client.executor.spin_once(timeout_sec=0.01)
+    assert command.wait_for_all_acked(Duration(seconds=10))
+    client.node.destroy_publisher(command)
+    client.spin_for(0.5)
+    assert recorder.stop() == 0, recorder.output()
+    with Reader(bag) as reader:
+        [connection] = [c for c in reader.connections if c.topic == '/act1/tension_command']
+        values = [JAZZY.deserialize_cdr(d, c.msgtype).data
+                  for c, _, d in reader.messages([connection])]
+    matched = [v for v, m in sent if m]
+    assert matched, 'the recorder never subscribed to the late publisher'
+    assert set(matched) <= set(values) and values == sorted(values)
+
+
+# --- drops said out loud ----------------------------------------------------------------
+
+
+def test_drops_are_counted_per_topic_and_reported(client, node_process, tmp_path):
+    """A recorder frozen while 400 messages come, with room for 20: the losses are said.
+
+    In the status on /diagnostics while recording, in the closing line and in the
+    metadata's custom data, per topic, and they are exactly published minus recorded.
+    """
+    bag = tmp_path / 'bag'
+    publisher = client.node.create_publisher(Float64, '/act1/tension_command', QOS)
+    quiet = client.node.create_publisher(Float64, '/act2/tension_command', QOS)
+    statuses = []
+    client.node.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: statuses.extend(s for s in m.status if s.name.startswith('recorder')), 10)
+    recorder = node_process('recorder', args=[
+        '/act1/tension_command', '/act2/tension_command', '-o', str(bag),
+        '--queue-depth', '20', '--diagnostics-period', '0.2'])
+    client.spin_until(lambda: publisher.get_subscription_count() > 0
+                      and quiet.get_subscription_count() > 0, 30.0, 'the recorder subscribing')
+    client.spin_until(lambda: statuses, 10.0, 'a recorder status')
+    assert statuses[-1].level == DiagnosticStatus.OK
+    published = 0
+
+    def publish(n):
+        nonlocal published
+        for _ in range(n):
+            publisher.publish(Float64(data=float(published)))
+            published += 1
+
+    publish(10)
+    quiet.publish(Float64(data=1.0))
+    client.spin_for(0.5)
+    os.kill(recorder.proc.pid, signal.SIGSTOP)
+    try:
+        publish(400)
+        client.spin_for(0.5)
+    finally:
+        os.kill(recorder.proc.pid, signal.SIGCONT)
+    publish(10)  # the last ones are recorded, so every gap lies between recorded ones
+    assert publisher.wait_for_all_acked(Duration(seconds=10))
+    statuses.clear()
+    client.spin_until(lambda: statuses and statuses[-1].level == DiagnosticStatus.WARN, 10.0,
+                      'a status that says messages were dropped')
+    values = {kv.key: kv.value for kv in statuses[-1].values}
+    assert int(values['/act1/tension_command dropped']) > 0
+    assert values['/act2/tension_command dropped'] == '0'
+    assert recorder.stop() == 0, recorder.output()
+
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    lost = published - counts['/act1/tension_command']
+    assert lost >= 400 - 2 * 20  # frozen with room for 20, and 20 more in flight
+    dropped = json.loads(load_info(bag)['custom_data']['recorder.dropped_messages'])
+    assert dropped == {'/act1/tension_command': lost, '/act2/tension_command': 0}
+    assert f'{counts["/act1/tension_command"] + 1} messages, {lost} dropped' in \
+        recorder.output()
+    assert f'/act1/tension_command: {counts["/act1/tension_command"]} ({lost} dropped)' in \
+        recorder.output()
+
+
+def test_help_says_each_default_once():
+    result = subprocess.run(executable('recorder') + ['--help'], cwd=ROOT,
+                            capture_output=True, text=True, timeout=60,
+                            env=dict(os.environ, COLUMNS='200'))  # no line wrapped
+    assert result.returncode == 0, result.stderr
+    text = ' '.join(result.stdout.split())
+    assert '(default: None)' not in text and '(default: False)' not in text
+    assert '(default: rosbag2_YYYY_MM_DD-HH_MM_SS)' in text
+    assert '(default: 0.5)' in text and '(default: 0.1)' in text
+
+
+def test_closing_line_is_logged_under_the_node_name(node_process, tmp_path):
+    bag = tmp_path / 'bag'
+    recorder = node_process('recorder', args=['/nobody/publishes', '-o', str(bag),
+                                              '--duration', '0.5', '--ros-args', '-r',
+                                              '__node:=my_recorder'])
+    recorder.proc.wait(timeout=30)
+    assert recorder.proc.returncode == 0, recorder.output()
+    [line] = [s for s in recorder.output().splitlines() if 'closed' in s]
+    assert '[my_recorder]' in line and f'closed {bag}: 0 messages, 0 dropped' in line

@@ -8,7 +8,11 @@ Foxglove, the `mcap` library and `rosbags` open it:
   `ros2msg` (the `.msg` text followed by every nested type's definition) or `ros2idl`;
   one channel per topic with message encoding `cdr` and the channel metadata
   `offered_qos_profiles` (YAML) and `topic_type_hash` (RIHS01).
-- Messages are the serialized CDR bytes as received, with log and publish time in ns.
+- Messages are the serialized CDR bytes as received, with log and publish time in ns,
+  in log-time order in the file: `write()` refuses a log time earlier than the last one
+  written, so readers that stream the file without its index (`mcap doctor
+  --strict-message-order`, Foxglove's streaming fallback, rosbag2 reading a bag whose
+  summary a crash cut off) see the messages in time order.
 - On close: a Metadata record `rosbag2` whose `serialized_metadata` is the bag's YAML,
   the summary section (schemas, channels, statistics, chunk and metadata indexes) and
   `metadata.yaml` version 9.
@@ -198,7 +202,7 @@ class Rosbag2Writer:
         self._schema_ids: Dict[str, int] = {}
         self._message_count = 0
         self._start_ns = 0
-        self._end_ns = 0
+        self._end_ns = 0  # also the last log time written: they never decrease
         self._pending_bytes = 0
         self._flush_deadline = float('inf')
         self._closed = False
@@ -291,6 +295,12 @@ class Rosbag2Writer:
     def closed(self) -> bool:
         return self._closed
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Set one entry of the metadata's `custom_data`; written with the next chunk."""
+        if self._closed:
+            raise ValueError('cannot change the metadata of a closed bag')
+        self._custom_data[str(key)] = str(value)
+
     # --- messages ------------------------------------------------------------------------
 
     def write(
@@ -305,7 +315,9 @@ class Rosbag2Writer:
 
         :param topic: a topic added with `add_topic()`.
         :param data: the message's CDR bytes, as they came off the wire.
-        :param log_time_ns: reception time (ns since the epoch; rosbag2's recv_timestamp).
+        :param log_time_ns: reception time (ns since the epoch; rosbag2's recv_timestamp);
+            not earlier than the last message's (ValueError otherwise), so that the file
+            is in log-time order.
         :param publish_time_ns: publication time (ns); the log time when None.
         :param sequence: the publisher's sequence number, 0 when unknown (uint32).
         """
@@ -314,16 +326,17 @@ class Rosbag2Writer:
             raise ValueError(f'topic {topic} was not added to the bag')
         if self._closed:
             raise ValueError('cannot write to a closed bag')
+        if self._message_count and log_time_ns < self._end_ns:
+            raise ValueError(
+                f'log time {log_time_ns} ns on {topic} is earlier than the last message\'s'
+                f' ({self._end_ns} ns): a bag is written in log-time order')
         if publish_time_ns is None:
             publish_time_ns = log_time_ns
         self._mcap.add_message(entry.channel_id, log_time_ns, data, publish_time_ns, sequence)
         entry.message_count += 1
         if self._message_count == 0:
-            self._start_ns = self._end_ns = log_time_ns
-        elif log_time_ns < self._start_ns:
             self._start_ns = log_time_ns
-        elif log_time_ns > self._end_ns:
-            self._end_ns = log_time_ns
+        self._end_ns = log_time_ns
         self._message_count += 1
         now = time.monotonic()
         if self._pending_bytes == 0 and self._flush_interval:
@@ -455,9 +468,10 @@ def _iter_intact_records(stream: BinaryIO) -> Iterable[Any]:
 def recover(path: Union[str, 'os.PathLike[str]']) -> bool:
     """Make a bag whose recording was killed complete again, like `ros2 bag reindex`.
 
-    Every message of the MCAP file up to its last intact chunk is rewritten into a new
-    file with summary and footer, which then replaces the old one, and metadata.yaml is
-    rewritten to match. Returns False, changing nothing, if the file was already complete.
+    Every message of the MCAP file up to its last intact chunk is rewritten, in log-time
+    order, into a new file with summary and footer, which then replaces the old one, and
+    metadata.yaml is rewritten to match. Returns False, changing nothing, if the file was
+    already complete.
     """
     bag = Path(path)
     names: List[str] = []
@@ -479,6 +493,7 @@ def recover(path: Union[str, 'os.PathLike[str]']) -> bool:
         staging.rmdir()
     schemas: Dict[int, Schema] = {}
     topic_of_channel: Dict[int, str] = {}
+    messages: List[Message] = []  # all in memory: a recovered file is written in order
     with open(source, 'rb') as stream, Rosbag2Writer(
             staging, file_name=source.name, flush_interval=None) as writer:
         for record in _iter_intact_records(stream):
@@ -496,11 +511,15 @@ def recover(path: Union[str, 'os.PathLike[str]']) -> bool:
                     serialization_format=record.message_encoding)
                 topic_of_channel[record.id] = record.topic
             elif isinstance(record, Message) and record.channel_id in topic_of_channel:
-                writer.write(
-                    topic_of_channel[record.channel_id], record.data, record.log_time,
-                    record.publish_time, record.sequence)
+                messages.append(record)
             elif isinstance(record, Metadata):
                 pass  # a rosbag2 record only exists in complete files; rewritten on close
+        # Bags of older recorders hold their messages out of log-time order; the stable
+        # sort keeps file order among equal log times.
+        messages.sort(key=lambda m: m.log_time)
+        for record in messages:
+            writer.write(topic_of_channel[record.channel_id], record.data, record.log_time,
+                         record.publish_time, record.sequence)
     os.replace(staging / source.name, source)
     os.replace(staging / METADATA_FILE, metadata_path)
     staging.rmdir()

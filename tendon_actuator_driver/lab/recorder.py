@@ -22,15 +22,20 @@ The bag format lives in tendon_actuator_driver.lab.bag; this module is the ROS g
 from __future__ import annotations
 
 import argparse
+import heapq
 import importlib
+import json
 import signal
 import sys
 import time
-from typing import Any, Dict, Iterable, List, Optional, Sequence, Set, Tuple
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Set, Tuple
 
 import rclpy
 import rclpy.logging
 from rclpy.callback_groups import CallbackGroup
+from rclpy.event_handler import (
+    EventHandler, QoSSubscriptionEventType, UnsupportedEventTypeError,
+)
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
@@ -53,7 +58,14 @@ COMMAND_TOPIC = 'tension_command'
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
 
+DROPPED_KEY = 'recorder.dropped_messages'
+"""Key of the metadata's custom data: messages lost per topic, a JSON (and YAML) map."""
+
+LATE_KEY = 'recorder.late_messages'
+"""Key of the metadata's custom data: messages whose log time was moved up to keep order."""
+
 _UINT32 = 0xFFFFFFFF
+_UNKNOWN_SEQUENCE = 2 ** 63  # rmw's "unsupported" sequence number is 2**64 - 1
 
 
 def qos_profile_to_dict(qos: QoSProfile) -> Dict[str, Any]:
@@ -134,13 +146,66 @@ def _never_called(message: bytes) -> None:
     raise AssertionError('a drained subscription was executed')  # pragma: no cover
 
 
+class LogTimeMerge:
+    """Merges the batches taken from several subscriptions into one log-time order.
+
+    A drain takes each subscription's waiting messages in turn, so the batches overlap
+    in time. Messages wait here, in a heap by log time, until no earlier one can still
+    come: `release(watermark_ns)` writes, in log-time order, every message received
+    before `watermark_ns`. The caller's watermark is the time its drain started, less
+    `margin_ns` for a message the middleware stamped but had not yet queued.
+
+    A message that still comes later than what was written (a middleware thread
+    stalled longer than the margin between stamping and queueing it) is written with
+    the last written log time, keeping its publish time, and counted in `late`.
+
+    :param write: the writer's `write(topic, data, log_time, publish_time, sequence)`.
+    """
+
+    def __init__(self, write: Callable[[str, bytes, int, int, int], None]) -> None:
+        self._write = write
+        self._heap: List[Tuple[int, int, str, bytes, int, int]] = []
+        self._count = 0  # tie-breaker: equal log times keep the order they were taken in
+        self.last_ns = 0
+        """Log time of the last message written (ns)."""
+        self.late = 0
+        """Messages written with a log time moved up to the last written one."""
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+    def push(self, topic: str, data: bytes, log_ns: int, publish_ns: int, seq: int) -> None:
+        heapq.heappush(self._heap, (log_ns, self._count, topic, data, publish_ns, seq))
+        self._count += 1
+
+    def release(self, watermark_ns: float = float('inf')) -> int:
+        """Write every held message with a log time up to `watermark_ns`; how many."""
+        heap = self._heap
+        written = 0
+        while heap and heap[0][0] <= watermark_ns:
+            log_ns, _, topic, data, publish_ns, seq = heapq.heappop(heap)
+            if log_ns < self.last_ns:
+                log_ns = self.last_ns
+                self.late += 1
+            self._write(topic, data, log_ns, publish_ns, seq)
+            self.last_ns = log_ns
+            written += 1
+        return written
+
+
 class RecorderNode(Node):
     """Subscribes raw to the selected topics and writes every message into a bag writer.
 
     The subscriptions sit in a `DrainedCallbackGroup`: a timer every `poll_interval`
-    takes whatever each one holds and writes it, with the middleware's reception time
-    as log time, the publisher's source time as publish time and its sequence number.
-    Between two polls messages wait in the middleware's history (`queue_depth` per topic).
+    takes whatever each one holds, with the middleware's reception time as log time,
+    the publisher's source time as publish time and its sequence number, and writes it
+    in log-time order through a `LogTimeMerge`. Between two polls messages wait in the
+    middleware's history (`queue_depth` per topic).
+
+    Losses are counted per topic two ways: gaps in the publisher's sequence numbers
+    (exact while a topic has one publisher) and the middleware's message-lost events.
+    `dropped()` gives the larger of the two per topic; a diagnostics status on
+    /diagnostics says it while recording, every `diagnostics_period`.
 
     :param writer: an open Rosbag2Writer; the node writes to it but does not close it.
     :param topics: topics to record; empty for the default selection (every topic of
@@ -149,7 +214,14 @@ class RecorderNode(Node):
     :param queue_depth: subscription history depth: how many messages per topic may wait
         between two polls before the oldest is lost.
     :param poll_interval: how often the subscriptions are drained (s).
-    :param discovery_interval: how often to look for new topics (s).
+    :param discovery_interval: how often to look for new topics (s); rosbag2 looks
+        every 100 ms.
+    :param flush_check_interval: how often to write out a chunk that has waited its
+        flush interval when no message comes to do it (s).
+    :param merge_margin: how long a message is held back for an earlier one still on
+        its way through the middleware (s).
+    :param diagnostics_period: how often the recorder's status goes on /diagnostics (s);
+        0 publishes none.
     :param duration: stop after this many seconds (`done` completes); None runs until
         shut down.
     """
@@ -163,8 +235,10 @@ class RecorderNode(Node):
         record_all: bool = False,
         queue_depth: int = 1000,
         poll_interval: float = 0.005,
-        discovery_interval: float = 1.0,
-        flush_check_interval: float = 0.25,
+        discovery_interval: float = 0.1,
+        flush_check_interval: float = 0.05,
+        merge_margin: float = 0.02,
+        diagnostics_period: float = 1.0,
         duration: Optional[float] = None,
         **node_kwargs: Any,
     ) -> None:
@@ -175,7 +249,11 @@ class RecorderNode(Node):
             raise ValueError(f'queue_depth must be at least 1, got {queue_depth}')
         if poll_interval <= 0:
             raise ValueError(f'poll_interval must be positive, got {poll_interval}')
+        if merge_margin < 0:
+            raise ValueError(f'merge_margin must not be negative, got {merge_margin}')
         self._writer = writer
+        self._merge = LogTimeMerge(writer.write)
+        self._merge_margin_ns = int(merge_margin * 1e9)
         self._topics = {self.resolve_topic_name(t) for t in topics}
         self._state_type = state_type
         self._record_all = record_all
@@ -184,6 +262,10 @@ class RecorderNode(Node):
         self._sources: List[Tuple[str, Any]] = []  # (topic, subscription), in order added
         self._subscribed: Set[str] = set()
         self._rejected: Set[str] = set()
+        self._publisher_counts: Dict[str, int] = {}
+        self._last_sequence: Dict[str, int] = {}
+        self._sequence_gaps: Dict[str, int] = {}
+        self._middleware_lost: Dict[str, int] = {}
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
         self.done = Future()
         """Completes when the requested duration has passed."""
@@ -192,6 +274,13 @@ class RecorderNode(Node):
         self._flush_timer = self.create_timer(flush_check_interval, self._flush_callback)
         self._stop_timer = (
             self.create_timer(duration, self._duration_callback) if duration else None)
+        self._diagnostics = None
+        if diagnostics_period > 0:
+            from diagnostic_msgs.msg import DiagnosticArray
+            self._diagnostics = self.create_publisher(
+                DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+            self._diagnostics_timer = self.create_timer(
+                diagnostics_period, self.publish_diagnostics)
         self.discover()
 
     @property
@@ -210,6 +299,8 @@ class RecorderNode(Node):
         names_and_types = self.get_topic_names_and_types()
         state_topics = {n for n, types in names_and_types if self._state_type in types}
         command_topics = {command_topic_of(n) for n in state_topics}
+        for name, subscription in self._sources:
+            self._publisher_counts[name] = subscription.get_publisher_count()
         for name, types in names_and_types:
             if name in self._subscribed or name in self._rejected:
                 continue
@@ -245,22 +336,50 @@ class RecorderNode(Node):
         subscription = self.create_subscription(
             msg_type, name, _never_called, request_qos(offers, self._queue_depth),
             callback_group=self._drained, raw=True)
+        self._watch_message_lost(name, subscription)
         self._sources.append((name, subscription))
         self._subscribed.add(name)
+        self._publisher_counts[name] = len(publishers)
+        self._sequence_gaps[name] = self._middleware_lost[name] = 0
         self.get_logger().info(f'recording {name} ({type_name})')
 
+    def _watch_message_lost(self, name: str, subscription: Any) -> None:
+        """Count the middleware's message-lost events of a subscription.
+
+        The subscription's own event handlers would sit in its drained group and never
+        run, so this one goes in the node's default group.
+        """
+        def lost_callback(info: Any) -> None:
+            self._middleware_lost[name] = int(info.total_count)
+
+        try:
+            handler = EventHandler(
+                callback_group=self.default_callback_group, callback=lost_callback,
+                event_type=QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST,
+                parent_impl=subscription.handle)
+        except UnsupportedEventTypeError:
+            return  # a middleware without the event: sequence gaps only
+        subscription.event_handlers.append(handler)  # destroyed with the subscription
+        self.add_waitable(handler)
+
     def drain(self) -> int:
-        """Write every message waiting in the subscriptions; return how many there were.
+        """Take every message waiting in the subscriptions; return how many there were.
 
         At most `queue_depth` per topic per call, so that one busy topic cannot hold the
-        others back.
+        others back. What was taken is written in log-time order, up to the time this
+        call started less the merge margin; the rest waits for the next call.
         """
-        write = self._writer.write
+        push = self._merge.push
         time_ns = self.get_clock().now if self._use_sim_time else None
+        # Whatever the middleware received before now is taken below, or was before.
+        watermark = time.time_ns() - self._merge_margin_ns
         count = 0
         for topic, subscription in self._sources:
             handle = subscription.handle
             msg_type = subscription.msg_type
+            one_publisher = self._publisher_counts.get(topic, 0) == 1
+            last_sequence = self._last_sequence.get(topic, -1)
+            gaps = 0
             # What rclpy's executors do to run a subscription, minus the coroutine per
             # message: take the serialized message and its rmw message info.
             with handle:
@@ -274,10 +393,58 @@ class RecorderNode(Node):
                         publish_time = info['source_timestamp']
                     else:  # use_sim_time: the node's clock, as rosbag2 does
                         log_time = publish_time = time_ns().nanoseconds
-                    sequence = (info['publication_sequence_number'] or 0) & _UINT32
-                    write(topic, data, log_time, publish_time, sequence)
+                    sequence = info['publication_sequence_number'] or 0
+                    if one_publisher and 0 <= last_sequence < sequence < _UNKNOWN_SEQUENCE:
+                        gaps += sequence - last_sequence - 1
+                    last_sequence = sequence
+                    push(topic, data, log_time, publish_time, sequence & _UINT32)
                     count += 1
+                else:  # more may wait, received before the last one taken
+                    if time_ns is None:
+                        watermark = min(watermark, log_time)
+            self._last_sequence[topic] = last_sequence
+            if gaps:
+                self._sequence_gaps[topic] += gaps
+        self._merge.release(float('inf') if time_ns is not None else watermark)
         return count
+
+    def finish(self) -> None:
+        """Take what the subscriptions hold and write everything held back; at closing."""
+        self.drain()
+        self._merge.release()
+
+    def dropped(self) -> Dict[str, int]:
+        """Messages lost so far per recorded topic (see the class docstring)."""
+        return {t: max(self._sequence_gaps.get(t, 0), self._middleware_lost.get(t, 0))
+                for t, _ in self._sources}
+
+    @property
+    def late(self) -> int:
+        """Messages that came after later ones were written (their log time moved up)."""
+        return self._merge.late
+
+    def publish_diagnostics(self) -> None:
+        """Publish the recorder's status: WARN once a topic lost a message."""
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        if self._diagnostics is None:
+            return
+        dropped = self.dropped()
+        counts = self._writer.topic_message_counts()
+        total = sum(dropped.values())
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if total else DiagnosticStatus.OK,
+            name=f'{self.get_name()}: {self._writer.path.name}',
+            hardware_id=self.get_fully_qualified_name(),
+            message=(f'{total} messages dropped' if total else 'recording, no drops'),
+            values=[KeyValue(key='bag', value=str(self._writer.path)),
+                    KeyValue(key='messages', value=str(self._writer.message_count))]
+            + [KeyValue(key=f'{t} recorded', value=str(counts.get(t, 0))) for t in dropped]
+            + [KeyValue(key=f'{t} dropped', value=str(n)) for t, n in dropped.items()])
+        self._writer.set_custom_data(DROPPED_KEY, _counts_text(dropped))
+        self._writer.set_custom_data(LATE_KEY, str(self.late))
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics.publish(array)
 
     def _flush_callback(self) -> None:
         self._writer.flush_if_due()
@@ -309,40 +476,64 @@ class _StopSignals:
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
-        prog='recorder', description=__doc__.split('\n\n')[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = argparse.ArgumentParser(prog='recorder', description=__doc__.split('\n\n')[0])
     parser.add_argument(
         'topics', nargs='*', metavar='TOPIC',
-        help='topics to record; default: every actuator state topic, its tension_command'
-             ' sibling, and /diagnostics')
+        help='topics to record (default: every actuator state topic, its tension_command'
+             ' sibling, and /diagnostics)')
     parser.add_argument('-a', '--all', action='store_true', help='record every topic')
     parser.add_argument(
         '-o', '--output', help='bag directory to create (default: rosbag2_YYYY_MM_DD-HH_MM_SS)')
-    parser.add_argument('--duration', type=float, help='stop after this many seconds')
+    parser.add_argument(
+        '--duration', type=float, help='stop after this many seconds (default: run until'
+                                       ' SIGINT or SIGTERM)')
     parser.add_argument(
         '--chunk-size', type=int, default=256 * 1024,
-        help='bytes per MCAP chunk; a SIGKILL loses at most the chunk being filled')
+        help='bytes per MCAP chunk; a SIGKILL loses at most the chunk being filled'
+             ' (default: %(default)s)')
     parser.add_argument(
-        '--flush-interval', type=float, default=1.0,
-        help='longest time (s) a message waits in an unwritten chunk')
-    parser.add_argument('--compression', choices=('none', 'lz4', 'zstd'), default='none')
+        '--flush-interval', type=float, default=0.5,
+        help='longest time (s) a message waits in an unwritten chunk (default: %(default)s)')
+    parser.add_argument('--compression', choices=('none', 'lz4', 'zstd'), default='none',
+                        help='chunk compression (default: %(default)s)')
     parser.add_argument(
         '--fsync', action='store_true', help='fsync each chunk (survives power loss)')
     parser.add_argument(
         '--queue-depth', type=int, default=1000,
-        help='messages per topic that may wait in the middleware between two polls')
+        help='messages per topic that may wait in the middleware between two polls'
+             ' (default: %(default)s)')
     parser.add_argument(
         '--poll-interval', type=float, default=0.005,
-        help='seconds between two takes of every waiting message')
+        help='seconds between two takes of every waiting message (default: %(default)s)')
     parser.add_argument(
-        '--discovery-interval', type=float, default=1.0, help='seconds between topic scans')
+        '--discovery-interval', type=float, default=0.1,
+        help='seconds between topic scans (default: %(default)s)')
     parser.add_argument(
-        '--state-type', default=STATE_TYPE, help='type of the state topics to discover')
+        '--diagnostics-period', type=float, default=1.0,
+        help='seconds between two recorder statuses on /diagnostics; 0: none'
+             ' (default: %(default)s)')
+    parser.add_argument(
+        '--state-type', default=STATE_TYPE,
+        help='type of the state topics to discover (default: %(default)s)')
     parser.add_argument(
         '--recover', metavar='BAG',
         help='make a bag cut short by a crash complete again, then exit')
     return parser.parse_args(list(argv))
+
+
+def _counts_text(counts: Dict[str, int]) -> str:
+    return json.dumps(counts, separators=(', ', ': '))
+
+
+def closing_line(writer: Rosbag2Writer, dropped: Dict[str, int], late: int) -> str:
+    """Return the recorder's last log line: messages written and lost, per topic."""
+    counts = writer.topic_message_counts()
+    per_topic = ', '.join(
+        f'{t}: {n}' + (f' ({dropped[t]} dropped)' if dropped.get(t) else '')
+        for t, n in counts.items())
+    total = sum(dropped.values())
+    return (f'closed {writer.path}: {writer.message_count} messages, {total} dropped'
+            + (f', {late} late' if late else '') + f' ({per_topic or "no topics"})')
 
 
 def main(argv: Optional[List[str]] = None) -> None:
@@ -361,6 +552,9 @@ def main(argv: Optional[List[str]] = None) -> None:
     except (OSError, ValueError) as error:
         sys.exit(f'recorder: {error}')
     node: Optional[RecorderNode] = None
+    logger = rclpy.logging.get_logger('recorder')
+    dropped: Dict[str, int] = {}
+    late = 0
     try:
         rclpy.init(args=argv)
         with stop_on_signal():
@@ -368,7 +562,9 @@ def main(argv: Optional[List[str]] = None) -> None:
                 writer, topics=options.topics, state_type=options.state_type,
                 record_all=options.all, queue_depth=options.queue_depth,
                 poll_interval=options.poll_interval,
-                discovery_interval=options.discovery_interval, duration=options.duration)
+                discovery_interval=options.discovery_interval,
+                diagnostics_period=options.diagnostics_period, duration=options.duration)
+            logger = node.get_logger()  # the node's name, remapped or not
             executor = SingleThreadedExecutor()
             executor.add_node(node)
             if stop.received is None:
@@ -378,15 +574,15 @@ def main(argv: Optional[List[str]] = None) -> None:
         try:
             if node is not None:
                 try:
-                    node.drain()  # what the subscriptions had already received
+                    node.finish()  # what the subscriptions had already received
+                    dropped, late = node.dropped(), node.late
                 finally:
                     node.destroy_node()
         finally:
+            writer.set_custom_data(DROPPED_KEY, _counts_text(dropped))
+            writer.set_custom_data(LATE_KEY, str(late))
             writer.close()
-            counts = ', '.join(f'{t}: {n}' for t, n in writer.topic_message_counts().items())
-            rclpy.logging.get_logger('recorder').info(
-                f'closed {writer.path}: {writer.message_count} messages'
-                f' ({counts or "no topics"})')
+            logger.info(closing_line(writer, dropped, late))
             rclpy.try_shutdown()
 
 
