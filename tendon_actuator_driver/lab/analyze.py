@@ -27,7 +27,7 @@ import importlib
 from pathlib import Path
 import struct
 import sys
-from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader, NonSeekingReader
@@ -62,7 +62,9 @@ class BagData:
     end_ns: int = 0
     """Latest log time (ns)."""
     truncated: List[str] = field(default_factory=list)
-    """Files cut short (a recording killed); read up to their last intact record."""
+    """Files cut short (a recording killed) or damaged; read up to their last intact record."""
+    undecodable: Dict[str, int] = field(default_factory=dict)
+    """Messages per topic whose bytes did not deserialize, left out."""
 
 
 def bag_files(path: Path) -> List[Path]:
@@ -78,14 +80,16 @@ def bag_files(path: Path) -> List[Path]:
         try:
             info = yaml.safe_load(metadata.read_text(encoding='utf-8'))
             info = info['rosbag2_bagfile_information']
-        except (yaml.YAMLError, KeyError, TypeError) as e:
-            raise BagError(f'{metadata}: not rosbag2 metadata ({e})') from None
-        storage = info.get('storage_identifier', 'mcap')
+            storage = info.get('storage_identifier', 'mcap')
+            files = [path / f for f in info.get('relative_file_paths') or []]
+        except (yaml.YAMLError, OSError, ValueError, KeyError, TypeError,
+                AttributeError) as e:
+            reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise BagError(f'{metadata}: not rosbag2 metadata ({reason})') from None
         if storage != 'mcap':
             raise BagError(f'{path}: storage {storage!r}; only MCAP bags are read '
                            '(record with `ros2 bag record -s mcap`, or convert the bag)')
-        files = [path / f for f in info.get('relative_file_paths') or []]
-        files = [f for f in files if f.exists()] or sorted(path.glob('*.mcap'))
+        files = [f for f in files if f.is_file()] or sorted(path.glob('*.mcap'))
     else:
         files = sorted(path.glob('*.mcap'))
     if not files:
@@ -102,26 +106,56 @@ def metadata_types(path: Path) -> Dict[str, str]:
         info = yaml.safe_load(metadata.read_text(encoding='utf-8'))
         return {t['topic_metadata']['name']: t['topic_metadata']['type']
                 for t in info['rosbag2_bagfile_information']['topics_with_message_count']}
-    except (yaml.YAMLError, KeyError, TypeError):
+    except (yaml.YAMLError, OSError, ValueError, KeyError, TypeError, AttributeError):
         return {}
 
 
-def _records(path: Path, truncated: List[str]) -> Iterator[Tuple[Any, Any, Any]]:
-    """Yield (schema, channel, message) of one MCAP file, also one cut short by a crash."""
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+
+# What the mcap library and the file system raise on a damaged file: a record cut in
+# half, a CRC mismatch, a length or offset that points past the end or beyond any
+# integer, a string that is not UTF-8, a chunk that does not decompress.
+_DAMAGE = (McapError, EOFError, OSError, struct.error, ValueError, RuntimeError,
+           OverflowError, MemoryError, KeyError, IndexError, TypeError)
+
+
+def _check_magic(path: Path) -> None:
+    try:
+        with open(path, 'rb') as stream:
+            head = stream.read(len(MCAP_MAGIC))
+    except OSError as e:
+        raise BagError(f'{path}: cannot be read ({e.strerror or e})') from None
+    if head != MCAP_MAGIC:
+        what = 'empty' if not head else 'it does not begin with the MCAP magic'
+        raise BagError(f'{path}: not an MCAP file ({what})')
+
+
+def _records(path: Path, truncated: List[str]) -> List[Tuple[Any, Any, Any]]:
+    """Return (schema, channel, message) of one MCAP file, also one cut short or damaged.
+
+    Through the summary's index when the file has an intact one; otherwise, or when a
+    chunk turns out damaged, front to back up to the last intact record (noted in
+    `truncated`). Chunk CRCs are checked, so damaged bytes are never decoded.
+    """
+    _check_magic(path)
+    try:
+        with open(path, 'rb') as stream:
+            reader = make_reader(stream, validate_crcs=True)
+            if reader.get_summary() is not None:
+                return list(reader.iter_messages(log_time_order=False))
+    except _DAMAGE:
+        pass  # no summary or a damaged one: read the records in file order instead
+    records: List[Tuple[Any, Any, Any]] = []
     with open(path, 'rb') as stream:
         try:
-            reader = make_reader(stream)
-            summary = reader.get_summary()
-        except (McapError, EOFError, struct.error, ValueError):
-            summary = None
-        if summary is not None:
-            yield from reader.iter_messages(log_time_order=False)
-            return
-        stream.seek(0)
-        try:
-            yield from NonSeekingReader(stream).iter_messages(log_time_order=False)
-        except (McapError, EOFError, struct.error, ValueError, RuntimeError):
+            for item in NonSeekingReader(stream, validate_crcs=True).iter_messages(
+                    log_time_order=False):
+                records.append(item)
+        except _DAMAGE:
             truncated.append(str(path))
+    if not records and not truncated:
+        truncated.append(str(path))  # no footer either
+    return records
 
 
 def _message_class(type_name: str):
@@ -165,8 +199,6 @@ def read_bag(path, actuators: Sequence[str] = ()) -> BagData:
     :param actuators: keep only these actuators (by name, or by the message's `name`
         field); empty: all of them.
     """
-    from rclpy.serialization import deserialize_message
-
     path = Path(path)
     files = bag_files(path)
     # A channel without a schema is typed by metadata.yaml, as rosbag2 itself does.
@@ -175,6 +207,7 @@ def read_bag(path, actuators: Sequence[str] = ()) -> BagData:
     counts: Dict[str, int] = {}
     raw: Dict[str, List[Tuple[int, bytes]]] = {}
     truncated: List[str] = []
+    undecodable: Dict[str, int] = {}
     start = end = None
     for f in files:
         for schema, channel, message in _records(f, truncated):
@@ -195,18 +228,36 @@ def read_bag(path, actuators: Sequence[str] = ()) -> BagData:
     series: Dict[str, report.ActuatorSeries] = {}
     for topic in sorted(state_topics):
         name = actuator_name(topic)
-        rows = sorted(raw.get(topic, []), key=lambda r: r[0])
-        msgs = [deserialize_message(data, state_cls) for _, data in rows]
+        rows, msgs = _decode(sorted(raw.get(topic, []), key=lambda r: r[0]), state_cls,
+                             topic, undecodable)
         if actuators and name not in actuators and not any(m.name in actuators
                                                            for m in msgs[:1]):
             continue
         command_topic = topic.rsplit('/', 1)[0] + '/' + COMMAND_NAME
-        commands = sorted(raw.get(command_topic, []), key=lambda r: r[0]) \
-            if topics.get(command_topic) == COMMAND_TYPE else []
+        commands, command_msgs = _decode(
+            sorted(raw.get(command_topic, []), key=lambda r: r[0])
+            if topics.get(command_topic) == COMMAND_TYPE else [], command_cls,
+            command_topic, undecodable)
         series[name] = series_from_states(
             name, msgs, [t for t, _ in rows], topic, [t for t, _ in commands],
-            [deserialize_message(d, command_cls).data for _, d in commands])
-    return BagData(path, files, topics, counts, series, start or 0, end or 0, truncated)
+            [m.data for m in command_msgs])
+    return BagData(path, files, topics, counts, series, start or 0, end or 0, truncated,
+                   undecodable)
+
+
+def _decode(rows: List[Tuple[int, bytes]], cls: Any, topic: str, undecodable: Dict[str, int]
+            ) -> Tuple[List[Tuple[int, bytes]], List[Any]]:
+    """Deserialize (log time, CDR) rows; rows that do not decode are left out and counted."""
+    from rclpy.serialization import deserialize_message
+    kept, messages = [], []
+    for row in rows:
+        try:
+            messages.append(deserialize_message(row[1], cls))
+        except (RuntimeError, ValueError, TypeError, OverflowError, MemoryError):
+            undecodable[topic] = undecodable.get(topic, 0) + 1
+            continue
+        kept.append(row)
+    return kept, messages
 
 
 def _origin(bag: BagData) -> int:
@@ -235,8 +286,10 @@ def run_report(bag: BagData, label: str, options: argparse.Namespace) -> tables.
             sweeps.append(sweep)
         if not s.measured.any():
             notes.append(f'{name}: no measured sample')
-    notes += [f'{f}: cut short (recording killed?); read up to its last intact record'
-              for f in bag.truncated]
+    notes += [f'{f}: cut short (recording killed?) or damaged; read up to its last intact'
+              ' record' for f in bag.truncated]
+    notes += [f'{topic}: {n} messages that do not deserialize, left out'
+              for topic, n in bag.undecodable.items()]
     duration = (bag.end_ns - bag.start_ns) * 1e-9
     n_state = sum(len(s) for s in bag.series.values())
     source = (f'`{bag.path}`: {duration:.1f} s, {n_state} state messages of '
