@@ -186,7 +186,7 @@ def test_compare_steps_by_setpoint_and_occurrence():
 
 def test_text_and_markdown_tables():
     table = tables.step_table(_results('a', [100.0, 300.0]))
-    text = table.text().splitlines()
+    text = table.text(width=None).splitlines()  # one line per row, however wide
     assert text[0].split()[:3] == ['actuator', 'step', 'setpoint']
     assert set(text[1]) <= {'-', ' '}
     assert len({len(line) for line in text[:2]}) == 1          # rule as wide as the header
@@ -212,6 +212,36 @@ def test_comparison_and_summary_tables():
     assert summary.rows[0][-2:] == ['2.00', '2.00']
     single = tables.summary_table([('run', _results('a', [100.0, 200.0]))])
     assert len(single.rows) == 1 and single.rows[0][:2] == ['a', '2']
+
+
+def test_comparison_has_the_papers_values_and_tables_fit_100_columns():
+    setpoints = [50.0, 100.0, 150.0, 200.0, 250.0, 300.0]
+    left = tables.RunReport('PID (paper gains)', 'a bag', {
+        'arm/biceps': _results('arm/biceps', setpoints, rise=0.3)})
+    right = tables.RunReport('FF-PID kff=1/465', 'another bag', {
+        'arm/biceps': _results('arm/biceps', setpoints, rise=0.15)})
+    pairs = report.compare_steps(left.steps['arm/biceps'], right.steps['arm/biceps'])
+    table = tables.comparison_table(pairs, (left.label, right.label))
+    assert table.headers[2:5] == ['rise (ms) PID (paper gains)', 'rise (ms) FF-PID kff=1/465',
+                                  'rise (ms) paper PID / FF-PID']
+    assert table.rows[1][2:5] == ['300', '150', '600 / 450']  # 100 N: Table 4
+    error = table.headers.index('error (%) paper PID / FF-PID')
+    assert table.rows[1][error] == '4.4 / 1.1'  # Table 5
+    assert 'paper' not in ' '.join(tables.comparison_table(pairs, ('a', 'b'), False).headers)
+    assert len(table.text(width=None).splitlines()[0]) > 100  # too wide on one line
+
+    for runs in ([left], [left, right]):
+        text = tables.terminal_report(runs)
+        assert max(len(line) for line in text.splitlines()) <= 100, text
+        # every row's cells are still there: the wrapped blocks repeat the key columns
+        for pair_row in table.rows if len(runs) == 2 else []:
+            assert sum(line.startswith('arm/biceps') and f' {pair_row[1]} ' in f'{line} '
+                       for line in text.splitlines()) >= 2
+        assert 'measured against the steady state the run reached' in ' '.join(text.split())
+        md = tables.markdown_report(runs)
+        assert tables.FOOTNOTE in md and 'Table 4' in md
+    wide = tables.terminal_report([left, right], width=None)
+    assert max(len(line) for line in wide.splitlines()) > 100
 
 
 def test_csv_is_long_and_full_precision():

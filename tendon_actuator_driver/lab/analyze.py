@@ -190,7 +190,8 @@ def series_from_states(name: str, states: Sequence[Any], log_ns: Optional[Iterab
         topic=topic,
         log_ns=None if log_ns is None else np.fromiter(log_ns, np.int64),
         command_log_ns=np.fromiter(command_log_ns, np.int64),
-        command=np.fromiter(command, float))
+        command=np.fromiter(command, float),
+        length_referenced=[m.length_referenced for m in states])
 
 
 def read_bag(path, actuators: Sequence[str] = ()) -> BagData:

@@ -100,6 +100,8 @@ class ActuatorSeries:
     """Reception time of each tension command (ns)."""
     command: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """Each tension command (N)."""
+    length_referenced: Optional[np.ndarray] = None
+    """Whether each sample's length had a valid reference; None when not known."""
 
     def __post_init__(self) -> None:
         self.stamp_ns = _array(self.stamp_ns, np.int64)
@@ -109,11 +111,14 @@ class ActuatorSeries:
         self.measured = _array(self.measured, bool)
         if self.log_ns is not None:
             self.log_ns = _array(self.log_ns, np.int64)
+        if self.length_referenced is not None:
+            self.length_referenced = _array(self.length_referenced, bool)
         self.command_log_ns = _array(self.command_log_ns, np.int64)
         self.command = _array(self.command, float)
         n = self.stamp_ns.size
         columns = [self.tension, self.setpoint, self.length, self.duty, self.mode,
-                   self.measured] + ([self.log_ns] if self.log_ns is not None else [])
+                   self.measured] + [c for c in (self.log_ns, self.length_referenced)
+                                     if c is not None]
         if any(c.size != n for c in columns):
             raise ValueError(f'{self.name}: state arrays differ in length')
         if self.command.size != self.command_log_ns.size:

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import io
 import math
 import os
+import textwrap
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -21,6 +22,7 @@ from .report import (PAPER_RISE_MS, PAPER_SSE_PCT, compare_steps, pair_actuators
 __all__ = [
     'comparison_table',
     'DEFINITIONS',
+    'FOOTNOTE',
     'markdown_report',
     'RunReport',
     'step_table',
@@ -28,10 +30,16 @@ __all__ = [
     'summary_table',
     'sweep_table',
     'Table',
+    'TERMINAL_WIDTH',
     'terminal_report',
 ]
 
 _NONE = '–'
+
+TERMINAL_WIDTH = 100
+"""Columns the terminal report keeps within."""
+
+_HEADER_LINES = 3
 
 
 # ------------------------------------------------------------------------ tables
@@ -56,21 +64,63 @@ class Table:
     rows: List[List[str]]
     align: str = ''
     """One letter per column, 'l' or 'r'; default: first column left, others right."""
+    keys: int = 0
+    """Leading columns that name a row, repeated when the text is cut into blocks;
+    default: the leading left-aligned ones."""
 
     def _align(self) -> str:
         return self.align or 'l' + 'r' * (len(self.headers) - 1)
 
-    def text(self) -> str:
-        """Render the table as aligned columns for the terminal."""
-        cells = [self.headers] + self.rows
-        widths = [max(len(r[i]) for r in cells) for i in range(len(self.headers))]
+    def text(self, width: Optional[int] = TERMINAL_WIDTH) -> str:
+        """Render the table as aligned columns for the terminal, at most `width` wide.
+
+        Headers wrap onto several lines at their spaces; a table still too wide is cut
+        into blocks of columns, each repeating the leading left-aligned (key) columns.
+        None: one line per row, however long.
+        """
         align = self._align()
+        if width is None:
+            return self._block(list(range(len(self.headers))), align, None)
+        keys = self.keys or max(len(align) - len(align.lstrip('l')), 1)
+        blocks: List[List[int]] = []
+        current = list(range(keys))
+        for i in range(keys, len(self.headers)):
+            trial = current + [i]
+            if len(current) > keys and self._width(trial, width) > width:
+                blocks.append(current)
+                trial = list(range(keys)) + [i]
+            current = trial
+        blocks.append(current)
+        return '\n\n'.join(self._block(b, align, width) for b in blocks)
+
+    def _column_width(self, i: int, limit: Optional[int]) -> int:
+        cells = max((len(r[i]) for r in self.rows), default=0)
+        header = self.headers[i]
+        if limit is None:
+            return max(cells, len(header))
+        # As narrow as the cells and the longest word allow, the header on 3 lines at most.
+        width = max([cells] + [len(w) for w in header.split(' ')])
+        while len(textwrap.wrap(header, width, break_on_hyphens=False)) > _HEADER_LINES:
+            width += 1
+        return width
+
+    def _width(self, columns: List[int], limit: Optional[int]) -> int:
+        return sum(self._column_width(i, limit) for i in columns) + 2 * (len(columns) - 1)
+
+    def _block(self, columns: List[int], align: str, limit: Optional[int]) -> str:
+        widths = [self._column_width(i, limit) for i in columns]
+        wrapped = [textwrap.wrap(self.headers[i], w, break_on_hyphens=False) or ['']
+                   for i, w in zip(columns, widths)]
+        depth = max(len(h) for h in wrapped)
+        # Headers sit on their last line, above the rule, as numbers sit on the right.
+        header_lines = [[''] * (depth - len(h)) + h for h in wrapped]
 
         def line(row: List[str]) -> str:
-            return '  '.join(c.ljust(w) if a == 'l' else c.rjust(w)
-                             for c, w, a in zip(row, widths, align)).rstrip()
+            return '  '.join(c.ljust(w) if align[i] == 'l' else c.rjust(w)
+                             for c, w, i in zip(row, widths, columns)).rstrip()
+        head = [line([h[k] for h in header_lines]) for k in range(depth)]
         rule = '  '.join('-' * w for w in widths)
-        return '\n'.join([line(self.headers), rule] + [line(r) for r in self.rows])
+        return '\n'.join(head + [rule] + [line([r[i] for i in columns]) for r in self.rows])
 
     def markdown(self) -> str:
         """Render the table in GitHub-flavoured Markdown."""
@@ -108,7 +158,7 @@ def step_table(steps: Sequence[StepResult], paper: bool = True) -> Table:
         if with_paper:
             row += [_paper(PAPER_RISE_MS, m.setpoint, 0), _paper(PAPER_SSE_PCT, m.setpoint, 1)]
         rows.append(row)
-    return Table(headers, rows)
+    return Table(headers, rows, keys=3)
 
 
 _COMPARED = (
@@ -119,11 +169,19 @@ _COMPARED = (
 )
 
 
-def comparison_table(pairs: Sequence[StepPair], labels: Tuple[str, str]) -> Table:
-    """One row per step, each metric for both runs side by side."""
+def comparison_table(pairs: Sequence[StepPair], labels: Tuple[str, str],
+                     paper: bool = True) -> Table:
+    """One row per step, each metric for both runs side by side.
+
+    With `paper`, and when some setpoint is one of the paper's, the paper's PID / FF-PID
+    rise time and error for that setpoint follow each run's.
+    """
+    with_paper = paper and any(round(p.setpoint, 6) in PAPER_RISE_MS for p in pairs)
     headers = ['actuator', 'setpoint (N)']
-    for name, _, _, _ in _COMPARED:
+    for name, attr, _, _ in _COMPARED:
         headers += [f'{name} {labels[0]}', f'{name} {labels[1]}']
+        if with_paper and attr in _PAPER_COLUMNS:
+            headers.append(f'{name} paper PID / FF-PID')
     rows = []
     for p in pairs:
         row = [p.actuator, _fmt(p.setpoint, 1)]
@@ -131,8 +189,14 @@ def comparison_table(pairs: Sequence[StepPair], labels: Tuple[str, str]) -> Tabl
             for side in (p.left, p.right):
                 row.append(_NONE if side is None
                            else _fmt(getattr(side.metrics, attr), digits, scale))
+            if with_paper and attr in _PAPER_COLUMNS:
+                table, paper_digits = _PAPER_COLUMNS[attr]
+                row.append(_paper(table, p.setpoint, paper_digits))
         rows.append(row)
-    return Table(headers, rows)
+    return Table(headers, rows, keys=2)
+
+
+_PAPER_COLUMNS = {'rise_time': (PAPER_RISE_MS, 0), 'steady_state_error': (PAPER_SSE_PCT, 1)}
 
 
 def _nan_stat(values: List[float], how) -> float:
@@ -269,7 +333,7 @@ def _tables(runs: Sequence[RunReport], paper: bool) -> List[Tuple[str, Table]]:
         else:
             labels = (runs[0].label, runs[1].label)
             tables.append((f'Steps, {labels[0]} against {labels[1]}',
-                           comparison_table(_comparison(runs), labels)))
+                           comparison_table(_comparison(runs), labels, paper)))
         tables.append(('Per actuator', summary_table(_summary_runs(runs))))
     sweeps = [(r.label, s) for r in runs for s in r.sweeps]
     if sweeps:
@@ -285,17 +349,44 @@ DEFINITIONS = (
     'fraction of the step. Settling: from the step until tension stays within 5 % of the '
     'step around the steady state. Times from the state header stamps.')
 
+FOOTNOTE = (
+    'Rise time and overshoot are measured against the steady state the run reached, not '
+    'against the setpoint: a run that settles 27 % below its setpoint has a short rise '
+    'and little overshoot. Read them together with the error column.')
+"""Said under every step table, terminal and Markdown alike."""
 
-def terminal_report(runs: Sequence[RunReport], paper: bool = True) -> str:
-    """Render the report as plain text for the terminal."""
+PAPER_SOURCE = ('Paper columns: Zhao et al. 2025, Table 4 (rise time) and Table 5 '
+                '(steady-state error), bench, PID / FF-PID.')
+
+
+def _with_paper(runs: Sequence[RunReport], paper: bool) -> bool:
+    return paper and any(_has_paper_setpoints(r.all_steps()) for r in runs)
+
+
+def terminal_report(runs: Sequence[RunReport], paper: bool = True,
+                    width: Optional[int] = TERMINAL_WIDTH) -> str:
+    """Render the report as plain text for the terminal, lines at most `width` long."""
+    def wrap(text: str, indent: str = '') -> List[str]:
+        if width is None:
+            return [text]
+        return textwrap.wrap(text, width, subsequent_indent=indent,
+                             break_on_hyphens=False, break_long_words=False)
+
     out = []
     for r in runs:
-        out.append(f'{r.label}: {r.source}')
-    for title, table in _tables(runs, paper):
-        out += ['', title, table.text()]
+        out += wrap(f'{r.label}: {r.source}', '  ')
+    tables = _tables(runs, paper)
+    for title, table in tables:
+        out += ['', title, table.text(width)]
+    if any(r.all_steps() for r in runs):
+        out += [''] + wrap('* ' + FOOTNOTE, '  ')
+        if _with_paper(runs, paper):
+            out += wrap('* ' + PAPER_SOURCE, '  ')
     notes = [f'{r.label}: {n}' if len(runs) > 1 else n for r in runs for n in r.notes]
     if notes:
-        out += [''] + [f'note: {n}' for n in notes]
+        out += ['']
+        for n in notes:
+            out += wrap(f'note: {n}', '  ')
     return '\n'.join(out) + '\n'
 
 
@@ -307,15 +398,19 @@ def markdown_report(runs: Sequence[RunReport], plots: Sequence[str] = (),
     out = [f'# {title}', '']
     out += [f'- **{r.label}**: {r.source}' for r in runs]
     out += ['', DEFINITIONS]
-    if paper and any(_has_paper_setpoints(r.all_steps()) for r in runs) and len(runs) == 1:
-        out += ['', 'Paper columns: Zhao et al. 2025, Table 4 (rise time) and Table 5 '
-                '(steady-state error), bench, PID / FF-PID.']
+    if _with_paper(runs, paper):
+        out += ['', PAPER_SOURCE]
     for heading, table in _tables(runs, paper):
         out += ['', f'## {heading}', '', table.markdown()]
+    if any(r.all_steps() for r in runs):
+        out += ['', f'*{FOOTNOTE}*']
     notes = [f'{r.label}: {n}' if len(runs) > 1 else n for r in runs for n in r.notes]
     if notes:
         out += ['', '## Notes', ''] + [f'- {n}' for n in notes]
     if plots:
         out += ['', '## Plots', '']
-        out += [f'![{os.path.splitext(os.path.basename(p))[0]}]({p})' for p in plots]
+        for p in plots:
+            name, ext = os.path.splitext(os.path.basename(p))
+            # A PDF is no image to a Markdown viewer: link it instead.
+            out.append(f'[{name} (PDF)]({p})' if ext.lower() == '.pdf' else f'![{name}]({p})')
     return '\n'.join(out) + '\n'
