@@ -75,6 +75,19 @@ def test_the_intact_bag_gives_a_report(good_bag, tmp_path, capsys):
     assert '100.0' in (tmp_path / 'out' / 'report.md').read_text()
 
 
+@pytest.mark.parametrize('fmt, magic', [('svg', b'<?xml'), ('pdf', b'%PDF-')])
+def test_figures_in_the_format_asked_for(good_bag, tmp_path, capsys, fmt, magic):
+    out = tmp_path / 'out'
+    assert analyze.main(['analyze', str(good_bag), '--out', str(out), '--plot-format', fmt,
+                         '--dpi', '150']) == 0
+    figures = sorted(p.name for p in out.iterdir() if p.suffix == f'.{fmt}')
+    assert figures == [f'length.{fmt}', f'steps.{fmt}', f'tension.{fmt}']
+    assert all((out / f).read_bytes().startswith(magic) for f in figures)
+    md = (out / 'report.md').read_text()
+    assert ('[steps (PDF)](steps.pdf)' if fmt == 'pdf' else '![steps](steps.svg)') in md
+    assert 'wrote report.md, report.csv, tension.' + fmt in capsys.readouterr().out
+
+
 def test_cut_short_at_many_offsets(good_bag, tmp_path, capsys):
     source = next(good_bag.glob('*.mcap')).read_bytes()
     offsets = sorted(set(list(range(0, 80)) + list(range(80, len(source), 997))

@@ -294,3 +294,58 @@ def test_plots_are_pngs(tmp_path, paper_run):
             plot(panels, path)
             width, height = png_size(path)
             assert width > 400 and height > 200
+
+
+def test_figures_in_each_format_and_dpi(tmp_path, paper_run):
+    t, r, y = paper_run
+    s = series(t, r, y)
+    panels = [[plots.traces_for('sim', s, T0_NS, report.analyze_steps(s, T0_NS).steps)]]
+    plots.plot_tension(panels, tmp_path / 'low.png', dpi=50)
+    plots.plot_tension(panels, tmp_path / 'high.png', dpi=200)
+    low, high = png_size(tmp_path / 'low.png'), png_size(tmp_path / 'high.png')
+    assert high[0] == pytest.approx(4 * low[0], rel=0.02)  # 10 in wide at 50 and 200 dpi
+    plots.plot_steps(panels, tmp_path / 'steps.svg')
+    plots.plot_steps(panels, tmp_path / 'steps.pdf')
+    assert (tmp_path / 'steps.pdf').read_bytes()[:5] == b'%PDF-'
+    svg = (tmp_path / 'steps.svg').read_text()
+    assert svg.lstrip().startswith('<?xml') and '<svg' in svg
+    with pytest.raises(ValueError, match='png, svg, pdf'):
+        plots.plot_steps(panels, tmp_path / 'steps.jpg')
+    with pytest.raises(ValueError, match='dpi'):
+        plots.plot_steps(panels, tmp_path / 'steps.png', dpi=0)
+
+
+def test_step_figure_has_a_panel_per_setpoint_with_rise_and_band(tmp_path, paper_run):
+    t, r, y = paper_run
+    two = series(t, r, y, name='b')
+    steps = report.analyze_steps(series(t, r, y), T0_NS).steps
+    panels = [[plots.traces_for('sim', series(t, r, y), T0_NS, steps)],
+              [plots.traces_for('sim', two, T0_NS, report.analyze_steps(two, T0_NS).steps)]]
+    plots.plot_steps(panels, tmp_path / 'steps.svg')
+    svg = (tmp_path / 'steps.svg').read_text()
+    for name in ('a', 'b'):
+        for setpoint in report.PAPER_RISE_MS:
+            assert svg.count(f'>{name}: {setpoint:g} N<') == 1, (name, setpoint)
+    assert 'settling band (shaded)' in svg
+    # The rise markers sit on the response: 10 % and 90 % of the way, tau ln 9 apart.
+    for step in steps:
+        (t10, y10), (t90, y90) = plots.rise_points(step)
+        m = step.metrics
+        assert t90 - t10 == pytest.approx(TAU * math.log(9), abs=2 * DT)
+        for tp, yp in ((t10, y10), (t90, y90)):
+            assert np.interp(m.start_time + tp, t, y) == pytest.approx(yp, abs=0.01 * m.setpoint)
+
+
+def test_length_figure_says_when_the_length_was_unreferenced(tmp_path, paper_run):
+    t, r, y = paper_run
+    referenced = t > 4.0
+    s = series(t, r, y, length=np.full(t.size, 0.1), length_referenced=referenced)
+    panels = [[plots.traces_for('sim', s, T0_NS, [])]]
+    plots.plot_length(panels, tmp_path / 'length.svg')
+    svg = (tmp_path / 'length.svg').read_text()
+    share = round(100 * np.mean(~referenced))
+    assert f'a: length unreferenced in {share}% of the run' in svg
+    assert '>length unreferenced<' in svg  # the legend of the shaded span
+    s.length_referenced[:] = True
+    plots.plot_length([[plots.traces_for('sim', s, T0_NS, [])]], tmp_path / 'ok.svg')
+    assert 'unreferenced' not in (tmp_path / 'ok.svg').read_text()

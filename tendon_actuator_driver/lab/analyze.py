@@ -2,6 +2,7 @@
 
     analyze BAG [BAG2] [--out DIR] [--actuator A] [--format md|csv|both]
             [--labels L1 L2] [--steady-window START END] [--setpoint auto|state|command]
+            [--plot-format png|svg|pdf] [--dpi DPI]
 
 Reads a rosbag2 MCAP bag, ours (`recorder`, `experiment --record`) or one from
 `ros2 bag record -s mcap` of the same topics: a bag directory (metadata.yaml and its
@@ -10,9 +11,10 @@ ActuatorState is one actuator, named by its topic without `/state`; its sibling
 `tension_command` topic is read too. Finds each setpoint step and reports rise time,
 overshoot, settling time and steady-state error per step and per actuator, like the
 paper's Tables 4-5, plus the feedforward fit of any open-loop duty sweep. Prints the
-tables and writes report.md and/or report.csv and the PNG plots tension.png (tension
-against setpoint), steps.png (each step from its start) and length.png (tendon length)
-into --out. With two bags: one comparison table, BAG against BAG2, and overlaid plots.
+tables and writes report.md and/or report.csv and the plots tension.png (tension
+against setpoint), steps.png (each step from its start, with its rise and settling
+marked) and length.png (tendon length), or .svg/.pdf with --plot-format, into --out.
+With two bags: one comparison table, BAG against BAG2, and overlaid plots.
 
 Messages are decoded with the installed message classes (rclpy.serialization); the
 pure work is in tendon_actuator_driver.lab.report. Exit status: 0 on a report, 1 when
@@ -287,6 +289,13 @@ def run_report(bag: BagData, label: str, options: argparse.Namespace) -> tables.
             sweeps.append(sweep)
         if not s.measured.any():
             notes.append(f'{name}: no measured sample')
+        elif s.length_referenced is not None:
+            unreferenced = float(np.mean(~s.length_referenced[s.measured]))
+            if unreferenced:
+                notes.append(f'{name}: tendon length unreferenced in '
+                             + ('every sample' if unreferenced == 1.0
+                                else f'{unreferenced:.0%} of the samples')
+                             + ' (relative to where the spool was, not to the tendon)')
     notes += [f'{f}: cut short (recording killed?) or damaged; read up to its last intact'
               ' record' for f in bag.truncated]
     notes += [f'{topic}: {n} messages that do not deserialize, left out'
@@ -356,7 +365,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                              'none)')
     parser.add_argument('--include-release', action='store_true',
                         help='also report the steps back to 0 N')
-    parser.add_argument('--no-plots', action='store_true', help='write no PNG')
+    parser.add_argument('--no-plots', action='store_true', help='write no figure')
+    parser.add_argument('--plot-format', choices=plots.FORMATS, default='png',
+                        help='file format of the figures (default: png)')
+    parser.add_argument('--dpi', type=float, default=plots.DEFAULT_DPI, metavar='DPI',
+                        help='dots per inch of the figures: a PNG\'s resolution, the raster'
+                             f' parts of SVG and PDF (default: {plots.DEFAULT_DPI})')
     parser.add_argument('--no-paper', action='store_true',
                         help="leave out the paper's Table 4-5 values")
     options = parser.parse_args(list(argv))
@@ -365,6 +379,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         parser.error('give one label per bag')
     if options.steady_window and options.steady_window[0] >= options.steady_window[1]:
         parser.error('--steady-window START must be before END')
+    if not 10 <= options.dpi <= 2400:
+        parser.error(f'--dpi must be between 10 and 2400, got {options.dpi:g}')
     return options
 
 
@@ -392,13 +408,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     figures: List[str] = []
     if not options.no_plots:
         panels = _panels(bags, runs)
-        for name, plot in (('tension.png', plots.plot_tension),
-                           ('steps.png', plots.plot_steps),
-                           ('length.png', plots.plot_length)):
-            if name == 'steps.png' and not any(r.all_steps() for r in runs):
+        for name, plot in (('tension', plots.plot_tension),
+                           ('steps', plots.plot_steps),
+                           ('length', plots.plot_length)):
+            if name == 'steps' and not any(r.all_steps() for r in runs):
                 continue
-            plot(panels, out / name)
-            figures.append(name)
+            file_name = f'{name}.{options.plot_format}'
+            plot(panels, out / file_name, dpi=options.dpi)
+            figures.append(file_name)
     written = []
     if options.format in ('md', 'both'):
         (out / 'report.md').write_text(tables.markdown_report(runs, figures, paper),

@@ -1,30 +1,47 @@
-"""The report as figures: tension, length and per-step plots (PNG), from `report`'s results.
+"""The report as figures: tension, length and per-step plots, from `report`'s results.
 
-matplotlib is imported, with the Agg backend, only when a figure is drawn.
+Each figure is written as PNG, SVG or PDF, chosen by the file name's extension
+(`FORMATS`), at the DPI asked for (it sets the size of a PNG and of the raster parts
+of the others). matplotlib is imported, with the Agg backend, only when a figure is
+drawn.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 import os
-from typing import List, Sequence, Union
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from .report import ActuatorSeries, setpoint_signal, StepResult
 
 __all__ = [
+    'DEFAULT_DPI',
+    'FORMATS',
     'plot_length',
     'plot_steps',
     'plot_tension',
+    'rise_points',
     'Trace',
     'traces_for',
+    'unreferenced_fraction',
 ]
 
 PathLike = Union[str, 'os.PathLike[str]']
 
+FORMATS = ('png', 'svg', 'pdf')
+"""File formats a figure can be written in, by extension."""
 
-# ------------------------------------------------------------------------ plots
+DEFAULT_DPI = 110
+"""Dots per inch of a figure unless asked otherwise (a 10 in wide PNG: 1100 pixels)."""
+
+STEP_COLUMNS = 3
+"""Panels per row of the step figure: one panel per actuator and setpoint."""
+
+
+# ------------------------------------------------------------------------ traces
 
 
 @dataclass
@@ -40,6 +57,8 @@ class Trace:
     steps: List[StepResult] = field(default_factory=list)
     offset: float = 0.0
     """Subtracted from step times to place them on `t` (s)."""
+    length_referenced: Optional[np.ndarray] = None
+    """Whether each sample's length had a reference; None when the bag does not say."""
 
 
 def traces_for(run: str, series: ActuatorSeries, t0_ns: int,
@@ -53,27 +72,50 @@ def traces_for(run: str, series: ActuatorSeries, t0_ns: int,
     keep = series.measured & np.isfinite(series.tension)
     t = series.seconds(t0_ns)[keep]
     offset = steps[0].metrics.start_time if (align_on_first_step and steps) else 0.0
+    referenced = (None if series.length_referenced is None
+                  else series.length_referenced[keep])
     return Trace(run, series.name, t - offset, setpoint[keep], series.tension[keep],
-                 series.length[keep], list(steps), offset)
+                 series.length[keep], list(steps), offset, referenced)
 
 
-def _figure(n_panels: int, height: float = 2.6):
+# ------------------------------------------------------------------------ figures
+
+
+def _check(path: PathLike, dpi: float) -> None:
+    extension = os.path.splitext(os.fspath(path))[1].lstrip('.').lower()
+    if extension not in FORMATS:
+        raise ValueError(f'{path}: a figure is written as {", ".join(FORMATS)}, '
+                         f'not {extension or "a file without extension"}')
+    if not dpi > 0:
+        raise ValueError(f'dpi must be positive, got {dpi}')
+
+
+def _pyplot():
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    return plt
+
+
+def _figure(n_panels: int, height: float = 2.6):
+    plt = _pyplot()
     fig, axes = plt.subplots(max(n_panels, 1), 1, figsize=(10.0, 0.8 + height * n_panels),
                              squeeze=False, sharex=False)
     return plt, fig, [a[0] for a in axes]
 
 
-def _save(plt, fig, path: PathLike) -> None:
+def _save(plt, fig, path: PathLike, dpi: float) -> None:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    vector = os.fspath(path).lower().endswith(('.svg', '.pdf'))
+    # SVG text stays text (editable, searchable); no creation date in SVG and PDF, so
+    # the same data gives the same file.
+    with plt.rc_context({'svg.fonttype': 'none', 'pdf.fonttype': 42}):
+        fig.savefig(path, dpi=dpi, metadata={'Date': None} if vector else None)
     plt.close(fig)
 
 
 _LEGEND = {'loc': 'center left', 'bbox_to_anchor': (1.01, 0.5), 'fontsize': 'small'}
-_RUN_STYLE = ({'color': 'C0', 'linestyle': '-'}, {'color': 'C3', 'linestyle': '-'})
+_RUN_STYLE = ({'color': 'C0', 'linestyle': '-'}, {'color': 'C3', 'linestyle': '--'})
 _SETPOINT_STYLE = ({'color': 'k', 'linestyle': '--'}, {'color': '0.5', 'linestyle': ':'})
 
 
@@ -90,8 +132,10 @@ def _time_label(panels: Sequence[Sequence[Trace]]) -> str:
     return 'time from the first step (s)' if aligned else 'time (s)'
 
 
-def plot_tension(panels: Sequence[Sequence[Trace]], path: PathLike) -> None:
+def plot_tension(panels: Sequence[Sequence[Trace]], path: PathLike,
+                 dpi: float = DEFAULT_DPI) -> None:
     """Plot tension against setpoint over time, one panel per actuator, runs overlaid."""
+    _check(path, dpi)
     plt, fig, axes = _figure(len(panels))
     several = max((len(p) for p in panels), default=0) > 1
     for ax, panel in zip(axes, panels):
@@ -106,53 +150,153 @@ def plot_tension(panels: Sequence[Sequence[Trace]], path: PathLike) -> None:
         ax.grid(True, alpha=0.3)
         ax.legend(**_LEGEND)
     axes[-1].set_xlabel(_time_label(panels))
-    _save(plt, fig, path)
+    _save(plt, fig, path, dpi)
 
 
-def plot_length(panels: Sequence[Sequence[Trace]], path: PathLike) -> None:
-    """Plot the observed tendon length over time, one panel per actuator, runs overlaid."""
+def _spans(t: np.ndarray, mask: np.ndarray) -> List[Tuple[float, float]]:
+    """Time spans (start, end) over which `mask` holds, sample to sample."""
+    spans = []
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
+    for start, stop in zip(edges[::2], edges[1::2]):
+        spans.append((float(t[start]), float(t[min(stop, t.size - 1)])))
+    return spans
+
+
+def unreferenced_fraction(trace: Trace) -> Optional[float]:
+    """Fraction of the trace's samples whose length had no reference; None if unknown."""
+    if trace.length_referenced is None or trace.length_referenced.size == 0:
+        return None
+    return float(np.mean(~trace.length_referenced))
+
+
+def plot_length(panels: Sequence[Sequence[Trace]], path: PathLike,
+                dpi: float = DEFAULT_DPI) -> None:
+    """Plot the observed tendon length over time, one panel per actuator, runs overlaid.
+
+    Where the state said the length had no reference (`length_referenced` false), the
+    time is shaded and the panel's title says how much of the run it was: such a length
+    is relative to wherever the spool happened to be, not to the tendon.
+    """
+    _check(path, dpi)
     plt, fig, axes = _figure(len(panels), 2.2)
     several = max((len(p) for p in panels), default=0) > 1
     for ax, panel in zip(axes, panels):
+        notes = []
         for k, tr in enumerate(panel):
             ax.plot(tr.t, tr.length * 1e3, linewidth=1.0,
                     label=tr.run if several else 'tendon length', **_RUN_STYLE[k % 2])
-        ax.set_title(_panel_title(panel))
+            fraction = unreferenced_fraction(tr)
+            if fraction:
+                label = 'length unreferenced' + (f' ({tr.run})' if several else '')
+                for start, end in _spans(tr.t, ~tr.length_referenced):
+                    ax.axvspan(start, end, color=_RUN_STYLE[k % 2]['color'], alpha=0.12,
+                               linewidth=0, label=label)
+                    label = None
+                notes.append(('throughout' if fraction == 1.0 else f'in {fraction:.0%}')
+                             + (f' of {tr.run}' if several else
+                                '' if fraction == 1.0 else ' of the run'))
+        title = _panel_title(panel)
+        if notes:
+            title += ': length unreferenced ' + ', '.join(notes)
+        ax.set_title(title)
         ax.set_ylabel('length (mm)')
         ax.grid(True, alpha=0.3)
         ax.legend(**_LEGEND)
     axes[-1].set_xlabel(_time_label(panels))
-    _save(plt, fig, path)
+    _save(plt, fig, path, dpi)
 
 
-def plot_steps(panels: Sequence[Sequence[Trace]], path: PathLike) -> None:
-    """Plot each step's response from the step on, overlaid (paper Figs. 12-13)."""
-    plt, fig, axes = _figure(len(panels))
-    import matplotlib.cm as cm
+def _step_cells(panels: Sequence[Sequence[Trace]]) -> List[Tuple[int, float]]:
+    """(panel index, setpoint) of every panel of the step figure, in reading order."""
+    cells = []
+    for i, panel in enumerate(panels):
+        cells += [(i, sp) for sp in sorted({round(s.metrics.setpoint, 1)
+                                            for tr in panel for s in tr.steps})]
+    return cells
+
+
+def plot_steps(panels: Sequence[Sequence[Trace]], path: PathLike,
+               dpi: float = DEFAULT_DPI) -> None:
+    """Plot each step's response from the step on (paper Figs. 12-13), with its metrics.
+
+    One panel per actuator and setpoint, runs overlaid (solid: the first, dashed: the
+    second); repeated steps to one setpoint share its panel. In each panel: the setpoint
+    (dotted), the settling band around the reached steady state (shaded), the 10 % and
+    90 % points that bound the rise time (markers) and the settling time (vertical line).
+    """
+    _check(path, dpi)
+    plt = _pyplot()
+    cells = _step_cells(panels)
+    columns = max(1, min(STEP_COLUMNS, len(cells)))
+    # Each actuator starts a new row.
+    positions: Dict[Tuple[int, float], Tuple[int, int]] = {}
+    row = 0
+    for i in range(len(panels)):
+        mine = [c for c in cells if c[0] == i]
+        for k, cell in enumerate(mine):
+            positions[cell] = (row + k // columns, k % columns)
+        row += math.ceil(len(mine) / columns)
+    rows = max(row, 1)
+    fig, grid = plt.subplots(rows, columns, figsize=(3.6 * columns + 0.6, 0.6 + 2.6 * rows),
+                             squeeze=False)
+    used = set(positions.values())
+    for r in range(rows):
+        for c in range(columns):
+            if (r, c) not in used:
+                grid[r][c].set_visible(False)
     several = max((len(p) for p in panels), default=0) > 1
-    for ax, panel in zip(axes, panels):
-        setpoints = sorted({round(s.metrics.setpoint, 1) for tr in panel for s in tr.steps})
-        colour = {sp: cm.viridis(i / max(len(setpoints) - 1, 1) * 0.9)
-                  for i, sp in enumerate(setpoints)}
-        for k, tr in enumerate(panel):
-            labelled = set()
-            for s in tr.steps:
-                m = s.metrics
-                t_step = m.start_time - tr.offset
-                sel = (tr.t >= t_step - 0.2) & (tr.t <= s.end_time - tr.offset)
-                key = round(m.setpoint, 1)
-                label = None
-                if key not in labelled:
-                    labelled.add(key)
-                    label = f'{m.setpoint:g} N' + (f' ({tr.run})' if several else '')
-                ax.plot(tr.t[sel] - t_step, tr.tension[sel], color=colour[key],
-                        linewidth=1.0, linestyle='-' if k == 0 else '--', label=label)
-                ax.hlines(m.setpoint, -0.2, s.end_time - m.start_time, colors=colour[key],
-                          linestyles=':', linewidth=0.8)
-        ax.set_title(_panel_title(panel) + ': steps, from the step on')
-        ax.set_ylabel('tension (N)')
+    for (i, setpoint), (r, c) in positions.items():
+        ax = grid[r][c]
+        for k, tr in enumerate(panels[i]):
+            style = _RUN_STYLE[k % 2]
+            mine = [s for s in tr.steps if round(s.metrics.setpoint, 1) == setpoint]
+            for n, s in enumerate(mine):
+                _draw_step(ax, tr, s, style, tr.run if (several and n == 0) else None)
+        ax.set_title(f'{_panel_title(panels[i])}: {setpoint:g} N', fontsize='medium')
         ax.grid(True, alpha=0.3)
-        if setpoints:
-            ax.legend(**_LEGEND)
-    axes[-1].set_xlabel('time from the step (s)')
-    _save(plt, fig, path)
+        if c == 0:
+            ax.set_ylabel('tension (N)')
+        ax.set_xlabel('time from the step (s)')
+        if several:
+            ax.legend(fontsize='x-small', loc='lower right')
+    if not positions:
+        grid[0][0].set_visible(True)
+        grid[0][0].set_title('no step')
+    fig.suptitle('Steps: rise 10-90 % (markers) and settling band (shaded) around the '
+                 'reached steady state', fontsize='medium')
+    _save(plt, fig, path, dpi)
+
+
+def rise_points(step: StepResult) -> List[Tuple[float, float]]:
+    """The 10 % and 90 % points of a step, (s from the step, N): the rise time between.
+
+    Empty when the response never reached 90 % of the way to its steady state.
+    """
+    m = step.metrics
+    if not (math.isfinite(m.delay) and math.isfinite(m.rise_time)):
+        return []
+    span = m.steady_state - m.initial
+    return [(m.delay, m.initial + 0.1 * span), (m.delay + m.rise_time, m.initial + 0.9 * span)]
+
+
+def _draw_step(ax, tr: Trace, s: StepResult, style: Dict[str, str],
+               label: Optional[str]) -> None:
+    m = s.metrics
+    t_step = m.start_time - tr.offset
+    duration = s.end_time - m.start_time
+    sel = (tr.t >= t_step - 0.2) & (tr.t <= s.end_time - tr.offset)
+    colour = style['color']
+    ax.plot(tr.t[sel] - t_step, tr.tension[sel], color=colour, linewidth=1.0,
+            linestyle=style['linestyle'], label=label)
+    ax.hlines(m.setpoint, -0.2, duration, colors='k', linestyles=':', linewidth=0.8)
+    size = abs(m.steady_state - m.initial)
+    if math.isfinite(m.steady_state) and math.isfinite(m.settling_band):
+        half = m.settling_band * size
+        ax.axhspan(m.steady_state - half, m.steady_state + half, color=colour, alpha=0.12,
+                   linewidth=0)
+    points = rise_points(s)
+    if points:
+        ax.plot([p[0] for p in points], [p[1] for p in points], linestyle='none',
+                marker='o', markersize=4, markerfacecolor='none', color=colour)
+    if math.isfinite(m.settling_time):
+        ax.axvline(m.settling_time, color=colour, linestyle='-.', linewidth=0.7)
