@@ -91,7 +91,7 @@ fi
 # 2. The colcon build, redone only when a source file changed. The interface package
 # lives inside the root package, where colcon does not look: name it as a base path.
 src_hash=$( (git ls-files -co --exclude-standard 2>/dev/null || find . -type f -not -path './.venv/*') \
-  | grep -vE '^(test|tools|doc)/|\.md$' | sort | xargs -d '\n' sha1sum 2>/dev/null | sha1sum)
+  | grep -vE '^(\./)?(test|tools|doc|bags|reports)/|\.md$' | sort | xargs -d '\n' sha1sum 2>/dev/null | sha1sum)
 if [ ! -f install/setup.bash ] || [ "$(cat build/.source-hash 2>/dev/null)" != "$src_hash" ]; then
   log "colcon build"
   colcon build --base-paths . tendon_actuator_msgs \
