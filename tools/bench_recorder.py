@@ -8,7 +8,8 @@ publisher process (this script with --publisher) that publishes one state messag
 actuator every 1/R s for the given time, and this one, which measures the recorder's
 CPU time from /proc while the publisher runs, then stops the recorder with SIGINT,
 reads the bag back with the mcap library and prints throughput, drops (published minus
-recorded, per topic) and CPU cost.
+recorded, per topic, and what the recorder itself counted), messages out of log-time
+order in the file, and CPU cost.
 
 The message is tendon_actuator_msgs/msg/ActuatorState when that interface package is
 built and sourced; otherwise sensor_msgs/msg/JointState carrying 22 doubles, which
@@ -145,10 +146,14 @@ def read_bag(bag: Path) -> Dict[str, Any]:
     last_sequence: Dict[str, int] = {}
     latencies: List[int] = []
     first, last = 2 ** 63, 0
+    out_of_order = 0
+    previous_log_time = 0
     mcap_file = next(bag.glob('*.mcap'))
     with open(mcap_file, 'rb') as f:
         for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
             topic = channel.topic
+            out_of_order += message.log_time < previous_log_time  # in file order
+            previous_log_time = message.log_time
             counts[topic] = counts.get(topic, 0) + 1
             previous = last_sequence.get(topic)
             if previous is not None and message.sequence != previous + 1:
@@ -158,7 +163,12 @@ def read_bag(bag: Path) -> Dict[str, Any]:
             first = min(first, message.log_time)
             last = max(last, message.log_time)
     latencies.sort()
+    import yaml
+    with open(bag / 'metadata.yaml') as f:
+        custom = yaml.safe_load(f)['rosbag2_bagfile_information']['custom_data'] or {}
     return {'counts': counts, 'gaps': gaps, 'first': first, 'last': last,
+            'out_of_order': out_of_order,
+            'recorder_dropped': json.loads(custom.get('recorder.dropped_messages', '{}')),
             'latency_p99': latencies[int(0.99 * len(latencies))] if latencies else 0,
             'latency_max': latencies[-1] if latencies else 0}
 
@@ -193,7 +203,7 @@ def main() -> None:
         bag = Path(args.keep) if args.keep else Path(tmp) / 'bench_bag'
         recorder = subprocess.Popen(
             [sys.executable, '-m', 'tendon_actuator_driver.lab.recorder', '-o', str(bag),
-             '--discovery-interval', '0.2', '--poll-interval', str(args.poll_interval),
+             '--poll-interval', str(args.poll_interval),
              *topic_names(args.actuators)],
             cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         publisher = subprocess.Popen(
@@ -236,13 +246,16 @@ def main() -> None:
           f' ({recorded_total / span:.0f} msgs/s)')
     print(f'drops            : {sum(drops.values())} (published - recorded;'
           f' per topic {sorted(set(drops.values()))})'
-          + f', sequence gaps {result["gaps"]}')
+          + f', sequence gaps {result["gaps"]};'
+          f' the recorder counted {sum(result["recorder_dropped"].values())}')
+    print(f'order            : {result["out_of_order"]} messages logged earlier than the one'
+          ' before them in the file')
     print(f'latency          : reception - publication p99'
           f' {result["latency_p99"] / 1e6:.1f} ms, max {result["latency_max"] / 1e6:.1f} ms')
     print(f'recorder CPU     : {cpu:.2f} s in {wall:.2f} s = {100 * cpu / wall:.1f} % of a core,'
           f' {1e6 * cpu / max(recorded_total, 1):.1f} us per message')
     print(f'load average     : {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs')
-    if sum(drops.values()) or recorder.returncode != 0:
+    if sum(drops.values()) or result['out_of_order'] or recorder.returncode != 0:
         if recorder.returncode != 0:
             print(recorder_log, file=sys.stderr)
         sys.exit(1)

@@ -142,8 +142,17 @@ class DrainedCallbackGroup(CallbackGroup):
         pass
 
 
-def _never_called(message: bytes) -> None:
-    raise AssertionError('a drained subscription was executed')  # pragma: no cover
+def _never_called(message: Any) -> None:
+    raise AssertionError('a drained entity was executed')  # pragma: no cover
+
+
+class _PolledEvent(EventHandler):
+    """A QoS event read when asked (`poll`) instead of waited on by an executor."""
+
+    def poll(self) -> Any:
+        """Return the event's current status (e.g. total counts), or None."""
+        self._ready_to_take_data = True
+        return self.take_data()
 
 
 class LogTimeMerge:
@@ -266,6 +275,7 @@ class RecorderNode(Node):
         self._last_sequence: Dict[str, int] = {}
         self._sequence_gaps: Dict[str, int] = {}
         self._middleware_lost: Dict[str, int] = {}
+        self._lost_events: List[Tuple[str, '_PolledEvent']] = []
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
         self.done = Future()
         """Completes when the requested duration has passed."""
@@ -344,23 +354,28 @@ class RecorderNode(Node):
         self.get_logger().info(f'recording {name} ({type_name})')
 
     def _watch_message_lost(self, name: str, subscription: Any) -> None:
-        """Count the middleware's message-lost events of a subscription.
+        """Make the middleware's message-lost count of a subscription readable.
 
-        The subscription's own event handlers would sit in its drained group and never
-        run, so this one goes in the node's default group.
+        The event sits in the drained group, out of the executor's wait set (waiting on
+        one per topic cost ~30 % of a core at 8 x 500 Hz); `_poll_message_lost` reads
+        the counts with the diagnostics instead.
         """
-        def lost_callback(info: Any) -> None:
-            self._middleware_lost[name] = int(info.total_count)
-
         try:
-            handler = EventHandler(
-                callback_group=self.default_callback_group, callback=lost_callback,
+            handler = _PolledEvent(
+                callback_group=self._drained, callback=_never_called,
                 event_type=QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST,
                 parent_impl=subscription.handle)
         except UnsupportedEventTypeError:
             return  # a middleware without the event: sequence gaps only
         subscription.event_handlers.append(handler)  # destroyed with the subscription
         self.add_waitable(handler)
+        self._lost_events.append((name, handler))
+
+    def _poll_message_lost(self) -> None:
+        for name, handler in self._lost_events:
+            status = handler.poll()
+            if status is not None:
+                self._middleware_lost[name] = int(status.total_count)
 
     def drain(self) -> int:
         """Take every message waiting in the subscriptions; return how many there were.
@@ -415,6 +430,7 @@ class RecorderNode(Node):
 
     def dropped(self) -> Dict[str, int]:
         """Messages lost so far per recorded topic (see the class docstring)."""
+        self._poll_message_lost()
         return {t: max(self._sequence_gaps.get(t, 0), self._middleware_lost.get(t, 0))
                 for t, _ in self._sources}
 
