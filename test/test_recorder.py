@@ -413,3 +413,31 @@ def test_closing_line_is_logged_under_the_node_name(node_process, tmp_path):
     assert recorder.proc.returncode == 0, recorder.output()
     [line] = [s for s in recorder.output().splitlines() if 'closed' in s]
     assert '[my_recorder]' in line and f'closed {bag}: 0 messages, 0 dropped' in line
+
+
+def test_publishers_coming_and_going_are_no_drops(client, node_process, tmp_path):
+    """Sequence numbers of two publishers interleave: no gap may be read into them."""
+    bag = tmp_path / 'bag'
+    first = client.node.create_publisher(Float64, '/act1/tension_command', QOS)
+    recorder = node_process('recorder', args=['/act1/tension_command', '-o', str(bag),
+                                              *FAST])
+    client.spin_until(lambda: first.get_subscription_count() > 0, 30.0, 'the recorder')
+    for i in range(20):
+        first.publish(Float64(data=1.0))
+    client.spin_for(0.3)
+    second = client.node.create_publisher(Float64, '/act1/tension_command', QOS)
+    client.spin_until(lambda: second.get_subscription_count() > 0, 30.0, 'a second match')
+    for i in range(20):
+        first.publish(Float64(data=1.0))
+        second.publish(Float64(data=2.0))
+    assert second.wait_for_all_acked(Duration(seconds=10))
+    client.node.destroy_publisher(second)
+    client.spin_for(0.5)
+    for i in range(20):
+        first.publish(Float64(data=1.0))
+    assert first.wait_for_all_acked(Duration(seconds=10))
+    client.spin_until(lambda: provisional_count(bag) == 80, 10.0, 'every message on disk')
+    assert recorder.stop() == 0, recorder.output()
+    assert f'closed {bag}: 80 messages, 0 dropped' in recorder.output()
+    assert json.loads(load_info(bag)['custom_data']['recorder.dropped_messages']) == {
+        '/act1/tension_command': 0}

@@ -309,8 +309,6 @@ class RecorderNode(Node):
         names_and_types = self.get_topic_names_and_types()
         state_topics = {n for n, types in names_and_types if self._state_type in types}
         command_topics = {command_topic_of(n) for n in state_topics}
-        for name, subscription in self._sources:
-            self._publisher_counts[name] = subscription.get_publisher_count()
         for name, types in names_and_types:
             if name in self._subscribed or name in self._rejected:
                 continue
@@ -349,7 +347,7 @@ class RecorderNode(Node):
         self._watch_message_lost(name, subscription)
         self._sources.append((name, subscription))
         self._subscribed.add(name)
-        self._publisher_counts[name] = len(publishers)
+        self._publisher_counts[name] = 0  # read at each drain
         self._sequence_gaps[name] = self._middleware_lost[name] = 0
         self.get_logger().info(f'recording {name} ({type_name})')
 
@@ -392,7 +390,13 @@ class RecorderNode(Node):
         for topic, subscription in self._sources:
             handle = subscription.handle
             msg_type = subscription.msg_type
-            one_publisher = self._publisher_counts.get(topic, 0) == 1
+            # Sequence numbers are one publisher's: compare them only while the topic
+            # has one, and start afresh when the number of publishers changes.
+            publishers = subscription.get_publisher_count()
+            one_publisher = publishers == 1 == self._publisher_counts[topic]
+            if publishers != self._publisher_counts[topic]:
+                self._publisher_counts[topic] = publishers
+                self._last_sequence[topic] = -1
             last_sequence = self._last_sequence.get(topic, -1)
             gaps = 0
             # What rclpy's executors do to run a subscription, minus the coroutine per
