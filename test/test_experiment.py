@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 
+from bag_order import assert_bags_in_log_time_order
 from conftest import Client, NodeProcess, ROOT
 import numpy as np
 import pytest
@@ -151,12 +152,13 @@ def test_experiment_runs_the_protocol_and_closes_the_bag(recorded):
     assert (bag / 'metadata.yaml').exists()
     from tendon_actuator_driver.lab.bag import is_complete_mcap
     assert [is_complete_mcap(f) for f in bag.glob('*.mcap')] == [True]
+    assert assert_bags_in_log_time_order(bag) > 1000  # the file streams in time order
 
 
 def test_analyze_reports_each_step(recorded, analyzed):
     done, out = analyzed['done'], analyzed['out']
     assert done.returncode == 0, done.stdout + done.stderr
-    assert 'Steps' in done.stdout and 'rise (ms)' in done.stdout
+    assert 'Steps' in done.stdout and 'rise' in done.stdout and '(ms)' in done.stdout
     rows = list(csv.DictReader((out / 'report.csv').open()))
     assert [float(r['setpoint_N']) for r in rows] == list(SETPOINTS), rows
     for r in rows:
@@ -277,6 +279,7 @@ def test_a_bag_from_another_writer_and_a_comparison(recorded, tmp_path):
                  for c in reader.connections}
         for c, t, raw in reader.messages():
             writer.write(conns[c.id], t, raw)
+    assert assert_bags_in_log_time_order(foreign) > 1000
     ours = analyze.read_bag(recorded['bag']).series['a']
     for source in (foreign, next(recorded['bag'].glob('*.mcap'))):
         theirs = analyze.read_bag(source).series['a']
@@ -288,7 +291,11 @@ def test_a_bag_from_another_writer_and_a_comparison(recorded, tmp_path):
                                   'rosbags', '--out', str(out), '--format', 'both'],
                timeout=60)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert 'rise (ms) ours' in done.stdout and 'rise (ms) rosbags' in done.stdout
+    # Within 100 columns, but for lines that name a (long, unbreakable) temporary path.
+    assert max(len(line) for line in done.stdout.splitlines()
+               if '/tmp' not in line) <= 100, done.stdout
+    md = (out / 'report.md').read_text()
+    assert '| rise (ms) ours | rise (ms) rosbags | rise (ms) paper PID / FF-PID |' in md
     rows = list(csv.DictReader((out / 'report.csv').open()))
     assert [r['run'] for r in rows] == ['ours', 'ours', 'rosbags', 'rosbags']
     drop = {'run'}

@@ -24,10 +24,11 @@ comes first. Each time a chunk is written, `metadata.yaml` is rewritten atomical
 is killed, the bag directory still holds a `metadata.yaml` that `ros2 bag info` opens
 and an MCAP file that ends after its last complete chunk (unless the kill lands inside
 the write of a chunk), which readers that scan a file without a summary read: mcap's
-C++ reader behind `ros2 bag play` (it needs the file to end on a record boundary) and
-mcap's `StreamReader` (up to the cut, in any case). At most the last `flush_interval`
-seconds are lost. `rosbags` needs the MCAP footer; `recover()` rewrites a cut file into
-a complete one, whatever the cut (the counterpart of `ros2 bag reindex`).
+C++ reader behind `ros2 bag play` (its fallback scan stops at a record cut in half and
+keeps every complete chunk before it) and mcap's `StreamReader` (up to the cut). At
+most the last `flush_interval` seconds are lost. `rosbags` needs the MCAP footer;
+`recover()` rewrites a cut file into a complete one, whatever the cut (the counterpart
+of `ros2 bag reindex`).
 
 Nothing here imports rclpy: the module is plain Python over the `mcap` and `yaml`
 libraries. `message_definition()` and `type_description_hash()` (from `interfaces`) read
@@ -38,11 +39,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import datetime
+import heapq
 import os
 from pathlib import Path
 import struct
 import time
-from typing import Any, BinaryIO, Dict, Iterable, List, Mapping, Optional, Sequence, Union
+from typing import (Any, BinaryIO, Callable, Dict, Iterable, List, Mapping, Optional, Sequence,
+                    Tuple, Union)
 
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
@@ -58,6 +61,7 @@ __all__ = [
     'METADATA_VERSION',
     'QOS_KEYS',
     'Rosbag2Writer',
+    'LogTimeMerge',
     'ament_prefixes',
     'default_bag_name',
     'dump_qos_profiles',
@@ -438,6 +442,53 @@ class Rosbag2Writer:
                 f.flush()
                 os.fsync(f.fileno())
         os.replace(temporary, target)
+
+
+class LogTimeMerge:
+    """Merges the batches taken from several subscriptions into one log-time order.
+
+    A drain takes each subscription's waiting messages in turn, so the batches overlap
+    in time. Messages wait here, in a heap by log time, until no earlier one can still
+    come: `release(watermark_ns)` writes, in log-time order, every message received
+    before `watermark_ns`. The caller's watermark is the time its drain started, less
+    `margin_ns` for a message the middleware stamped but had not yet queued.
+
+    A message that still comes later than what was written (a middleware thread
+    stalled longer than the margin between stamping and queueing it) is written with
+    the last written log time, keeping its publish time, and counted in `late`.
+
+    :param write: the writer's `write(topic, data, log_time, publish_time, sequence)`.
+    """
+
+    def __init__(self, write: Callable[[str, bytes, int, int, int], None]) -> None:
+        self._write = write
+        self._heap: List[Tuple[int, int, str, bytes, int, int]] = []
+        self._count = 0  # tie-breaker: equal log times keep the order they were taken in
+        self.last_ns = 0
+        """Log time of the last message written (ns)."""
+        self.late = 0
+        """Messages written with a log time moved up to the last written one."""
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+    def push(self, topic: str, data: bytes, log_ns: int, publish_ns: int, seq: int) -> None:
+        heapq.heappush(self._heap, (log_ns, self._count, topic, data, publish_ns, seq))
+        self._count += 1
+
+    def release(self, watermark_ns: float = float('inf')) -> int:
+        """Write every held message with a log time up to `watermark_ns`; how many."""
+        heap = self._heap
+        written = 0
+        while heap and heap[0][0] <= watermark_ns:
+            log_ns, _, topic, data, publish_ns, seq = heapq.heappop(heap)
+            if log_ns < self.last_ns:
+                log_ns = self.last_ns
+                self.late += 1
+            self._write(topic, data, log_ns, publish_ns, seq)
+            self.last_ns = log_ns
+            written += 1
+        return written
 
 
 # --- reading back and recovering ---------------------------------------------------------

@@ -22,13 +22,12 @@ The bag format lives in tendon_actuator_driver.lab.bag; this module is the ROS g
 from __future__ import annotations
 
 import argparse
-import heapq
 import importlib
 import json
 import signal
 import sys
 import time
-from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Set, Tuple
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Set, Tuple
 
 import rclpy
 import rclpy.logging
@@ -45,8 +44,9 @@ from rclpy.task import Future
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 from rclpy.utilities import remove_ros_args
 
-from .bag import (
-    Rosbag2Writer, default_bag_name, message_definition, recover, type_description_hash,
+from .bag import (  # LogTimeMerge: re-exported, part of the recorder's story
+    LogTimeMerge, Rosbag2Writer, default_bag_name, message_definition, recover,
+    type_description_hash,
 )
 from ..runtime.signals import ignore_signals, stop_on_signal
 
@@ -153,53 +153,6 @@ class _PolledEvent(EventHandler):
         """Return the event's current status (e.g. total counts), or None."""
         self._ready_to_take_data = True
         return self.take_data()
-
-
-class LogTimeMerge:
-    """Merges the batches taken from several subscriptions into one log-time order.
-
-    A drain takes each subscription's waiting messages in turn, so the batches overlap
-    in time. Messages wait here, in a heap by log time, until no earlier one can still
-    come: `release(watermark_ns)` writes, in log-time order, every message received
-    before `watermark_ns`. The caller's watermark is the time its drain started, less
-    `margin_ns` for a message the middleware stamped but had not yet queued.
-
-    A message that still comes later than what was written (a middleware thread
-    stalled longer than the margin between stamping and queueing it) is written with
-    the last written log time, keeping its publish time, and counted in `late`.
-
-    :param write: the writer's `write(topic, data, log_time, publish_time, sequence)`.
-    """
-
-    def __init__(self, write: Callable[[str, bytes, int, int, int], None]) -> None:
-        self._write = write
-        self._heap: List[Tuple[int, int, str, bytes, int, int]] = []
-        self._count = 0  # tie-breaker: equal log times keep the order they were taken in
-        self.last_ns = 0
-        """Log time of the last message written (ns)."""
-        self.late = 0
-        """Messages written with a log time moved up to the last written one."""
-
-    def __len__(self) -> int:
-        return len(self._heap)
-
-    def push(self, topic: str, data: bytes, log_ns: int, publish_ns: int, seq: int) -> None:
-        heapq.heappush(self._heap, (log_ns, self._count, topic, data, publish_ns, seq))
-        self._count += 1
-
-    def release(self, watermark_ns: float = float('inf')) -> int:
-        """Write every held message with a log time up to `watermark_ns`; how many."""
-        heap = self._heap
-        written = 0
-        while heap and heap[0][0] <= watermark_ns:
-            log_ns, _, topic, data, publish_ns, seq = heapq.heappop(heap)
-            if log_ns < self.last_ns:
-                log_ns = self.last_ns
-                self.late += 1
-            self._write(topic, data, log_ns, publish_ns, seq)
-            self.last_ns = log_ns
-            written += 1
-        return written
 
 
 class RecorderNode(Node):
