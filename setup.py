@@ -12,7 +12,7 @@ setup(
     packages=find_packages(include=['tendon_actuator_driver*', 'tendon_actuator_sim*']),
     package_data={
         'tendon_actuator_driver': ['py.typed', 'data/*.dbc'],
-        'tendon_actuator_sim': ['py.typed'],
+        'tendon_actuator_sim': ['py.typed', 'models/*.xml'],
     },
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),

@@ -81,6 +81,14 @@ SIM_PARAMETERS = (
     ParamSpec('sim.seed', -1,
               'seed of the sensor noise and pre-tension draws; -1: a fresh one each run'),
     ParamSpec('sim.noise', True, 'simulate sensor noise (false: noiseless sensors)'),
+    ParamSpec('sim.model', '',
+              "the robot: a shipped model's name (elbow, finger, hand16) or an MJCF file; "
+              "each actuator pulls the model's tendon <a>.sim.tendon. '': the bench's "
+              'fixed springs'),
+    ParamSpec('sim.joint_states_topic', 'joint_states',
+              "with sim.model: the robot's joints (sensor_msgs/JointState); '': none"),
+    ParamSpec('sim.joint_state_rate', 100.0,
+              'with sim.model: joint state rate in simulated time (Hz)', 1.0, 1000.0),
 )
 
 #: The sim's per-actuator parameters, declared as ``<actuator>.<name>``, all read-only.
@@ -88,7 +96,10 @@ SIM_ACTUATOR_PARAMETERS = (
     ParamSpec('sim.slack', -1.0, 'tendon slack at start (m); -1: drawn as on the bench',
               -1.0, 0.1),
     ParamSpec('sim.spring_stiffness', PlantParams().spring_stiffness,
-              'stiffness of the simulated load (N/m)', 100.0, 1.0e7),
+              'stiffness of the simulated load (N/m); without sim.model only', 100.0, 1.0e7),
+    ParamSpec('sim.tendon', '',
+              "with sim.model: the model's tendon this actuator pulls; '': the actuator's "
+              'name'),
 )
 
 
@@ -130,6 +141,16 @@ class SimBackendFactory:
         rng = np.random.default_rng(seed)
         slack = [s if s >= 0 else rng.uniform(p.slack_min, p.slack_max)
                  for s, p in zip((get(f'{n}.sim.slack') for n in names), params)]
+        if get('sim.model'):
+            # The robot twin (MuJoCo): imported only when asked for.
+            from .robot_backend import RobotSimBackend
+            return RobotSimBackend(
+                names, dt=1.0 / get('control_rate'), model=get('sim.model'),
+                tendons=[get(f'{n}.sim.tendon') or n for n in names], params=params,
+                slack=slack, seed=seed, real_time_factor=get('sim.real_time_factor'),
+                publish_clock=get('sim.publish_clock'), clock_rate=get('sim.clock_rate'),
+                node=node, joint_states_topic=get('sim.joint_states_topic'),
+                joint_state_rate=get('sim.joint_state_rate'))
         return SimBackend(
             names, dt=1.0 / get('control_rate'), params=params, slack=slack, seed=seed,
             real_time_factor=get('sim.real_time_factor'),

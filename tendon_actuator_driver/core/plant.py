@@ -38,6 +38,13 @@ friction implicit and Coulomb friction as an implicit velocity projection (the m
 when friction can stop it within the step), so it is stable at any dt far below the
 mode period and needs no substeps. doc/science.md gives the measured error against a
 10x finer step.
+
+The spring's far end is fixed (the bench) unless the plant is built with `far_end=True`:
+then it moves with the robot, and each `step` is given that motion, the change of the
+tendon's path length since the start and its rate (from a model of the robot,
+tendon_actuator_sim/robot.py). The stretch of tendon and spring is then the length reeled
+in plus the path's lengthening, less slack and creep; stiffness (spring and tendon in
+series), damping and everything on the spool's side are unchanged.
 """
 
 from __future__ import annotations
@@ -220,6 +227,7 @@ class Plant:
         dt: float = 1e-3,
         seed: Optional[int] = None,
         slack: Union[np.ndarray, float, None] = None,
+        far_end: bool = False,
     ) -> None:
         if n < 1:
             raise ValueError(f'n must be at least 1, got {n}')
@@ -263,8 +271,11 @@ class Plant:
         self._a = col['radius_growth']
         self._half_a = 0.5 * col['radius_growth']
         self._r_min = 0.5 * col['spool_radius']
+        self.far_end = bool(far_end)
         self._k_series = 1.0 / (1.0 / col['spring_stiffness'] + 1.0 / col['tendon_stiffness'])
         self._spring_share = self._k_series / col['spring_stiffness']
+        self._far_x = np.zeros(self.n)
+        self._far_v = np.zeros(self.n)
         self._c_tendon = col['tendon_damping']
         self._creep_f0 = col['creep_threshold']
         self._creep_c = col['creep_compliance']
@@ -339,8 +350,23 @@ class Plant:
         self._rng.standard_normal(out=self._noise)
 
     # ------------------------------------------------------------------ dynamics
-    def step(self, duty: np.ndarray) -> None:
-        """Hold `duty` (signed fraction per actuator, clipped to +-max_duty) for one dt."""
+    def step(self, duty: np.ndarray, far_end_length: Optional[np.ndarray] = None,
+             far_end_velocity: Optional[np.ndarray] = None) -> None:
+        """Hold `duty` (signed fraction per actuator, clipped to +-max_duty) for one dt.
+
+        On a plant built with `far_end=True`, `far_end_length` is the change of each
+        tendon's path length since the start (m, positive when the robot pulls the tendon
+        out) and `far_end_velocity` its rate (m/s), both required; on the bench plant both
+        must be None.
+        """
+        if self.far_end:
+            if far_end_length is None or far_end_velocity is None:
+                raise ValueError('a far-end plant needs far_end_length and far_end_velocity')
+            self._far_x = np.broadcast_to(np.asarray(far_end_length, dtype=float), (self.n,))
+            self._far_v = np.broadcast_to(np.asarray(far_end_velocity, dtype=float), (self.n,))
+        elif far_end_length is not None or far_end_velocity is not None:
+            raise ValueError('far_end_length/far_end_velocity need a plant built with '
+                             'far_end=True')
         u = np.asarray(duty, dtype=float)
         u = np.minimum(np.maximum(u, -self._max_duty), self._max_duty)
         omega = self._omega
@@ -368,6 +394,9 @@ class Plant:
         self._r_eff = np.maximum(self._r0 + self._a * phi, self._r_min)
         stretch = phi * (self._r0 + self._half_a * phi) - self._slack - self._creep
         rate = self._r_eff * omega * self._inv_ig
+        if self.far_end:
+            stretch = stretch + self._far_x
+            rate = rate + self._far_v
         tension = self._k_series * stretch + self._c_tendon * rate
         self._tension = np.where(stretch > 0.0, np.maximum(tension, 0.0), 0.0)
 
@@ -407,7 +436,13 @@ class Plant:
 
     @property
     def load_displacement(self) -> np.ndarray:
-        """Displacement of the spring's end since the start (m): the draw-wire reading."""
+        """Displacement of the spring's end since the start (m): the draw-wire reading.
+
+        On a far-end plant: how far the robot's end moved towards the spool, that is minus
+        the path's change of length (m).
+        """
+        if self.far_end:
+            return -self._far_x.copy()
         stretch = self.tendon_length - self._slack - self._creep
         return np.maximum(stretch, 0.0) * self._spring_share
 
