@@ -181,8 +181,13 @@ class RobotTwin:
 
     def moment_arms(self) -> np.ndarray:
         """Each driven tendon's moment arms at the present pose: -dL/dq (n x nv; m, or -)."""
-        nv = self.model.nv
-        jac = np.asarray(self.data.ten_J).reshape(self.model.ntendon, nv)
+        m = self.model
+        jac = np.zeros((m.ntendon, m.nv))
+        if hasattr(m, 'ten_J_rownnz'):   # MuJoCo 3.3 on: ten_J is stored sparse
+            mujoco.mju_sparse2dense(jac, self.data.ten_J, m.ten_J_rownnz, m.ten_J_rowadr,
+                                    m.ten_J_colind)
+        else:
+            jac[:] = np.asarray(self.data.ten_J).reshape(m.ntendon, m.nv)
         return -jac[self._ten]
 
     def joint_torque(self) -> np.ndarray:
