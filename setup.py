@@ -32,6 +32,7 @@ setup(
             'driver = tendon_actuator_driver.main:main',
             'sim = tendon_actuator_sim.main:main',
             'demo = tendon_actuator_sim.demo:main',
+            'elbow_demo = tendon_actuator_sim.elbow_demo:main',
             'reproduce = tendon_actuator_sim.reproduce:main',
             'slack_study = tendon_actuator_sim.slack_study:main',
             'recorder = tendon_actuator_driver.lab.recorder:main',
