@@ -60,3 +60,19 @@ def test_a_tendon_the_model_lacks_fails_configure_with_its_name(node_process, cl
     time.sleep(0.5)
     out = proc.output()
     assert "has no tendon 'bogus'" in out and 'biceps, triceps' in out
+
+
+def test_the_same_robot_yaml_runs_the_driver_on_emulated_boards(node_process, client):
+    """The driver ignores sim.*: elbow.yaml drives emulated boards (bench plants)."""
+    joints = []
+    client.node.create_subscription(JointState, '/joint_states', joints.append, 10)
+    proc = node_process('driver', params_file=ELBOW, params={'can.emulate': True})
+    w = StateWatcher(client, ['biceps', 'triceps'])
+    w.wait_measured(30.0)
+    send = commander(client, 'biceps', w)
+    send(80.0)
+    client.spin_until(lambda: w.settled('biceps', 80.0, 4.0, 0.3), 20.0,
+                      'biceps within 5 % of 80 N')
+    assert w.last('biceps').faults == 0
+    assert 'sim.' not in proc.output()           # no complaint about the sim's keys
+    assert joints == []                          # no robot model behind the driver
