@@ -208,3 +208,28 @@ def test_the_observed_length_follows_the_path_while_taut():
     assert (travel > 0.02).all()
     assert worst < 5e-4
     assert at_rest < 5e-5
+
+
+@pytest.mark.parametrize('spring, chatters', [(NOISELESS.spring_stiffness, False), (1e7, True)])
+def test_the_tuned_tension_loop_needs_the_series_spring(spring, chatters):
+    """Why the robot keeps the bench's 16 N/mm spring in series with each tendon.
+
+    The gains are tuned against that compliance. A bare tendon (spring 1e7 N/m, 1700 N/mm
+    with the tendon) between the spool and the forearm makes the same loop chatter: the
+    tendon goes slack and snaps taut at several times the setpoint.
+    """
+    params = dataclasses.replace(NOISELESS, spring_stiffness=spring)
+    twin = RobotTwin('elbow', ['biceps', 'triceps'], params=params, seed=0, slack=0.0)
+    control = TensionController(2, TUNED)
+    setpoint, tensions = np.array([100.0, 60.0]), []
+    for _ in range(3000):
+        duty = control.update(setpoint, twin.plant.tension,
+                              twin.plant.spool_velocity * NOISELESS.spool_radius,
+                              np.ones(2, dtype=bool), DT)
+        twin.step(duty)
+        tensions.append(twin.plant.tension)
+    late = np.array(tensions[500:])
+    if chatters:
+        assert late.min() == 0.0 and late.max() > 3.0 * setpoint.max()
+    else:
+        assert (np.abs(late - setpoint) < 0.25 * setpoint).all()
