@@ -13,6 +13,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from tendon_actuator_driver.core.errors import ConfigurationError
 from tendon_actuator_driver.runtime.backend import Backend, SensorSample
 from tendon_actuator_driver.core.plant import Plant, PlantParams
 from tendon_actuator_driver.runtime.params import ParamSpec
@@ -82,7 +83,7 @@ SIM_PARAMETERS = (
               'seed of the sensor noise and pre-tension draws; -1: a fresh one each run'),
     ParamSpec('sim.noise', True, 'simulate sensor noise (false: noiseless sensors)'),
     ParamSpec('sim.model', '',
-              "the robot: a shipped model's name (elbow, finger, hand16) or an MJCF file; "
+              "the robot: a shipped model's name (elbow, wrist, hand16) or an MJCF file; "
               "each actuator pulls the model's tendon <a>.sim.tendon. '': the bench's "
               'fixed springs'),
     ParamSpec('sim.joint_states_topic', 'joint_states',
@@ -96,7 +97,8 @@ SIM_ACTUATOR_PARAMETERS = (
     ParamSpec('sim.slack', -1.0, 'tendon slack at start (m); -1: drawn as on the bench',
               -1.0, 0.1),
     ParamSpec('sim.spring_stiffness', PlantParams().spring_stiffness,
-              'stiffness of the simulated load (N/m); without sim.model only', 100.0, 1.0e7),
+              'stiffness of the simulated load (N/m): the bench spring; with sim.model, '
+              'a spring in series with the tendon', 100.0, 1.0e7),
     ParamSpec('sim.tendon', '',
               "with sim.model: the model's tendon this actuator pulls; '': the actuator's "
               'name'),
@@ -143,7 +145,10 @@ class SimBackendFactory:
                  for s, p in zip((get(f'{n}.sim.slack') for n in names), params)]
         if get('sim.model'):
             # The robot twin (MuJoCo): imported only when asked for.
-            from .robot_backend import RobotSimBackend
+            try:
+                from .robot_backend import RobotSimBackend
+            except ImportError as e:
+                raise ConfigurationError(f'sim.model needs the mujoco package ({e})') from None
             return RobotSimBackend(
                 names, dt=1.0 / get('control_rate'), model=get('sim.model'),
                 tendons=[get(f'{n}.sim.tendon') or n for n in names], params=params,
