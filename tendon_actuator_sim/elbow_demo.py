@@ -115,7 +115,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='joint angles to go to, in turn (rad)')
     parser.add_argument('--hold', type=float, default=3.0,
                         help='simulated time at each angle (s)')
-    parser.add_argument('--plot', type=Path, default=Path('elbow_demo.png'),
+    parser.add_argument('--plot', type=Path, default=Path('out/elbow_demo.png'),
                         help='where to write the figure')
     parser.add_argument('--no-sim', action='store_true',
                         help='drive a sim that is already running instead of starting one')
