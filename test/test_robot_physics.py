@@ -233,3 +233,27 @@ def test_the_tuned_tension_loop_needs_the_series_spring(spring, chatters):
         assert late.min() == 0.0 and late.max() > 3.0 * setpoint.max()
     else:
         assert (np.abs(late - setpoint) < 0.25 * setpoint).all()
+
+
+def test_a_model_with_a_shorter_timestep_is_substepped():
+    """A 0.25 ms model under a 1 ms control period: four plant and model steps per step.
+
+    The forearm falls from horizontal with both tendons slack: free fall about the axis,
+    the same whichever the step, and the plant's clock keeps the control period.
+    """
+    from tendon_actuator_sim.robot import load_model, model_path
+    runs = {}
+    for timestep in (1e-3, 2.5e-4):
+        model = load_model(model_path('elbow'), ['biceps', 'triceps'])
+        model.opt.timestep = timestep
+        twin = RobotTwin(model, ['biceps', 'triceps'], dt=DT, params=NOISELESS, seed=0,
+                         slack=0.05)
+        assert twin.substeps == round(DT / timestep)
+        for _ in range(200):
+            twin.step(np.zeros(2))
+        assert twin.t == pytest.approx(0.2)
+        assert (twin.plant.tension == 0.0).all()
+        runs[timestep] = twin.joint_positions[0]
+    # 0.2 s of fall from horizontal: about -(m g l / I) t^2 / 2 = -0.98 rad, less damping.
+    assert -1.0 < runs[1e-3] < -0.8
+    assert runs[2.5e-4] == pytest.approx(runs[1e-3], abs=0.01)
