@@ -12,7 +12,7 @@ setup(
     packages=find_packages(include=['tendon_actuator_driver*', 'tendon_actuator_sim*']),
     package_data={
         'tendon_actuator_driver': ['py.typed', 'data/*.dbc'],
-        'tendon_actuator_sim': ['py.typed'],
+        'tendon_actuator_sim': ['py.typed', 'models/*.xml'],
     },
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
@@ -32,6 +32,7 @@ setup(
             'driver = tendon_actuator_driver.main:main',
             'sim = tendon_actuator_sim.main:main',
             'demo = tendon_actuator_sim.demo:main',
+            'elbow_demo = tendon_actuator_sim.elbow_demo:main',
             'reproduce = tendon_actuator_sim.reproduce:main',
             'slack_study = tendon_actuator_sim.slack_study:main',
             'recorder = tendon_actuator_driver.lab.recorder:main',
