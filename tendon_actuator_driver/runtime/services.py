@@ -21,7 +21,9 @@ from std_srvs.srv import SetBool, Trigger
 from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
 
 from .control_loop import MODE_PRETENSION, Refused
-from ..core.calibration import PAPER_DUTIES, SWEEP_RAMP_RATE, fit_feedforward, sweep_step_time
+from ..core.calibration import (PAPER_DUTIES, SWEEP_RAMP_RATE, SweepGuard, TAKE_UP_TAUT,
+                                TAKE_UP_TIME, fit_feedforward, sweep_time, take_up_duty)
+from .loop_types import HARDWARE_MAX_TENSION
 
 #: Bounds of a calibration request: steps, hold time per step (s), the whole sweep (s).
 MAX_SWEEP_STEPS = 20
@@ -36,6 +38,16 @@ TARE_WINDOW = 0.5
 TARE_STEADY = 1.0
 TARE_STILL = 0.001
 TARE_CHUNKS = 5
+#: The sweep watches the tension in captures this long (s of loop time): a step whose
+#: tension reaches the guard's cut level is cut within one of them.
+SWEEP_WATCH = 0.02
+#: Prior slope of steady tension on duty (N) when the actuator has no kff yet: 1.5 times
+#: the default plant's ~465 N, so that the first step's prediction errs high.
+PRIOR_SLOPE = 700.0
+
+
+class SweepCut(Exception):
+    """A sweep step was cut: its measured tension reached the guard's cut level."""
 
 
 class ActuatorServices:
@@ -249,7 +261,7 @@ class ActuatorServices:
             raise Refused(f'duties must be in (0, max_duty={max_duty:g}]: {bad}')
         if len(set(duties)) < 2:
             raise Refused(f'a fit needs at least two distinct duties, got {sorted(set(duties))}')
-        total = sum(sweep_step_time(d, hold) for d in duties)
+        total = sweep_time(duties, hold)
         if total > MAX_SWEEP_TIME:
             raise Refused(f'the sweep would take {total:.0f} s, more than {MAX_SWEEP_TIME:g} s')
         return duties, hold, min_r2
@@ -257,56 +269,124 @@ class ActuatorServices:
     def _calibrate_callback(self, index, request, response):
         """Open-loop duty sweep, steady state per step, linear fit, Kff on a good fit.
 
-        Runs as a procedure: any stop (disable, emergency stop, a fault, deactivation,
-        Ctrl-C) cancels it at once and the motor is not driven again. It ends with the
-        actuator disabled: enable to drive again.
+        The sweep takes up slack at a small duty, then runs its steps in ascending order,
+        each ramped at SWEEP_RAMP_RATE; a `SweepGuard` skips every step whose predicted
+        peak would exceed max_tension and cuts one whose measured tension comes near it,
+        and the fit then uses the steps completed. Runs as a procedure: any stop
+        (disable, emergency stop, a fault, deactivation, Ctrl-C) cancels it at once and
+        the motor is not driven again. It ends with the actuator disabled.
         """
         loop = self._loop(response)
         if loop is None:
             return response
         name = self._node.names[index]
+        log = self._node.get_logger()
+        settings = loop.settings[index]
         try:
-            duties, hold, min_r2 = self.check_sweep(request, loop.settings[index].max_duty)
+            if int(loop.faults[index]):
+                raise Refused('a fault is latched: clear_fault first')
+            duties, hold, min_r2 = self.check_sweep(request, settings.max_duty)
+            kff = settings.gains.kff
+            guard = SweepGuard(min(settings.max_tension, HARDWARE_MAX_TENSION),
+                               1.0 / kff if kff > 0.0 else PRIOR_SLOPE)
             ticket = loop.begin_procedure(index, 'calibration')
         except Refused as e:
             response.message = f'calibration refused: {e}'
             return response
-        steady = []
         try:
-            for d in duties:
-                self._node.get_logger().info(f'{name}: open-loop duty {d:.2f} for {hold:g} s')
-                loop.set_open_loop(ticket, d, SWEEP_RAMP_RATE)
-                rows = np.array(loop.capture(index, hold + d / SWEEP_RAMP_RATE, ticket=ticket))
-                window = rows[:, 0] >= rows[-1, 0] - min(0.5, hold / 4)
-                steady.append(float(np.mean(rows[window, 1])))
-                loop.set_open_loop(ticket, 0.0, SWEEP_RAMP_RATE)
-                loop.capture(index, d / SWEEP_RAMP_RATE + min(hold, 1.0), ticket=ticket)
+            stopped = self._sweep(loop, index, ticket, sorted(duties), hold, guard)
         except (Refused, TimeoutError) as e:
             loop.finish_procedure(ticket, reason='calibration aborted')
             response.message = f'sweep aborted: {e}'
-            self._node.get_logger().warning(f'{name}: {response.message}')
+            log.warning(f'{name}: {response.message}')
             return response
         loop.finish_procedure(ticket, reason='calibration finished; enable to drive')
+        if stopped:
+            log.warning(f'{name}: sweep stopped early: {stopped}')
+        steady = guard.tensions
+        response.duty_steps = list(guard.duties)
+        response.steady_tension = list(steady)
+        note = f'; sweep stopped after {len(steady)} steps: {stopped}' if stopped else ''
         try:
-            fit = fit_feedforward(np.array(duties), np.array(steady))
+            fit = fit_feedforward(np.array(guard.duties), np.array(steady))
         except (ValueError, np.linalg.LinAlgError) as e:
-            response.message = f'no fit: {e}; actuator disabled, enable to drive'
+            response.message = f'no fit: {e}{note}; actuator disabled, enable to drive'
             return response
         response.success = True
         response.kff = float(fit.kff)
         response.r_squared = float(fit.r_squared)
-        response.duty_steps = [float(d) for d in duties]
-        response.steady_tension = steady
-        if request.adopt and fit.good(min_r2):
+        refusal = fit.refusal(min_r2)
+        if refusal is not None:
+            response.message = f'{fit.summary()}: not adopted: {refusal}'
+        elif not request.adopt:
+            response.message = f'{fit.summary()}: not adopted (adopt=false)'
+        else:
             result = self._node.set_parameters(
                 [Parameter(f'{name}.kff', value=float(fit.kff))])[0]
             response.adopted = result.successful
-            response.message = (f'kff = {fit.kff:.6g} adopted (R^2 = {fit.r_squared:.4f})'
-                                if result.successful else f'kff refused: {result.reason}')
-        else:
-            response.message = (f'kff = {fit.kff:.6g}, R^2 = {fit.r_squared:.4f}: '
-                                + ('not adopted (adopt=false)' if request.adopt is False
-                                   and fit.good(min_r2) else
-                                   f'fit below R^2 {min_r2}, not adopted'))
-        response.message += '; actuator disabled, enable to drive'
+            response.message = (f'{fit.summary()}: adopted' if result.successful
+                                else f'{fit.summary()}: kff refused: {result.reason}')
+        response.message += note + '; actuator disabled, enable to drive'
         return response
+
+    def _sweep(self, loop, index, ticket, duties, hold, guard):
+        """Take up slack, then run each step the guard allows; returns why it stopped early.
+
+        Returns None when every step ran. Raises Refused or TimeoutError when the
+        procedure is cancelled (nothing more is driven then).
+        """
+        log = self._node.get_logger()
+        name = self._node.names[index]
+        d0 = take_up_duty(duties)
+        try:
+            rows = []
+            loop.set_open_loop(ticket, d0, SWEEP_RAMP_RATE)
+            rows += self._watch(loop, index, ticket, TAKE_UP_TIME[0] + d0 / SWEEP_RAMP_RATE,
+                                guard)
+            # Until the tendon reads taut and steady over two quarter-seconds.
+            last = float(np.nanmean([v for t, v in rows if t >= rows[-1][0] - 0.25]))
+            while rows[-1][0] - rows[0][0] < TAKE_UP_TIME[1]:
+                chunk = self._watch(loop, index, ticket, 0.25, guard)
+                rows += chunk
+                before, last = last, float(np.nanmean([v for _, v in chunk]))
+                if last >= TAKE_UP_TAUT and abs(last - before) < 1.0:
+                    break
+            guard.take_up(d0, last)
+            level = d0
+            for d in duties:
+                reason = guard.refusal(d)
+                if reason is not None:
+                    loop.set_open_loop(ticket, 0.0, SWEEP_RAMP_RATE)
+                    loop.capture(index, level / SWEEP_RAMP_RATE + min(hold, 1.0),
+                                 ticket=ticket)
+                    return reason
+                log.info(f'{name}: open-loop duty {d:.2f} for {hold:g} s')
+                loop.set_open_loop(ticket, d, SWEEP_RAMP_RATE)
+                rows = np.array(self._watch(loop, index, ticket,
+                                            hold + abs(d - level) / SWEEP_RAMP_RATE, guard))
+                window = rows[:, 0] >= rows[-1, 0] - min(0.5, hold / 4)
+                guard.add(d, float(np.mean(rows[window, 1])), float(np.max(rows[:, 1])))
+                loop.set_open_loop(ticket, 0.0, SWEEP_RAMP_RATE)
+                self._watch(loop, index, ticket, d / SWEEP_RAMP_RATE + min(hold, 1.0), guard)
+                level = 0.0
+        except SweepCut as e:
+            loop.capture(index, min(hold, 1.0), ticket=ticket)
+            return str(e)
+        return None
+
+    @staticmethod
+    def _watch(loop, index, ticket, duration, guard):
+        """Capture (t, tension) for `duration`, cutting the drive at the guard's level."""
+        rows = []
+        end = loop.time + duration
+        while True:
+            left = end - loop.time
+            if left <= 0.0 and rows:
+                return rows
+            chunk = loop.capture(index, max(min(SWEEP_WATCH, left), 0.0), ticket=ticket)
+            rows += chunk
+            peak = float(np.nanmax([v for _, v in chunk] or [0.0]))
+            if peak >= guard.cut_level:
+                loop.set_open_loop(ticket, 0.0)
+                raise SweepCut(f'tension {peak:.1f} N reached {guard.cut_level:.0f} N '
+                               f'({guard.max_tension:g} N max_tension): step cut')
