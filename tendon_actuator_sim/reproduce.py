@@ -25,7 +25,7 @@ import dataclasses
 import os
 import sys
 import time
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -66,7 +66,7 @@ class Record:
 
 def run_bench(
     duration: float,
-    params: PlantParams,
+    params: Union[PlantParams, Sequence[PlantParams]],
     slack: np.ndarray,
     seed: int,
     *,
@@ -79,13 +79,16 @@ def run_bench(
     """Run a batch of benches (one per entry of `slack`) for `duration` seconds.
 
     Closed loop when `gains` and `setpoint(t)` are given, open loop on `duty(t)`
-    otherwise. Samples are taken at each sensor reading, before the step. Besides the
+    otherwise. `params` is one plant for every bench or one per bench; the load cell is
+    read through the first's nominal calibration, as a node configured for the nominal
+    actuator would. Samples are taken at each sensor reading, before the step. Besides the
     observer as configured, a twin observer re-references its length to 0 when the
     measured tension first exceeds TAUT_LEVEL (what a node does on taut detection).
     """
     slack = np.asarray(slack, dtype=float)
     n = slack.size
     plant = Plant(n, params, dt=DT, seed=seed, slack=slack)
+    nominal = params if isinstance(params, PlantParams) else params[0]
     observer = LengthObserver(n, spool_radius=spool_radius, ks_slope=ks_slope)
     twin = LengthObserver(n, spool_radius=spool_radius, ks_slope=ks_slope)
     controller = TensionController(n, list(gains)) if gains is not None else None
@@ -99,7 +102,7 @@ def run_bench(
     for k in range(steps):
         t = plant.t
         s = plant.sensors()
-        y = params.load_cell_gain * (s.load_cell_v - params.load_cell_offset)
+        y = nominal.load_cell_gain * (s.load_cell_v - nominal.load_cell_offset)
         observer.update(s.hall_angle, valid, DT)
         twin.update(s.hall_angle, valid, DT)
         newly = (y > TAUT_LEVEL) & ~taut

@@ -61,6 +61,18 @@ def test_soft_integral_separation_rate(e):
     np.testing.assert_allclose(c.i_term, 0.03 * DT * e / (1.0 + (e / 3.0) ** 2), rtol=1e-12)
 
 
+@pytest.mark.parametrize('r', [50.0, 300.0])
+def test_separation_band_scales_with_the_setpoint(r):
+    # The band is i_band + i_band_rel * |r|: 3 N + 5 % of the setpoint.
+    e = 10.0
+    c = ctl(ki=0.1, i_band=3.0, i_band_rel=0.05, i_limit=1.0)
+    step(c, r, r - e)
+    band = 3.0 + 0.05 * r
+    np.testing.assert_allclose(c.i_term, 0.1 * DT * e / (1.0 + (e / band) ** 2), rtol=1e-12)
+    # 0 leaves the band as it was.
+    assert ControllerGains().i_band_rel == 0.0 and TUNED.i_band_rel == 0.0
+
+
 def test_anti_windup_freezes_the_integral_while_saturated():
     c = ctl(kp=0.01, ki=0.05, i_limit=1.0, duty_limit=0.5)
     for _ in range(2000):                      # 2 s saturated: error 200 N

@@ -53,6 +53,11 @@ class ControllerGains:
     """Clamp of the integral's contribution (duty)."""
     i_band: float = math.inf
     """Soft integral separation (N): rate Ki*e / (1 + (e/i_band)^2); inf: plain integral."""
+    i_band_rel: float = 0.0
+    """Part of the separation band that scales with the setpoint (fraction of |r|): the
+    band is i_band + i_band_rel * |r|, so the integral runs at full rate on the few per
+    cent of error a wrong kff leaves at any tension, and still not while the tendon
+    takes up slack or the tension rises (errors near r). 0: the band is i_band alone."""
 
 
 #: The paper's PID as our simulated bench reproduces it (doc/science.md): Kp*465 N/duty
@@ -206,7 +211,7 @@ class TensionController:
         u_old = rest + i_old
         windup = ((u_old >= lim) & (e > 0.0)) | ((u_old <= -lim) & (e < 0.0))
         # Soft integral separation: the rate falls off as (i_band / e)^2 for large errors.
-        q = e / self.i_band
+        q = e / (self.i_band + self.i_band_rel * np.abs(r))
         grow = np.where(windup, 0.0, self.ki * dt * e / (1.0 + q * q))
         ilim = self.i_limit
         self.i_term = np.minimum(np.maximum(i_old + grow, -ilim), ilim)
