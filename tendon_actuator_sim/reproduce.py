@@ -228,15 +228,20 @@ def _staircase(start: float, hold: float) -> Callable[[float], np.ndarray]:
     return setpoint
 
 
-def observer_test(params: PlantParams, seed: int, kff: float) -> ObserverResult:
-    """Paper section 4.5: tension stepped 50 ... 300 N, observer against the draw-wire."""
+def calibrate_observer(params: PlantParams, seed: int, kff: float = TUNED.kff) -> KsFit:
+    """Ks from a taut 50 ... 300 N staircase against the draw-wire, as a bench would."""
     gains = [dataclasses.replace(TUNED, kff=kff)] * 2
-    # Calibration run (taut): fit rs and Ks against the draw-wire over taut samples.
     cal = run_bench(8.0, params, np.zeros(2), seed, gains=gains,
                     setpoint=_staircase(0.5, 1.2))
     taut = cal.tension[:, 0] > 5.0
-    ks = calibrate_ks(cal.angle[taut, 0], cal.load_displacement[taut, 0], spool_radius=0.004,
-                      initial_length=0.0, fit_radius=False)
+    return calibrate_ks(cal.angle[taut, 0], cal.load_displacement[taut, 0],
+                        spool_radius=0.004, initial_length=0.0, fit_radius=False)
+
+
+def observer_test(params: PlantParams, seed: int, kff: float) -> ObserverResult:
+    """Paper section 4.5: tension stepped 50 ... 300 N, observer against the draw-wire."""
+    gains = [dataclasses.replace(TUNED, kff=kff)] * 2
+    ks = calibrate_observer(params, seed, kff)
     # Test runs: #1 starts taut, #2 starts slack.
     rng = np.random.default_rng(seed + 7)
     slack = float(rng.uniform(params.slack_min, params.slack_max))

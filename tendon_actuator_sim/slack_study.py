@@ -21,8 +21,11 @@ import numpy as np
 
 from tendon_actuator_driver.runtime.control_loop import MODE_PRETENSION, ControlLoop
 from tendon_actuator_driver.core.metrics import step_metrics
+from tendon_actuator_driver.core.observer import KsFit
+from tendon_actuator_driver.core.plant import PlantParams
 from tendon_actuator_driver.runtime.params import default_settings
 
+from .reproduce import calibrate_observer
 from .sim_backend import SimBackend
 
 SETPOINTS = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0)
@@ -50,13 +53,21 @@ class Run:
         sel = (self.t >= STEP_AT) & (self.t <= STEP_AT + 1.0)
         return float(np.max(self.length_error[sel]))
 
+    def step_error(self) -> float:
+        """Largest length error of either sign from the step on (m): over- and under-reads."""
+        return float(np.max(np.abs(self.length_error[self.t >= STEP_AT])))
+
     def worst_error(self) -> float:
         """Largest length error of either sign over the whole protocol (m)."""
         return float(np.max(np.abs(self.length_error)))
 
 
-def run_protocol(pretension: bool, seed: int, dt: float = 1e-3) -> List[Run]:
-    """All setpoints at once, one actuator each, from the same slack draws."""
+def run_protocol(pretension: bool, seed: int, dt: float = 1e-3,
+                 ks: Optional[KsFit] = None) -> List[Run]:
+    """All setpoints at once, one actuator each, from the same slack draws.
+
+    `ks`: the observer's calibration (spool radius and Ks slope); None: the defaults.
+    """
     n = len(SETPOINTS)
     rng = np.random.default_rng(seed)
     backend = SimBackend([f'a{i}' for i in range(n)], dt=dt, seed=seed,
@@ -64,6 +75,8 @@ def run_protocol(pretension: bool, seed: int, dt: float = 1e-3) -> List[Run]:
     backend.open()
     slack = backend.plant.slack.copy()
     settings = replace(default_settings(), max_setpoint_rate=1e6)
+    if ks is not None:
+        settings = replace(settings, spool_radius=ks.spool_radius, ks_slope=ks.ks_slope)
     loop = ControlLoop(backend, [settings] * n, rate=1.0 / dt)
     loop.activate()
     loop.step()
@@ -112,22 +125,37 @@ def run_protocol(pretension: bool, seed: int, dt: float = 1e-3) -> List[Run]:
     return runs
 
 
-def write_report(before: List[Run], after: List[Run], out: Path, plots: bool) -> bool:
+#: Largest length error after pretension, of either sign, from the step on (m): what the
+#: observer neglects by design at 300 N, the tendon's stretch (0.15 mm) and creep (up to
+#: 0.3 mm), plus 0.15 mm for the Ks fit and the Hall quantisation. An uncalibrated Ks
+#: under-reads 0.79 mm at 300 N and fails it.
+LENGTH_TOLERANCE = 0.6e-3
+
+
+def write_report(before: List[Run], after: List[Run], out: Path, plots: bool,
+                 uncalibrated: Optional[List[Run]] = None) -> bool:
     lines = ['# Slack take-up: the paper protocol from slack, before and after pretension',
              '', 'Closed loop, step at 2 s, mean over 4.5-5.0 s; tendons start 7-12 mm slack.',
              'Delay: step to 10 % of the rise. Length over-estimate: largest observer minus',
-             'draw-wire length change within 1 s of the step.', '',
+             'draw-wire length change within 1 s of the step. Max |error|: largest length',
+             'error of either sign from the step to the end (over- and under-reads). After:',
+             'pretension, and the observer with Ks calibrated on a separate taut run.', '',
              '| setpoint | slack mm | delay ms before | delay ms after | over-estimate mm '
-             'before | over-estimate mm after | max abs error mm after | SSE % after |',
-             '|---|---|---|---|---|---|---|---|']
+             'before | over-estimate mm after | max abs error mm after | max abs error mm, '
+             'Ks uncalibrated | SSE % after |',
+             '|---|---|---|---|---|---|---|---|---|']
     ok = True
-    for b, a in zip(before, after):
+    uncalibrated = uncalibrated or [None] * len(after)
+    for b, a, u in zip(before, after, uncalibrated):
         mb, ma = b.metrics(), a.metrics()
         eb, ea = b.early_error() * 1e3, a.early_error() * 1e3
+        both = a.step_error()
+        raw = f'{u.step_error() * 1e3:.2f}' if u is not None else '-'
         lines.append(f'| {b.setpoint:.0f} N | {b.slack * 1e3:.1f} | {mb.delay * 1e3:.0f} | '
-                     f'{ma.delay * 1e3:.0f} | {eb:.2f} | {ea:.2f} | {a.worst_error() * 1e3:.2f} | '
+                     f'{ma.delay * 1e3:.0f} | {eb:.2f} | {ea:.2f} | {both * 1e3:.2f} | {raw} | '
                      f'{ma.steady_state_error * 100:.2f} |')
-        ok &= 0.1 <= mb.delay <= 0.5 and ma.delay < 0.05 and eb > 5.0 and ea < 0.5
+        ok &= (0.1 <= mb.delay <= 0.5 and ma.delay < 0.05 and eb > 5.0
+               and both < LENGTH_TOLERANCE)
     delays_b = [r.metrics().delay for r in before]
     delays_a = [r.metrics().delay for r in after]
     lines += ['', f'Delay before: {min(delays_b) * 1e3:.0f}-{max(delays_b) * 1e3:.0f} ms; '
@@ -135,10 +163,10 @@ def write_report(before: List[Run], after: List[Run], out: Path, plots: bool) ->
               f'Pretension took {min(r.pretension_time for r in after):.2f}-'
               f'{max(r.pretension_time for r in after):.2f} s before the protocol.', '',
               f"Criteria (before: delay 100-500 ms and over-estimate > 5 mm; after: delay "
-              f"< 50 ms and over-estimate < 0.5 mm): {'PASS' if ok else 'FAIL'}", '',
-              'What is left after pretension is an under-read that grows with tension (the',
-              'spool radius growing as the tendon winds on, and creep above ~200 N): Ks',
-              'calibration (calibrate_ks, the ks_slope parameter) is the remedy for that.']
+              f"< 50 ms and length error within +-{LENGTH_TOLERANCE * 1e3:g} mm from the "
+              f"step on): {'PASS' if ok else 'FAIL'}", '',
+              'Without Ks calibration the observer under-reads more as the tension grows (the',
+              'spool radius growing as the tendon winds on): the uncalibrated column.']
     out.mkdir(parents=True, exist_ok=True)
     (out / 'results.md').write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
@@ -174,8 +202,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--no-plots', action='store_true')
     args = parser.parse_args(argv if argv is not None else sys.argv[1:])
     before = run_protocol(False, args.seed)
-    after = run_protocol(True, args.seed)
-    return 0 if write_report(before, after, args.out, not args.no_plots) else 1
+    ks = calibrate_observer(PlantParams(), args.seed)
+    after = run_protocol(True, args.seed, ks=ks)
+    uncalibrated = run_protocol(True, args.seed)
+    return 0 if write_report(before, after, args.out, not args.no_plots, uncalibrated) else 1
 
 
 if __name__ == '__main__':

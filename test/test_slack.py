@@ -69,3 +69,19 @@ def test_pretension_service(node_process, client):
     m = w.wait_state('a', lambda m: m.length_referenced, 2.0, 'referenced')
     assert m.mode == ActuatorState.MODE_TENSION and m.tension_command == 5.0
     assert m.tendon_length == pytest.approx(0.12, abs=5e-4)
+
+
+def test_study_length_check_is_two_sided(tmp_path):
+    # Reproduction: an under-read of 0.79 mm at 300 N (uncalibrated Ks) passed the check.
+    import numpy as np
+    t = np.arange(0.0, slack_study.END_AT, 1e-3)
+    tension = np.where(t >= slack_study.STEP_AT, 300.0, 0.0)
+    delay_shift = np.where(t >= slack_study.STEP_AT + 0.2, 300.0, 0.0)
+    before = [slack_study.Run(300.0, 0.01, t, delay_shift,
+                              np.where(t >= slack_study.STEP_AT, 8e-3, 0.0))]
+
+    def after(error):
+        return [slack_study.Run(300.0, 0.01, t, tension, np.where(t >= 2.5, error, 0.0))]
+    assert slack_study.write_report(before, after(-0.2e-3), tmp_path, plots=False)
+    assert not slack_study.write_report(before, after(-0.79e-3), tmp_path, plots=False)
+    assert not slack_study.write_report(before, after(+0.79e-3), tmp_path, plots=False)
