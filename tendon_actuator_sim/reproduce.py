@@ -300,9 +300,11 @@ def evaluate(ol: OpenLoopResult, cl: ClosedLoopResult, ob: ObserverResult
         good = (rise <= 0.3 and sse <= 0.01 and osh <= 0.05 and rise < prise and sse < psse)
         ok &= good
         rows.append(f'{r:.0f} N {rise * 1e3:.0f} ms/{sse * 100:.2f} %/{osh * 100:.1f} %')
-    out.append(("TUNED beats the paper's FF-PID at every setpoint 50-300 N with noise: rise "
-                '<= 300 ms, steady-state error <= 1.0 %, overshoot <= 5 % (worst of '
-                f"{len(cl.metrics['TUNED'][0])} slack draws)", ok, '; '.join(rows)))
+    out.append(("TUNED in simulation, at every setpoint 50-300 N with noise: rise <= 300 ms, "
+                'steady-state error <= 1.0 %, overshoot <= 5 %, and rise and error below the '
+                "paper's bench FF-PID figures (a simulation against bench measurements, not "
+                f"a bench comparison; worst of {len(cl.metrics['TUNED'][0])} slack draws)",
+                ok, '; '.join(rows)))
     return out
 
 

@@ -133,6 +133,61 @@ def run(gains: ControllerGains = TUNED, seed: int = 1,
     return results
 
 
+#: The cases and runs the grid judges candidates on (the ones that fail first).
+GRID_CASES = ('nominal', 'Ke -50 %', 'Ke +50 %', 'inertia -30 %', 'driver gain -30 %',
+              'driver gain +30 %', 'noise x2')
+#: The grid searched for WIDE_BAND: every combination of these values (162 gain sets).
+GRIDS = (
+    dict(kp=(0.008, 0.012, 0.018), kv=(6.0, 9.0, 12.0), ki=(0.05, 0.15),
+         i_band=(10.0, 30.0), i_band_rel=(0.0,), kd=(0.0,)),
+    dict(kp=(0.008, 0.012), kv=(8.0, 11.0, 14.0), ki=(0.05, 0.1, 0.2), i_band=(3.0,),
+         i_band_rel=(0.05, 0.1, 0.15), kd=(0.0,)),
+    dict(kp=(0.01, 0.014), kv=(14.0, 18.0, 22.0), ki=(0.07, 0.12), i_band=(3.0,),
+         i_band_rel=(0.03, 0.05), kd=(0.0, 0.0002, 0.0005)),
+)
+
+
+def grid_search(seed: int = 1) -> List[Tuple[float, ControllerGains, Dict[str, float]]]:
+    """Every gain set of GRIDS (i_limit 0.4) on GRID_CASES at 50, 150 and 300 N from slack
+    0 and 12 mm, in one batch; sorted by the score max(rise / 0.3 s, overshoot / 5 %,
+    error / 1 %, settling / 0.6 s) over true tension and load cell: <= 1 meets the goal."""
+    import itertools
+    chosen = [c for c in cases() if c[0] in GRID_CASES]
+    sets = []
+    for g in GRIDS:
+        names = list(g)
+        for values in itertools.product(*(g[n] for n in names)):
+            sets.append(dataclasses.replace(TUNED, i_limit=0.4, **dict(zip(names, values))))
+    plist, slack, targets, gains, owner = [], [], [], [], []
+    for k, gs in enumerate(sets):
+        for _, p, _ in chosen:
+            for s in (0.0, 0.012):
+                for sp in (50.0, 150.0, 300.0):
+                    plist.append(p)
+                    slack.append(s)
+                    targets.append(sp)
+                    gains.append(gs)
+                    owner.append(k)
+    tgt = np.array(targets)
+    rec = run_bench(CLOSED_LOOP_END, plist, np.array(slack), seed, gains=gains,
+                    setpoint=lambda t: tgt if t >= CLOSED_LOOP_STEP - 1e-9 else 0.0 * tgt)
+    owner_arr = np.array(owner)
+    out = []
+    for k, gs in enumerate(sets):
+        cols = np.flatnonzero(owner_arr == k)
+        ms = [step_metrics(rec.t, rec.tension[:, j], tgt[j], CLOSED_LOOP_STEP,
+                           settling_band=SETTLING_BAND) for j in cols]
+        ms += [step_metrics(rec.t, rec.measured[:, j], tgt[j], CLOSED_LOOP_STEP,
+                            settling_band=SETTLING_BAND, smooth=LOAD_CELL_SMOOTHING)
+               for j in cols]
+        w = _worst(ms)
+        score = max(w['rise'] / GOAL_RISE, w['overshoot'] / GOAL_OVERSHOOT,
+                    w['sse'] / GOAL_SSE, w['settling'] / GOAL_SETTLING)
+        out.append((score, gs, w))
+    out.sort(key=lambda r: r[0])
+    return out
+
+
 def table(results: Sequence[CaseResult]) -> str:
     """The results as a Markdown table, then the failing runs of each failing case."""
     head = ('| case | rise (ms) | overshoot (%) | error (%) | settling (ms) | '
@@ -153,11 +208,11 @@ def table(results: Sequence[CaseResult]) -> str:
     return '\n'.join(lines)
 
 
-#: A candidate found by a grid over kp, kv, ki, kd and the separation band against the
-#: cases above (doc/science.md): a stronger integral, a higher clamp and a band that
+#: The best of `grid_search` (`--grid`) over kp, kv, ki, kd and the separation band
+#: (doc/science.md): a stronger integral, a higher clamp and a band that
 #: grows with the setpoint, so a 30 % wrong kff is corrected; the integral still hardly
 #: winds while the tendon takes up slack.
-WIDE_BAND = dataclasses.replace(TUNED, kp=0.012, kv=14.0, ki=0.1, i_band=3.0,
+WIDE_BAND = dataclasses.replace(TUNED, kp=0.014, kv=14.0, ki=0.12, kd=0.0002, i_band=3.0,
                                 i_band_rel=0.05, i_limit=0.4)
 GAIN_SETS = {'tuned': TUNED, 'wide-band': WIDE_BAND}
 
@@ -166,7 +221,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='robustness', description=__doc__.split('\n\n')[0])
     parser.add_argument('--gains', choices=sorted(GAIN_SETS), default='tuned')
     parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--grid', action='store_true',
+                        help='search GRIDS and print the ten best gain sets instead')
     args = parser.parse_args(argv)
+    if args.grid:
+        found = grid_search(args.seed)
+        print(f'{len(found)} gain sets; score <= 1 meets the goal on the grid cases')
+        for score, g, w in found[:10]:
+            print(f'score {score:.2f}: kp {g.kp:g} kv {g.kv:g} ki {g.ki:g} kd {g.kd:g} '
+                  f'i_band {g.i_band:g} i_band_rel {g.i_band_rel:g}: rise '
+                  f'{w["rise"] * 1e3:.0f} ms, overshoot {w["overshoot"] * 100:.1f} %, error '
+                  f'{w["sse"] * 100:.2f} %, settling {w["settling"] * 1e3:.0f} ms')
+        return 0 if found[0][0] <= 1.0 else 1
     results = run(GAIN_SETS[args.gains], args.seed)
     print(f'worst over every setpoint 50-300 N and slack draw, gains {args.gains}, '
           f'seed {args.seed}')

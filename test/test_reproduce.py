@@ -45,7 +45,7 @@ def test_observer_error_and_early_overestimate(runs):
 
 
 @pytest.mark.parametrize('index', range(len(reproduce.SETPOINTS)))
-def test_tuned_beats_the_papers_ff_pid(runs, index):
+def test_simulated_tuned_is_below_the_papers_bench_ff_pid_figures(runs, index):
     _, cl, _ = runs
     r = reproduce.SETPOINTS[index]
     paper_rise, paper_sse = (reproduce.PAPER_RISE_MS[r][1] * 1e-3,
