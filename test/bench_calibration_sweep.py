@@ -3,9 +3,9 @@
     tools/setup.sh python test/bench_calibration_sweep.py [RUNS]
 
 Runs the service's own sweep (`ActuatorServices._sweep`, the `SweepGuard`) on a
-`ControlLoop` over the sim backend, as fast as the machine allows (about 30-60 s of wall
-time per run on an idle machine), for RUNS draws (default 20): seed k, slack 0 and 12 mm for the first two,
-then uniform in 0-12 mm. Prints per run whether the sweep stopped early, any fault, each
+`ControlLoop` over the sim backend, as fast as the machine allows (tens of seconds of
+wall time per run), for RUNS draws (default 20): seed k, slack 0 and 12 mm for the first
+two, then uniform in 0-12 mm. Prints per run whether the sweep stopped early, any fault, each
 step's peak over its steady tension, the highest tension and the fitted kff; exits 1 if
 any run stopped early, faulted or reached max_tension. Not a test: it takes minutes.
 """
