@@ -44,6 +44,8 @@ SWEEP_WATCH = 0.02
 #: Prior slope of steady tension on duty (N) when the actuator has no kff yet: 1.5 times
 #: the default plant's ~465 N, so that the first step's prediction errs high.
 PRIOR_SLOPE = 700.0
+#: How often a step is measured again after a host stall restarted its duty ramp.
+SWEEP_RESTARTS = 5
 
 
 class SweepCut(Exception):
@@ -362,8 +364,23 @@ class ActuatorServices:
                     return reason
                 log.info(f'{name}: open-loop duty {d:.2f} for {hold:g} s')
                 loop.set_open_loop(ticket, d, SWEEP_RAMP_RATE)
-                rows = np.array(self._watch(loop, index, ticket,
-                                            hold + abs(d - level) / SWEEP_RAMP_RATE, guard))
+                stalls = loop.counters.host_stalls
+                rows = self._watch(loop, index, ticket, hold + abs(d - level) / SWEEP_RAMP_RATE,
+                                   guard)
+                # On hardware a host stall (a cycle gap of 20 ms or more) restarts the
+                # open-loop duty from 0: measure the step again once the ramp is back.
+                restarts = 0
+                while loop.counters.host_stalls != stalls:
+                    if restarts == SWEEP_RESTARTS:
+                        loop.set_open_loop(ticket, 0.0, SWEEP_RAMP_RATE)
+                        loop.capture(index, d / SWEEP_RAMP_RATE + min(hold, 1.0),
+                                     ticket=ticket)
+                        return (f'host stalls restarted the duty {d:g} step '
+                                f'{restarts + 1} times; the steps before it are fitted')
+                    restarts += 1
+                    stalls = loop.counters.host_stalls
+                    rows = self._watch(loop, index, ticket, hold + d / SWEEP_RAMP_RATE, guard)
+                rows = np.array(rows)
                 window = rows[:, 0] >= rows[-1, 0] - min(0.5, hold / 4)
                 guard.add(d, float(np.mean(rows[window, 1])), float(np.max(rows[:, 1])))
                 loop.set_open_loop(ticket, 0.0, SWEEP_RAMP_RATE)
