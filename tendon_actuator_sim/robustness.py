@@ -148,9 +148,12 @@ GRIDS = (
 
 
 def grid_search(seed: int = 1) -> List[Tuple[float, ControllerGains, Dict[str, float]]]:
-    """Every gain set of GRIDS (i_limit 0.4) on GRID_CASES at 50, 150 and 300 N from slack
-    0 and 12 mm, in one batch; sorted by the score max(rise / 0.3 s, overshoot / 5 %,
-    error / 1 %, settling / 0.6 s) over true tension and load cell: <= 1 meets the goal."""
+    """Score every gain set of GRIDS (i_limit 0.4) on GRID_CASES, best first.
+
+    Runs 50, 150 and 300 N from slack 0 and 12 mm, in one batch; the score is max(rise /
+    0.3 s, overshoot / 5 %, error / 1 %, settling / 0.6 s) over true tension and load
+    cell: <= 1 meets the goal.
+    """
     import itertools
     chosen = [c for c in cases() if c[0] in GRID_CASES]
     sets = []

@@ -54,7 +54,7 @@ class Evaluation:
     sse: Dict[str, np.ndarray]
 
     def residuals(self) -> np.ndarray:
-        """Rise residuals (relative) then error residuals (points / SSE_SCALE), 24 cells."""
+        """Rise (relative) and error (points / SSE_SCALE) residuals of the 24 cells."""
         out = []
         for k, name in enumerate(('PID', 'FF-PID')):
             paper_rise = np.array([PAPER_RISE_MS[r][k] for r in SETPOINTS]) * 1e-3
@@ -103,7 +103,7 @@ def evaluate(candidates: Sequence[Dict[str, float]], seed: int) -> List[Evaluati
 
 
 def _sample(rng, centre: Dict[str, float], spread: float, n: int) -> List[Dict[str, float]]:
-    """n candidates around `centre`: log-normal steps of `spread` (kd: additive)."""
+    """Draw `n` candidates around `centre`: log-normal steps of `spread` (kd: additive)."""
     out = []
     for _ in range(n):
         c = {}

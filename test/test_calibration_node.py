@@ -48,7 +48,8 @@ def check_default_sweep(client, w, hardware=False):
     assert len(driven) > 1000 and max(m.duty for m in driven) == pytest.approx(0.48)
     assert max(m.tension for m in states) < 300.0
     assert all(m.faults == 0 for m in states)
-    assert w.last('a').mode == ActuatorState.MODE_DISABLED
+    # The answer may overtake the last state messages of the sweep.
+    w.wait_state('a', lambda m: m.mode == ActuatorState.MODE_DISABLED, 2.0, 'a disabled')
 
 
 @pytest.mark.parametrize('seed', [5, 12])
