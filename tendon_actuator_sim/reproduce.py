@@ -25,7 +25,7 @@ import dataclasses
 import os
 import sys
 import time
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -66,7 +66,7 @@ class Record:
 
 def run_bench(
     duration: float,
-    params: PlantParams,
+    params: Union[PlantParams, Sequence[PlantParams]],
     slack: np.ndarray,
     seed: int,
     *,
@@ -79,13 +79,16 @@ def run_bench(
     """Run a batch of benches (one per entry of `slack`) for `duration` seconds.
 
     Closed loop when `gains` and `setpoint(t)` are given, open loop on `duty(t)`
-    otherwise. Samples are taken at each sensor reading, before the step. Besides the
+    otherwise. `params` is one plant for every bench or one per bench; the load cell is
+    read through the first's nominal calibration, as a node configured for the nominal
+    actuator would. Samples are taken at each sensor reading, before the step. Besides the
     observer as configured, a twin observer re-references its length to 0 when the
     measured tension first exceeds TAUT_LEVEL (what a node does on taut detection).
     """
     slack = np.asarray(slack, dtype=float)
     n = slack.size
     plant = Plant(n, params, dt=DT, seed=seed, slack=slack)
+    nominal = params if isinstance(params, PlantParams) else params[0]
     observer = LengthObserver(n, spool_radius=spool_radius, ks_slope=ks_slope)
     twin = LengthObserver(n, spool_radius=spool_radius, ks_slope=ks_slope)
     controller = TensionController(n, list(gains)) if gains is not None else None
@@ -99,7 +102,7 @@ def run_bench(
     for k in range(steps):
         t = plant.t
         s = plant.sensors()
-        y = params.load_cell_gain * (s.load_cell_v - params.load_cell_offset)
+        y = nominal.load_cell_gain * (s.load_cell_v - nominal.load_cell_offset)
         observer.update(s.hall_angle, valid, DT)
         twin.update(s.hall_angle, valid, DT)
         newly = (y > TAUT_LEVEL) & ~taut
@@ -225,15 +228,20 @@ def _staircase(start: float, hold: float) -> Callable[[float], np.ndarray]:
     return setpoint
 
 
-def observer_test(params: PlantParams, seed: int, kff: float) -> ObserverResult:
-    """Paper section 4.5: tension stepped 50 ... 300 N, observer against the draw-wire."""
+def calibrate_observer(params: PlantParams, seed: int, kff: float = TUNED.kff) -> KsFit:
+    """Ks from a taut 50 ... 300 N staircase against the draw-wire, as a bench would."""
     gains = [dataclasses.replace(TUNED, kff=kff)] * 2
-    # Calibration run (taut): fit rs and Ks against the draw-wire over taut samples.
     cal = run_bench(8.0, params, np.zeros(2), seed, gains=gains,
                     setpoint=_staircase(0.5, 1.2))
     taut = cal.tension[:, 0] > 5.0
-    ks = calibrate_ks(cal.angle[taut, 0], cal.load_displacement[taut, 0], spool_radius=0.004,
-                      initial_length=0.0, fit_radius=False)
+    return calibrate_ks(cal.angle[taut, 0], cal.load_displacement[taut, 0],
+                        spool_radius=0.004, initial_length=0.0, fit_radius=False)
+
+
+def observer_test(params: PlantParams, seed: int, kff: float) -> ObserverResult:
+    """Paper section 4.5: tension stepped 50 ... 300 N, observer against the draw-wire."""
+    gains = [dataclasses.replace(TUNED, kff=kff)] * 2
+    ks = calibrate_observer(params, seed, kff)
     # Test runs: #1 starts taut, #2 starts slack.
     rng = np.random.default_rng(seed + 7)
     slack = float(rng.uniform(params.slack_min, params.slack_max))
@@ -292,9 +300,11 @@ def evaluate(ol: OpenLoopResult, cl: ClosedLoopResult, ob: ObserverResult
         good = (rise <= 0.3 and sse <= 0.01 and osh <= 0.05 and rise < prise and sse < psse)
         ok &= good
         rows.append(f'{r:.0f} N {rise * 1e3:.0f} ms/{sse * 100:.2f} %/{osh * 100:.1f} %')
-    out.append(("TUNED beats the paper's FF-PID at every setpoint 50-300 N with noise: rise "
-                '<= 300 ms, steady-state error <= 1.0 %, overshoot <= 5 % (worst of '
-                f"{len(cl.metrics['TUNED'][0])} slack draws)", ok, '; '.join(rows)))
+    out.append(("TUNED in simulation, at every setpoint 50-300 N with noise: rise <= 300 ms, "
+                'steady-state error <= 1.0 %, overshoot <= 5 %, and rise and error below the '
+                "paper's bench FF-PID figures (a simulation against bench measurements, not "
+                f"a bench comparison; worst of {len(cl.metrics['TUNED'][0])} slack draws)",
+                ok, '; '.join(rows)))
     return out
 
 
