@@ -1,7 +1,9 @@
 """The sim backend: the plant model behind the driver's own node.
 
 `SimBackend` steps every actuator's plant together, as arrays, by one control period on
-each `write()`. The node, the control loop and every interface are the driver's: only
+each `write()` or `write_commands()`. It behaves as a board-mode actuator: given tension
+setpoints it runs the boards' own law (`runtime.board_law.BoardLaw`: the core controller
+and observer) inside the backend at the control rate, as the emulated CAN boards do. The node, the control loop and every interface are the driver's: only
 this seam differs, so a robot switches between bench and simulation by the executable
 it launches, with the same YAML file.
 """
@@ -14,6 +16,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from tendon_actuator_driver.runtime.backend import Backend, SensorSample
+from tendon_actuator_driver.runtime.board_law import BoardLaw
 from tendon_actuator_driver.core.plant import Plant, PlantParams
 from tendon_actuator_driver.runtime.params import ParamSpec
 
@@ -26,6 +29,7 @@ class SimBackend(Backend):
     """Simulated actuators: the plant model, with the bench's sensor departures."""
 
     simulated = True
+    board_control = True
 
     def __init__(self, names: Sequence[str], dt: float,
                  params: Optional[Sequence[PlantParams]] = None,
@@ -42,9 +46,20 @@ class SimBackend(Backend):
         self.clock_rate = clock_rate
         self.plant: Optional[Plant] = None
         self._valid = np.ones(self.n, dtype=bool)
+        self.law = BoardLaw(self.n)
+        """What the boards would run in board mode; settings come by configure_actuator."""
+        self._settings: List[Dict[str, float]] = [{} for _ in range(self.n)]
 
     def open(self) -> None:
         self.plant = Plant(self.n, self.params, dt=self.dt, seed=self.seed, slack=self.slack)
+        self.law = BoardLaw(self.n)
+        for i, s in enumerate(self._settings):
+            self.law.configure(i, s)
+
+    def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
+        known = {k: float(v) for k, v in settings.items()}
+        self._settings[index].update(known)
+        self.law.configure(index, known)
 
     def close(self) -> None:
         if self.plant is not None:
@@ -53,12 +68,37 @@ class SimBackend(Backend):
 
     def read(self) -> SensorSample:
         s = self.plant.sensors()
+        law = self.law
+        c = law.controller
+        board = law.tension_mode
+        terms = {'p': c.p_term, 'i': c.i_term + c.transfer, 'd': c.d_term,
+                 'damping': c.damping_term, 'ff': c.ff_term}
         return SensorSample(stamp=self.plant.t, load_cell_v=s.load_cell_v,
                             hall_angle=s.hall_angle, motor_current=s.motor_current,
-                            valid=self._valid)
+                            valid=self._valid,
+                            multi_turn_angle=np.where(law.observer.initialised,
+                                                      law.multi_turn_angle, np.nan),
+                            control_terms={k: np.where(board, v, 0.0)
+                                           for k, v in terms.items()})
 
     def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
-        self.plant.step(np.where(enable, duty, 0.0))
+        self.write_commands(np.zeros(self.n), duty, np.ones(self.n, dtype=bool), enable)
+
+    def write_commands(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
+                       enable: np.ndarray) -> None:
+        # The board's loop step on what the sensors read now, then one plant period.
+        law = self.law
+        t = self.plant.t
+        for i in range(self.n):
+            if duty_mode[i]:
+                law.command_duty(i, float(duty[i]), bool(enable[i]), t)
+            else:
+                law.command_tension(i, float(tension[i]), bool(enable[i]), t)
+        s = self.plant.sensors()
+        ok = np.isfinite(s.hall_angle)
+        out = law.step(s.load_cell_v, s.hall_angle, ok, np.ones(self.n, dtype=bool),
+                       np.ones(self.n, dtype=bool), t + self.dt, self.dt)
+        self.plant.step(out)
 
     def diagnostics(self) -> List[Dict[str, str]]:
         if self.plant is None:

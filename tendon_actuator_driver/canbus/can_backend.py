@@ -67,6 +67,7 @@ DEFAULT_SETTINGS: Dict[str, float] = {
     "current_limit": 8.0,
     "status_period": 0.001,
     "heartbeat_period": 0.1,
+    "control_period": 0.0,
 }
 """Board settings sent at every connection unless `configure_actuator` changes them (SI)."""
 
@@ -76,6 +77,11 @@ share one general-purpose host, whose scheduler can stall a process for 100 ms; 
 not a bus fault, and should not latch one."""
 
 BusFactory = Callable[[], can.BusABC]
+
+CONTROL_REPORT_PERIOD = 0.1
+"""A board-mode board sends its control terms at this period (s)."""
+CLEAR_RETRY = 0.05
+"""CLEAR_FAULTS is repeated after this long without the answer that faults are gone (s)."""
 
 
 class CanBackend(Backend):
@@ -101,9 +107,17 @@ class CanBackend(Backend):
     :param emulate: run an :class:`~tendon_actuator_driver.canbus.emulator.ActuatorBoardEmulator`
         for the boards on a private virtual bus, opened and closed with this backend.
     :param emulator_options: keyword arguments of the emulator (``seed``, ``params``...).
+    :param locations: per actuator 'board' (the board closes the tension loop) or 'host'
+        (default: every actuator 'host', the v1 duty path).
+    :param state_rates: per actuator state rate (Hz): a board-mode board's status period
+        follows it; a host-mode one sends status every control period.
+    :param control_rate: the control loop's rate (Hz).
+    :param setpoint_rate: most setpoint frames per second of a board-mode group (Hz).
+    :raises ConfigurationError: among others when the worst-case bus load is above 100 %.
     """
 
     simulated = False
+    board_control = True
 
     def __init__(
         self,
@@ -123,6 +137,10 @@ class CanBackend(Backend):
         bus_factory: Optional[BusFactory] = None,
         emulate: bool = False,
         emulator_options: Optional[Mapping[str, Any]] = None,
+        locations: Optional[Sequence[str]] = None,
+        state_rates: Optional[Sequence[float]] = None,
+        control_rate: float = 1000.0,
+        setpoint_rate: float = p.SETPOINT_RATE,
     ) -> None:
         super().__init__(list(names))
         if status_timeout is None:
@@ -149,6 +167,35 @@ class CanBackend(Backend):
         if not isinstance(interface, str) or not interface:
             raise ConfigurationError(f"interface must be a python-can interface name, "
                                      f"e.g. {', '.join(INTERFACES[:5])}")
+        locations = list(locations) if locations is not None else [p.HOST] * self.n
+        rates = (list(state_rates) if state_rates is not None else [control_rate] * self.n)
+        if len(locations) != self.n or len(rates) != self.n:
+            raise ConfigurationError("give one control location and state rate per actuator")
+        for loc in locations:
+            if loc not in p.CONTROL_LOCATIONS:
+                raise ConfigurationError(f"control location must be one of "
+                                         f"{', '.join(p.CONTROL_LOCATIONS)}, got {loc!r}")
+        if not (control_rate > 0 and setpoint_rate > 0):
+            raise ConfigurationError("control_rate and setpoint_rate must be positive")
+        self.control_rate = float(control_rate)
+        self.setpoint_rate = float(setpoint_rate)
+        self.locations = locations
+        self.status_rates = [p.status_rate(loc, r, control_rate) for loc, r in
+                             zip(locations, rates)]
+        self.budget = p.bus_budget(
+            [p.ActuatorTraffic(k, loc, r) for k, loc, r in
+             zip(ids, locations, self.status_rates)], control_rate,
+            control_report_hz=1.0 / CONTROL_REPORT_PERIOD, setpoint_rate_hz=setpoint_rate,
+            bitrate=float(bitrate or p.BITRATE))
+        if self.budget.load > 1.0:
+            f = self.budget.frames_per_s
+            raise ConfigurationError(
+                f"worst-case CAN bus load {self.budget.load:.0%} of "
+                f"{(bitrate or p.BITRATE) / 1e6:g} Mbit/s is above 100 %: "
+                f"{self.budget.total_frames_per_s:.0f} frames/s ({f['status']:.0f} status, "
+                f"{f['duty'] + f['setpoint']:.0f} commands) for {self.n} actuators; lower "
+                f"their state_rate, set control_location 'board' (status then follows "
+                f"state_rate), or put the actuators on two buses")
         self.node_ids = ids
         self.emulate = bool(emulate)
         self.interface = "virtual" if self.emulate else interface
@@ -171,11 +218,20 @@ class CanBackend(Backend):
         wire = self._to_wire(base)
         self._acts = []
         for i, k in enumerate(ids):
-            g, s = p.group_of(k)
-            self._acts.append(BoardLink(i, k, g, s, dict(wire)))
+            g, slot = p.group_of(k)
+            own = dict(wire)
+            own.update(self._to_wire({
+                "status_period": 1.0 / self.status_rates[i],
+                "control_period": CONTROL_REPORT_PERIOD if locations[i] == p.BOARD else 0.0}))
+            self._acts.append(BoardLink(i, k, g, slot, own, location=locations[i]))
         self._by_node = {a.node_id: a for a in self._acts}
         self._groups = p.groups_for(ids)
         self._cmd_counter = {g: 0 for g in self._groups}
+        self._host_groups = {g for g in self._groups
+                             if all(a.location == p.HOST for a in self._acts if a.group == g)}
+        self._sp_sent: Dict[int, tuple] = {}
+        self._sp_at: Dict[int, float] = {g: -math.inf for g in self._groups}
+        self._last_poll = -math.inf
 
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
@@ -235,7 +291,9 @@ class CanBackend(Backend):
             return
         self._closed = True
         with self._lock:
-            frames = self._duty_frames(np.zeros(self.n), np.zeros(self.n, dtype=bool))
+            off = np.zeros(self.n, dtype=bool)
+            frames = self._command_frames(np.zeros(self.n), np.zeros(self.n), ~off, off,
+                                          time.monotonic(), force=True)
         self._send(frames)
         self._stop.set()
         if self._thread is not None:
@@ -266,27 +324,45 @@ class CanBackend(Backend):
         now = time.monotonic()
         with self._lock:
             self._expire(now)
-            valid = np.array([a.link == LINK_UP and not a.latched for a in self._acts])
-            faults = np.array([a.faults | (int(p.DeviceFault.COMM_TIMEOUT) if a.latched else 0)
-                               for a in self._acts], dtype=np.uint32)
+            acts = self._acts
+            valid = np.array([a.link == LINK_UP and not a.latched for a in acts])
+            faults = np.array([a.fault_bits for a in acts], dtype=np.uint32)
+            terms = None
+            if any(a.location == p.BOARD for a in acts):
+                terms = {k: np.array([getattr(a.terms, k) if a.terms is not None else 0.0
+                                      for a in acts]) for k in ("p", "i", "d", "damping", "ff")}
             return SensorSample(stamp=now, load_cell_v=self._load_cell_v.copy(),
                                 hall_angle=self._hall_angle.copy(),
                                 motor_current=self._current.copy(), valid=valid,
-                                device_faults=faults)
+                                device_faults=faults,
+                                multi_turn_angle=np.array([a.multi_turn for a in acts]),
+                                reading_time=np.array([a.last_rx for a in acts]),
+                                control_terms=terms)
 
     def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
-        """Send the duty command of every group; timed-out actuators get zero, disabled."""
-        duty = np.broadcast_to(np.asarray(duty, dtype=float), (self.n,))
-        enable = np.broadcast_to(np.asarray(enable, dtype=bool), (self.n,))
+        """Send the duty of every actuator (host mode); timed-out ones get zero, disabled."""
+        self.write_commands(np.zeros(self.n), duty, np.ones(self.n, dtype=bool), enable)
+
+    def write_commands(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
+                       enable: np.ndarray) -> None:
+        """Send every group its command: a duty frame every call to a group of host-mode
+        actuators, else a setpoint frame when it changed (at most `setpoint_rate` per
+        second) and at least every SETPOINT_KEEPALIVE; timed-out actuators get disabled."""
+        n = self.n
+        tension = np.broadcast_to(np.asarray(tension, dtype=float), (n,))
+        duty = np.broadcast_to(np.asarray(duty, dtype=float), (n,))
+        duty_mode = np.broadcast_to(np.asarray(duty_mode, dtype=bool), (n,))
+        enable = np.broadcast_to(np.asarray(enable, dtype=bool), (n,))
         now = time.monotonic()
         with self._lock:
             self._expire(now)
             for a in self._acts:
                 i = a.index
-                if a.latched and a.link == LINK_UP and (duty[i] == 0.0 or not enable[i]):
+                if a.latched and a.link == LINK_UP and (
+                        not enable[i] or (duty[i] == 0.0 if duty_mode[i] else tension[i] == 0.0)):
                     a.latched = False
                     _LOG.info("node %d: status back, link fault released", a.node_id)
-            frames = self._duty_frames(duty, enable)
+            frames = self._command_frames(tension, duty, duty_mode, enable, now)
         self._send(frames)
 
     def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
@@ -297,9 +373,10 @@ class CanBackend(Backend):
         wire = self._to_wire(settings)
         with self._lock:
             a = self._acts[index]
+            changed = [k for k, v in wire.items() if a.settings.get(k) != v]
             a.settings.update(wire)
-            if self._bus is not None:
-                self._push_config(a, time.monotonic(), keys=list(wire))
+            if self._bus is not None and changed and a.identity is not None:
+                self._push_config(a, time.monotonic(), keys=changed)
 
     def clear_faults(self, index: Optional[int] = None, timeout: float = 0.5) -> bool:
         """Ask the board(s) to clear latched device faults; wait for their answer.
@@ -309,15 +386,33 @@ class CanBackend(Backend):
         """
         acts = self._acts if index is None else [self._acts[index]]
         deadline = time.monotonic() + timeout
+
+        def cleared(a: BoardLink) -> bool:
+            # The ack's value says no fault is left, and so do the fault and status frames.
+            st = a.status
+            return (a.clear_acked and a.clear_left == 0 and a.faults == 0
+                    and st is not None and not st.flags & p.StatusFlag.FAULT)
+
         with self._lock:
             for a in acts:
                 if a.latched and a.link == LINK_UP:
                     a.latched = False
                 a.clear_acked = False
-                self._outbox.append(p.make_config(a.node_id, p.ConfigKey.CLEAR_FAULTS, 1.0))
-            return self._changed.wait_for(
-                lambda: all(a.clear_acked and a.faults == 0 for a in acts),
-                max(deadline - time.monotonic(), 0.0))
+                a.clear_left = -1
+            while True:
+                # Repeated until answered: one lost CLEAR_FAULTS (or its ack) cannot defeat it.
+                for a in acts:
+                    if not cleared(a):
+                        a.clear_acked = False
+                        a.stats.clears_sent += 1
+                        self._outbox.append(p.make_config(a.node_id, p.ConfigKey.CLEAR_FAULTS,
+                                                          1.0))
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return all(cleared(a) for a in acts)
+                if self._changed.wait_for(lambda: all(cleared(a) for a in acts),
+                                          min(left, CLEAR_RETRY)):
+                    return True
 
     # ------------------------------------------------------------------ reports
 
@@ -360,22 +455,41 @@ class CanBackend(Backend):
         return {int(k): v for k, v in (p.setting_to_wire(name, value)
                                        for name, value in settings.items())}
 
-    def _duty_frames(self, duty: np.ndarray, enable: np.ndarray) -> List[p.CanFrame]:
-        """Duty frames of every group (call with the lock held)."""
-        slots = {g: ([0.0] * p.SLOTS_PER_GROUP, [False] * p.SLOTS_PER_GROUP)
-                 for g in self._groups}
+    def _command_frames(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
+                        enable: np.ndarray, now: float, force: bool = False
+                        ) -> List[p.CanFrame]:
+        """Command frames of every group that is due one (call with the lock held)."""
+        slots = {g: [[0.0] * 4, [0.0] * 4, [True] * 4, [False] * 4] for g in self._groups}
+        every_cycle = set(self._host_groups)
         for a in self._acts:
-            on = a.link == LINK_UP and not a.latched and bool(enable[a.index])
-            d = float(duty[a.index]) if on else 0.0
-            if not math.isfinite(d):
-                d, on = 0.0, False
+            i = a.index
+            on = a.link == LINK_UP and not a.latched and not a.refused and bool(enable[i])
+            dm = bool(duty_mode[i])
+            d = float(duty[i]) if on and dm else 0.0
+            t = float(tension[i]) if on and not dm else 0.0
+            if not (math.isfinite(d) and math.isfinite(t)):
+                d, t, on = 0.0, 0.0, False
             a.duty, a.enable = d, on
-            slots[a.group][0][a.slot] = d
-            slots[a.group][1][a.slot] = on
+            row = slots[a.group]
+            row[0][a.slot], row[1][a.slot], row[2][a.slot], row[3][a.slot] = t, d, dm, on
+            if a.location == p.HOST and on:
+                every_cycle.add(a.group)
         frames = []
         for g in self._groups:
-            frames.append(p.make_duty_command(g, slots[g][0], slots[g][1],
-                                              self._cmd_counter[g]))
+            t, d, dm, on = slots[g]
+            if g in self._host_groups:
+                frame = p.make_duty_command(g, d, on, self._cmd_counter[g])
+            else:
+                content = (tuple(t), tuple(d), tuple(dm), tuple(on))
+                since = now - self._sp_at[g]
+                due = (force or g in every_cycle or since >= p.SETPOINT_KEEPALIVE
+                       or (content != self._sp_sent.get(g) and since >= 1.0 / self.setpoint_rate))
+                if not due:
+                    continue
+                self._sp_sent[g] = content
+                self._sp_at[g] = now
+                frame = p.make_setpoint_command(g, t, d, dm, on, self._cmd_counter[g])
+            frames.append(frame)
             self._cmd_counter[g] = (self._cmd_counter[g] + 1) & 0xFF
         return frames
 
@@ -414,21 +528,65 @@ class CanBackend(Backend):
             if a.link == LINK_DOWN:
                 a.link = LINK_WAITING
             a.configured = False
-            self._push_config(a, now)
+            self._identify(a, now)
+
+    def _identify(self, a: BoardLink, now: float) -> None:
+        """Ask board `a` who it is; its configuration follows a matching identity."""
+        a.identity = None
+        a.refused = ""
+        a.identity_sent_at = now
+        self._outbox.append(p.make_config(a.node_id, p.ConfigKey.IDENTIFY, 0.0))
+
+    def _refuse(self, a: BoardLink, why: str) -> None:
+        if not a.refused:
+            _LOG.error("node %d refused: %s", a.node_id, why)
+        a.refused = why
+        a.config_error = why
+        self._changed.notify_all()
+
+    def _on_identity(self, a: BoardLink, ident: p.Identity, now: float) -> None:
+        if a.identity is not None and a.identity == ident:
+            return  # a repeat (it also sends one at boot)
+        if ident.protocol != p.PROTOCOL_VERSION:
+            self._refuse(a, f"identity: board speaks protocol {ident.protocol}, the driver "
+                            f"{p.PROTOCOL_VERSION}; update its firmware or the driver")
+            return
+        if ident.conventions != p.REQUIRED_CONVENTIONS:
+            missing = p.Convention(p.REQUIRED_CONVENTIONS & ~ident.conventions)
+            self._refuse(a, f"sign conventions 0x{ident.conventions:02X} differ from the "
+                            f"protocol's 0x{p.REQUIRED_CONVENTIONS:02X} (not: {missing!r}); "
+                            "fix the board's wiring or firmware signs")
+            return
+        a.identity = ident
+        self._push_config(a, now)
 
     def _push_config(self, a: BoardLink, now: float,
                      keys: Optional[Sequence[int]] = None) -> None:
-        """Queue settings `keys` (default: all) and a commit for board `a` (lock held)."""
-        keys = list(a.settings) if keys is None else list(keys)
+        """Queue settings `keys` (default: all), then a COMMIT counting them (lock held).
+
+        Nothing is sent to a board whose identity is not known yet (it follows) or that
+        the driver refuses.
+        """
+        if a.identity is None or a.refused:
+            return
+        full = keys is None
+        keys = sorted(set(a.settings if keys is None else keys))
         for k in keys:
             self._outbox.append(p.make_config(a.node_id, k, a.settings[k]))
-        self._outbox.append(p.make_config(a.node_id, p.ConfigKey.COMMIT, 1.0))
+        self._outbox.append(p.make_config(a.node_id, p.ConfigKey.COMMIT, float(len(keys))))
         a.awaiting |= set(keys) | {int(p.ConfigKey.COMMIT)}
+        a.batch_full = a.batch_full or full
         a.config_sent_at = now
         a.stats.config_pushes += 1
 
     def _expire(self, now: float) -> None:
-        """Latch the link of every board whose status is overdue (lock held)."""
+        """Latch the link of every board whose status is overdue (lock held).
+
+        Overdue as the I/O thread last saw the bus: when this process was stalled (frozen,
+        descheduled) the frames that came meanwhile are still in the socket, and a board
+        is not timed out for this host's silence.
+        """
+        now = min(now, self._last_poll)
         for a in self._acts:
             if a.link == LINK_UP and now - a.last_rx > self.status_timeout:
                 a.link = LINK_TIMEOUT
@@ -499,6 +657,8 @@ class CanBackend(Backend):
                     handled += 1
                     msg = bus.recv(timeout=0.0) if handled < 256 else None
                 now = time.monotonic()
+                if handled < 256:
+                    self._last_poll = now  # the socket is drained: what is due has come
                 if now >= self._next_state_check:
                     self._next_state_check = now + 0.05
                     if bus.state == can.BusState.ERROR:
@@ -515,7 +675,13 @@ class CanBackend(Backend):
 
     def _retry_config(self, now: float) -> None:
         for a in self._acts:
-            if a.awaiting and a.link == LINK_UP and now - a.config_sent_at > self.config_retry:
+            if a.link != LINK_UP or a.refused:
+                continue
+            if a.identity is None:
+                if now - a.identity_sent_at > self.config_retry:
+                    self._identify(a, now)
+            elif (a.awaiting or a.reading) and now - a.config_sent_at > self.config_retry:
+                a.reading = set()
                 self._push_config(a, now)
 
     def _handle(self, msg: can.Message) -> bool:
@@ -543,7 +709,12 @@ class CanBackend(Backend):
             elif isinstance(frame, p.Heartbeat):
                 self._on_heartbeat(a, frame, now)
             elif isinstance(frame, p.ConfigAck):
-                self._on_config_ack(a, frame)
+                self._on_config_ack(a, frame, now)
+            elif isinstance(frame, p.ControlTerms):
+                a.terms = frame
+                a.stats.control_frames += 1
+            elif isinstance(frame, p.Identity):
+                self._on_identity(a, frame, now)
             self._delay = self.reconnect_delay  # a board talks: the bus works
             return False
 
@@ -552,14 +723,20 @@ class CanBackend(Backend):
         if lost_config and a.configured:
             _LOG.warning("node %d lost its configuration (reset); sending it again",
                          a.node_id)
-            a.stats.board_resets += 1
-            a.configured = False
-            a.counter = None  # its counter restarted: no gap to count
-            self._push_config(a, now)
+            self._board_reset(a, now)
+        m = p.STATUS_COUNTER_MODULO
         if a.counter is not None and a.link == LINK_UP:
-            gap = (st.counter - a.counter - 1) & 0xFF
-            if gap < 128:  # a larger one is a restart or a repeat, not frames lost
+            gap = (st.counter - a.counter - 1) % m
+            if gap < m // 2:  # a larger one is a restart or a repeat, not frames lost
                 a.stats.status_lost += gap
+        # The board's turn count wraps at 256: a step is the nearest of its aliases.
+        if a.turns_wire is None or st.hall_error:
+            a.turns = st.turns - 256 if st.turns >= 128 else st.turns
+        else:
+            a.turns += (st.turns - a.turns_wire + 128) % 256 - 128
+        a.turns_wire = None if st.hall_error else st.turns
+        a.multi_turn = (math.nan if st.hall_error else
+                        (a.turns * p.HALL_COUNTS + st.hall_counts) * p.HALL_RAD_PER_COUNT)
         a.counter = st.counter
         a.stats.status_frames += 1
         a.last_rx = now
@@ -572,12 +749,12 @@ class CanBackend(Backend):
             if a.link == LINK_TIMEOUT:
                 _LOG.info("node %d: status frames back", a.node_id)
             a.link = LINK_UP
-            if not a.awaiting:
+            if not a.awaiting and a.identity is not None:
                 self._push_config(a, now)  # it may have reset while we did not hear it
         if lost_config:
             if not a.awaiting:
                 self._push_config(a, now)
-        elif not a.awaiting:
+        elif not a.awaiting and not a.reading and a.identity is not None and not a.refused:
             a.configured = True
 
     def _on_fault(self, a: BoardLink, f: p.Fault) -> None:
@@ -596,22 +773,59 @@ class CanBackend(Backend):
         if prev is not None:
             if hb.uptime_ms < prev.uptime_ms:  # rebooted: its counters restarted
                 a.stats.commands_lost_at_board += hb.cmd_lost
-                if not a.awaiting:  # the status flags normally tell first
-                    a.configured = False
-                    self._push_config(a, now)
+                if a.configured:  # not yet seen in the status flags (or never will be)
+                    _LOG.warning("node %d rebooted (heartbeat uptime went back)", a.node_id)
+                    self._board_reset(a, now)
             else:
                 a.stats.commands_lost_at_board += (hb.cmd_lost - prev.cmd_lost) & 0xFFFF
         a.heartbeat = hb
 
-    def _on_config_ack(self, a: BoardLink, ack: p.ConfigAck) -> None:
-        if ack.key == p.ConfigKey.CLEAR_FAULTS:
+    def _board_reset(self, a: BoardLink, now: float) -> None:
+        """Board `a` rebooted: count it once, identify and configure it again."""
+        a.stats.board_resets += 1
+        a.configured = False
+        a.counter = None  # its counters restarted: no gap to count
+        a.turns_wire = None
+        a.awaiting = set()
+        a.reading = set()
+        self._identify(a, now)
+
+    def _on_config_ack(self, a: BoardLink, ack: p.ConfigAck, now: float) -> None:
+        key = ack.key
+        if key == p.ConfigKey.CLEAR_FAULTS:
             a.clear_acked = True
-        elif ack.result != p.ConfigResult.OK:
-            a.stats.config_rejected += 1
-            a.config_error = f"{_key_name(ack.key)} = {ack.value:g}: {ack.result.name}"
-            _LOG.error("node %d rejected configuration %s", a.node_id, a.config_error)
-        a.awaiting.discard(ack.key)
-        if not a.awaiting and a.status is not None and a.link == LINK_UP:
+            a.clear_left = int(ack.value) if math.isfinite(ack.value) else -1
+        elif key == p.ConfigKey.IDENTIFY:  # a v1 board: it does not know the key
+            self._refuse(a, "identity: the board does not answer IDENTIFY "
+                            f"({ack.result.name}); it does not speak protocol 2")
+        elif key & p.READ_FLAG:
+            k = key & ~p.READ_FLAG
+            want = a.settings.get(k)
+            if want is not None and not (ack.result == p.ConfigResult.OK
+                                         and p.to_float32(want) == ack.value):
+                self._refuse(a, f"read-back of {_key_name(k)}: the board holds {ack.value:g}, "
+                                f"the driver sent {want:g}")
+            a.reading.discard(k)
+        elif key == p.ConfigKey.COMMIT:
+            if ack.result == p.ConfigResult.OK:
+                a.awaiting.discard(key)
+                if a.batch_full and not a.awaiting:
+                    # Read every setting back: what is in effect is what was sent.
+                    a.batch_full = False
+                    a.reading = set(a.settings)
+                    for k in a.reading:
+                        self._outbox.append(p.make_config(a.node_id, k | p.READ_FLAG, 0.0))
+            else:  # a write of the batch was lost: the board changed nothing; send again
+                a.stats.commits_refused += 1
+                a.config_sent_at = -math.inf
+        else:
+            if ack.result != p.ConfigResult.OK:
+                a.stats.config_rejected += 1
+                self._refuse(a, f"the board refused {_key_name(key)} = "
+                                f"{a.settings.get(key, math.nan):g}: {ack.result.name}")
+            a.awaiting.discard(key)
+        if (not a.awaiting and not a.reading and a.status is not None and a.link == LINK_UP
+                and not a.refused and a.status.flags & p.StatusFlag.CONFIGURED):
             a.configured = True
         self._changed.notify_all()
 

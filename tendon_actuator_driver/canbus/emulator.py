@@ -1,19 +1,22 @@
 r"""Firmware emulator of the actuator boards, backed by the plant model.
 
-`ActuatorBoardEmulator` behaves on the bus as a set of boards would (protocol:
-``doc/can_protocol.md``): it answers duty commands, sends its status every status period
-and its heartbeat every heartbeat period, keeps its own command watchdog that cuts the
-motor when commands stop, counts the duty commands it missed, refuses to enable until it
-is configured, and reports device faults. Behind it one :class:`~.core.plant.Plant` steps
-every actuator at 1 kHz in real time. It owns its bus, by default python-can's
+`ActuatorBoardEmulator` behaves on the bus as a set of boards would (protocol v2:
+``doc/can_protocol.md``): it answers duty and setpoint commands, closes the tension loop
+itself on a setpoint (board mode: `runtime.board_law.BoardLaw`, the core controller and
+observer, at 1 kHz), counts spool turns, sends its status every status period, its
+control terms, heartbeat and identity, keeps its command and setpoint watchdogs, counts
+the commands it missed, refuses to enable until a COMMIT with the right count, and
+reports device faults. Behind it one :class:`~.core.plant.Plant` steps every actuator at
+1 kHz in real time. It owns its bus, by default python-can's
 ``virtual`` interface, which connects buses of one process only::
 
     with ActuatorBoardEmulator([1, 2, 3, 4], channel="bench"):
         with CanBackend(names, [1, 2, 3, 4], interface="virtual", channel="bench") as be:
             ...
 
-Tests break it on purpose: `mute`, `drop_status`, `garble`, `reset_board`, `send_raw`,
-`raise_fault`. `fault_injection.FaultInjectingBus` wraps any bus and fails it on demand
+Tests break it on purpose: `mute`, `drop_status`, `drop_config`, `garble`, `reset_board`,
+`send_raw`, `raise_fault`; and build boards that disagree with the driver (`protocol`,
+`conventions`, `config_ranges`). `fault_injection.FaultInjectingBus` wraps any bus and fails it on demand
 (send or receive errors, bus-off), for the driver's reopen-with-back-off.
 
 Run on its own against a real or virtual SocketCAN interface::
@@ -30,128 +33,18 @@ import math
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
-from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import can
 import numpy as np
 
 from . import protocol as p
+from .board_state import (answer_config, BoardSnapshot, CommandChange,  # noqa: F401
+                          EmulatedBoard, FAULT_REPEAT, settings_of)
 from ..core.plant import Plant, PlantParams
+from ..runtime.board_law import BoardLaw
 
 _LOG = logging.getLogger(__name__)
-
-FAULT_REPEAT = 0.1
-"""While a fault is latched, its frame is repeated at this period (s)."""
-
-
-@dataclass
-class BoardSnapshot:
-    """What one emulated board holds, for tests and tools (a copy)."""
-
-    node_id: int
-    configured: bool
-    config: Dict[str, float]
-    """Stored settings by ConfigKey name, wire units."""
-    enabled: bool
-    """The motor is energised."""
-    applied_duty: float
-    commanded_duty: float
-    commanded_enable: bool
-    watchdog: bool
-    """The command watchdog has cut the motor."""
-    faults: int
-    status_counter: int
-    commands: int
-    commands_lost: int
-    malformed_commands: int
-    config_writes: int
-    commits: int
-    watchdog_trips: int
-    resets: int
-    uptime_ms: int
-
-
-@dataclass(frozen=True)
-class CommandChange:
-    """A board's commanded duty or enable changed: one entry of `command_log()`."""
-
-    timestamp: float
-    """Time the duty frame went on the bus, as python-can stamps it (s since the epoch:
-    the send time on ``virtual``, the kernel's receive time on ``socketcan``)."""
-    node_id: int
-    duty: float
-    enable: bool
-
-
-@dataclass
-class _Board:
-    node_id: int
-    index: int
-    group: int
-    slot: int
-    boot_at: float
-    config: Dict[int, float] = field(default_factory=dict)
-    configured: bool = False
-    faults: int = 0
-    persistent: int = 0
-    fault_count: int = 0
-    fault_dirty: bool = False
-    next_fault: float = 0.0
-    status_counter: int = 0
-    next_status: float = 0.0
-    next_heartbeat: float = 0.0
-    cmd_counter: Optional[int] = None
-    cmd_duty: float = 0.0
-    cmd_enable: bool = False
-    last_cmd: Optional[float] = None
-    alive: bool = False
-    enabled: bool = False
-    limited: bool = False
-    applied: float = 0.0
-    overcurrent_ticks: int = 0
-    offline_until: float = 0.0
-    commands: int = 0
-    commands_lost: int = 0
-    malformed_commands: int = 0
-    config_writes: int = 0
-    commits: int = 0
-    watchdog_trips: int = 0
-    resets: int = 0
-    # fault injection
-    muted: bool = False
-    drop: int = 0
-    garble: int = 0
-    garble_how: str = "short"
-
-    def power_on(self, now: float, boot_time: float = 0.0) -> None:
-        self.config = {int(k): v[2] for k, v in p.CONFIG_RANGES.items()}
-        self.configured = False
-        self.faults = self.persistent
-        self.fault_count = 1 if self.faults else 0
-        self.fault_dirty = bool(self.faults)
-        self.status_counter = 0
-        self.cmd_counter = None
-        self.last_cmd = None
-        self.alive = False
-        self.cmd_duty = 0.0
-        self.cmd_enable = False
-        self.boot_at = now
-        self.offline_until = now + boot_time
-        self.next_status = now + boot_time
-        self.next_heartbeat = now + boot_time
-        self.next_fault = now + boot_time
-        self.commands_lost = 0
-
-    def state(self, now: float) -> p.BoardState:
-        if now < self.offline_until:
-            return p.BoardState.BOOT
-        if self.faults:
-            return p.BoardState.FAULT
-        if self.enabled:
-            return p.BoardState.ENABLED
-        return p.BoardState.READY if self.configured else p.BoardState.UNCONFIGURED
-
 
 class ActuatorBoardEmulator:
     """Boards at `node_ids` on one bus, their actuators simulated by one plant.
@@ -168,6 +61,11 @@ class ActuatorBoardEmulator:
     :param record_commands: keep the last this many changes of the boards' commanded duty
         or enable, with the bus time of the frame that made them (`command_log()`); 0: none.
         Benchmarks use it to see when a setpoint reached the bus.
+    :param protocol: the protocol version the boards report in their identity frame.
+    :param conventions: the sign conventions (`protocol.Convention` bits) they report.
+    :param serial_base: board `k` reports serial number ``serial_base + k``.
+    :param config_ranges: accepted ranges per ConfigKey replacing the document's (a
+        board whose firmware refuses what the driver sends).
     """
 
     def __init__(
@@ -186,6 +84,10 @@ class ActuatorBoardEmulator:
         fw_version: int = 1,
         overcurrent_time: float = 0.01,
         record_commands: int = 0,
+        protocol: int = p.PROTOCOL_VERSION,
+        conventions: int = p.REQUIRED_CONVENTIONS,
+        serial_base: int = 0x5A000000,
+        config_ranges: Optional[Mapping[int, Tuple[float, float, float]]] = None,
     ) -> None:
         ids = [p.check_node_id(int(k)) for k in node_ids]
         if not ids or len(set(ids)) != len(ids):
@@ -197,6 +99,11 @@ class ActuatorBoardEmulator:
         self.interface = interface
         self.dt = float(dt)
         self.fw_version = int(fw_version)
+        self.protocol = int(protocol)
+        self.conventions = int(conventions)
+        self.serial_base = int(serial_base)
+        self.ranges = {int(k): v for k, v in p.CONFIG_RANGES.items()}
+        self.ranges.update({int(k): v for k, v in (config_ranges or {}).items()})
         self._overcurrent_ticks = max(1, int(round(overcurrent_time / dt)))
         if plant is None:
             plant = Plant(len(ids), params if params is not None else PlantParams(), dt=dt,
@@ -204,16 +111,18 @@ class ActuatorBoardEmulator:
         elif plant.n != len(ids):
             raise ValueError(f"plant has {plant.n} actuators for {len(ids)} boards")
         self.plant = plant
+        self.law = BoardLaw(len(ids))
+        """The boards' control law (one batch for all boards, each its own row)."""
         self._bus_kwargs = dict(bus_kwargs or {})
         self._bus = bus
         now = time.monotonic()
         self._boards = {}
         for i, k in enumerate(ids):
             g, s = p.group_of(k)
-            b = _Board(k, i, g, s, now)
+            b = EmulatedBoard(k, i, g, s, now)
             b.power_on(now)
             self._boards[k] = b
-        self._by_group: Dict[int, List[_Board]] = {}
+        self._by_group: Dict[int, List[EmulatedBoard]] = {}
         for b in self._boards.values():
             self._by_group.setdefault(b.group, []).append(b)
         self._lock = threading.RLock()
@@ -243,7 +152,7 @@ class ActuatorBoardEmulator:
         with self._lock:
             self._plant_t = now
             for b in self._boards.values():
-                b.power_on(now)
+                self._power_on(b, now)
         self._thread = threading.Thread(target=self._run, name="board_emulator", daemon=True)
         self._thread.start()
         return self
@@ -299,12 +208,23 @@ class ActuatorBoardEmulator:
             b.garble += int(count)
             b.garble_how = how
 
-    def reset_board(self, node_id: int, boot_time: float = 0.0) -> None:
-        """Reboot a board: configuration lost, counters restart, silent for `boot_time`."""
+    def reset_board(self, node_id: int, boot_time: float = 0.0,
+                    keep_config: bool = False) -> None:
+        """Reboot a board: configuration lost, counters restart, silent for `boot_time`.
+
+        `keep_config`: a board that restores its configuration from flash at boot, so its
+        status never shows the reset; only its heartbeat's uptime does.
+        """
         with self._lock:
             b = self._boards[node_id]
-            b.power_on(time.monotonic(), boot_time)
+            self._power_on(b, time.monotonic(), boot_time, keep_config)
             b.resets += 1
+
+    def drop_config(self, node_id: int, key: int, count: int = 1) -> None:
+        """Lose the next `count` CONFIG writes of `key` to a board, as a bus would."""
+        with self._lock:
+            b = self._boards[node_id]
+            b.drop_config[int(key)] = b.drop_config.get(int(key), 0) + int(count)
 
     def raise_fault(self, node_id: int, bits: int, persistent: bool = False) -> None:
         """Have a board detect device fault `bits`; `persistent`: clearing cannot remove it."""
@@ -337,10 +257,15 @@ class ActuatorBoardEmulator:
                 node_id=b.node_id, configured=b.configured,
                 config={p.ConfigKey(k).name: v for k, v in b.config.items()},
                 enabled=b.enabled, applied_duty=b.applied, commanded_duty=b.cmd_duty,
-                commanded_enable=b.cmd_enable, watchdog=not b.alive, faults=b.faults,
+                commanded_enable=b.cmd_enable,
+                tension_mode=bool(self.law.tension_mode[b.index]),
+                setpoint=float(self.law.setpoint[b.index]),
+                target=float(self.law.target[b.index]),
+                watchdog=self._watchdog_flag(b), faults=b.faults,
                 status_counter=b.status_counter, commands=b.commands,
                 commands_lost=b.commands_lost, malformed_commands=b.malformed_commands,
                 config_writes=b.config_writes, commits=b.commits,
+                commits_refused=b.commits_refused,
                 watchdog_trips=b.watchdog_trips, resets=b.resets,
                 uptime_ms=int((now - b.boot_at) * 1e3))
 
@@ -385,28 +310,61 @@ class ActuatorBoardEmulator:
                 break
             self._on_frame(msg, now)
 
+    def _power_on(self, b: EmulatedBoard, now: float, boot_time: float = 0.0,
+                  keep_config: bool = False) -> None:
+        b.power_on(now, boot_time, keep_config)
+        self.law.reset(b.index)
+        self.law.configure(b.index, settings_of(b.config))
+
+    def _watchdog_flag(self, b: EmulatedBoard) -> bool:
+        if self.law.tension_mode[b.index]:
+            return bool(self.law.watchdog[b.index])
+        return not b.alive
+
     def _tick(self, now: float) -> None:
         self._receive(now)
         boards = list(self._boards.values())
-        duty = np.zeros(len(boards))
+        n = len(boards)
+        allowed = np.zeros(n, dtype=bool)
+        alive = np.zeros(n, dtype=bool)
         for b in boards:
             self._drive(b, now)
-            duty[b.index] = b.applied
+            allowed[b.index] = b.configured and not b.faults and now >= b.offline_until
+            alive[b.index] = b.alive
         steps = int((now - self._plant_t) / self.dt)
         if steps > 50:  # stalled: let the plant skip the time it lost
             self._plant_t = now - 50 * self.dt
             steps = 50
-        for _ in range(steps):
+        law = self.law
+        for k in range(steps):
+            # The board's loop: one law step per plant step, on what the sensors read.
+            s = self.plant.sensors()
+            hall = s.hall_angle
+            duty = law.step(s.load_cell_v, hall, np.isfinite(hall), allowed, alive,
+                            self._plant_t + (k + 1) * self.dt, self.dt)
             self.plant.step(duty)
         self._plant_t += steps * self.dt
         if steps:
             self._sensors = self.plant.sensors()
         s = self._sensors
+        for b in boards:
+            i = b.index
+            b.applied = float(law.output[i])
+            on = bool(allowed[i] and law.enable[i]
+                      and (law.tension_mode[i] and not law.sp_state[i] == 2
+                           or not law.tension_mode[i] and alive[i]))
+            b.enabled = on
+            b.limited = bool(law.limited[i])
 
         for b in boards:
             i = b.index
             if now < b.offline_until:
                 continue
+            if b.identity_due:
+                b.identity_due = False
+                if not b.muted:
+                    self._send(p.make_identity(b.node_id, self.protocol, self.fw_version, 0,
+                                               self.conventions, self.serial_base + b.node_id))
             current = float(s.motor_current[i])
             if abs(current) > b.config[p.ConfigKey.CURRENT_LIMIT_A]:
                 b.overcurrent_ticks += 1
@@ -424,6 +382,14 @@ class ActuatorBoardEmulator:
                 if b.next_status < now:
                     b.next_status = now + b.config[p.ConfigKey.STATUS_PERIOD_US] * 1e-6
                 self._send_status(b, s, current)
+            period = b.config[p.ConfigKey.CONTROL_PERIOD_MS] * 1e-3
+            if period > 0 and now >= b.next_control:
+                b.next_control = now + period
+                if not b.muted:
+                    c = law.controller
+                    self._send(p.make_control_terms(
+                        b.node_id, c.p_term[i], c.i_term[i] + c.transfer[i], c.d_term[i],
+                        c.damping_term[i], c.ff_term[i]))
             if now >= b.next_heartbeat:
                 b.next_heartbeat = now + b.config[p.ConfigKey.HEARTBEAT_PERIOD_MS] * 1e-3
                 if not b.muted:
@@ -431,40 +397,42 @@ class ActuatorBoardEmulator:
                                                 b.commands_lost,
                                                 int((now - b.boot_at) * 1e3)))
 
-    def _drive(self, b: _Board, now: float) -> None:
-        """Run the board's output stage: watchdog, configuration, faults, duty limit."""
-        alive = (b.last_cmd is not None
-                 and (now - b.last_cmd) * 1e3 <= b.config[p.ConfigKey.WATCHDOG_TIMEOUT_MS])
-        if b.alive and not alive:
+    def _drive(self, b: EmulatedBoard, now: float) -> None:
+        """The duty-mode command watchdog (WATCHDOG_TIMEOUT_MS)."""
+        alive = (b.last_duty_cmd is not None
+                 and (now - b.last_duty_cmd) * 1e3 <= b.config[p.ConfigKey.WATCHDOG_TIMEOUT_MS])
+        if b.alive and not alive and not self.law.tension_mode[b.index]:
             b.watchdog_trips += 1
             _LOG.info("board %d: command watchdog, motor cut", b.node_id)
         b.alive = alive
-        on = (alive and b.cmd_enable and b.configured and not b.faults
-              and now >= b.offline_until)
-        limit = b.config[p.ConfigKey.DUTY_LIMIT]
-        b.limited = on and abs(b.cmd_duty) > limit
-        b.applied = min(max(b.cmd_duty, -limit), limit) if on else 0.0
-        b.enabled = on
 
-    def _send_status(self, b: _Board, s: Any, current: float) -> None:
+    def _send_status(self, b: EmulatedBoard, s: Any, current: float) -> None:
         i = b.index
         counter = b.status_counter
-        b.status_counter = (counter + 1) & 0xFF
+        b.status_counter = (counter + 1) % p.STATUS_COUNTER_MODULO
         if b.muted:
             return
         if b.drop > 0:
             b.drop -= 1
             return
+        law = self.law
         flags = ((p.StatusFlag.ENABLED if b.enabled else 0)
-                 | (p.StatusFlag.WATCHDOG if not b.alive else 0)
+                 | (p.StatusFlag.WATCHDOG if self._watchdog_flag(b) else 0)
                  | (p.StatusFlag.FAULT if b.faults else 0)
                  | (p.StatusFlag.CONFIGURED if b.configured else 0)
-                 | (p.StatusFlag.LIMIT if b.limited else 0))
+                 | (p.StatusFlag.LIMIT if b.limited else 0)
+                 | (p.StatusFlag.TENSION if law.tension_mode[i] else 0))
         hall = float(s.hall_angle[i])
+        if math.isfinite(hall) and law.observer.initialised[i]:
+            # Turns and angle of one count of the multi-turn angle, so that they agree.
+            total = int(round(float(law.multi_turn_angle[i]) / p.HALL_RAD_PER_COUNT))
+            hall_counts, turns = total % p.HALL_COUNTS, total // p.HALL_COUNTS
+        else:
+            hall_counts, turns = p.rad_to_hall_counts(hall), 0
         frame = p.make_status(
-            b.node_id, p.volts_to_load_cell_counts(float(s.load_cell_v[i])),
-            p.rad_to_hall_counts(hall), p.amps_to_current_counts(current), int(flags),
-            counter, hall_error=not math.isfinite(hall))
+            b.node_id, p.volts_to_load_cell_counts(float(s.load_cell_v[i])), hall_counts,
+            p.amps_to_current_counts(current), int(flags), counter,
+            hall_error=not math.isfinite(hall), turns=turns)
         if b.garble > 0:
             b.garble -= 1
             if b.garble_how == "short":
@@ -475,12 +443,9 @@ class ActuatorBoardEmulator:
                 frame = p.CanFrame(frame.arbitration_id, bytes(data))
         self._send(frame)
 
-    def _latch(self, b: _Board, bits: int) -> None:
-        if bits & ~b.faults:
-            b.fault_count = (b.fault_count + 1) & 0xFF
-            b.fault_dirty = True
+    def _latch(self, b: EmulatedBoard, bits: int) -> None:
+        if b.latch(int(bits)):
             _LOG.warning("board %d: device fault 0x%08X", b.node_id, bits)
-        b.faults |= int(bits)
 
     def _on_frame(self, msg: can.Message, now: float) -> None:
         if msg.is_error_frame:
@@ -490,37 +455,48 @@ class ActuatorBoardEmulator:
             self.unknown_frames += 1
             return
         kind, addr = found
-        if kind == p.FrameKind.DUTY:
+        if kind in (p.FrameKind.DUTY, p.FrameKind.SETPOINT):
             for b in self._by_group.get(addr, ()):
-                self._on_duty(b, msg, now)
+                self._on_command(b, kind, msg, now)
         elif kind == p.FrameKind.CONFIG and addr in self._boards:
             self._on_config(self._boards[addr], msg, now)
 
-    def _on_duty(self, b: _Board, msg: can.Message, now: float) -> None:
+    def _on_command(self, b: EmulatedBoard, kind: p.FrameKind, msg: can.Message,
+                    now: float) -> None:
         if now < b.offline_until:
             return
         try:
             if msg.is_remote_frame:
-                raise p.MalformedFrameError("remote duty frame")
-            cmd = p.parse_duty_command(b.group, bytes(msg.data))
+                raise p.MalformedFrameError("remote command frame")
+            if kind == p.FrameKind.DUTY:
+                cmd = p.parse_duty_command(b.group, bytes(msg.data))
+                duty_mode, duty, tension = True, cmd.duty[b.slot], math.nan
+            else:
+                cmd = p.parse_setpoint_command(b.group, bytes(msg.data))
+                duty_mode = cmd.duty_mode[b.slot]
+                duty, tension = cmd.duty(b.slot), cmd.tension(b.slot)
         except p.MalformedFrameError:
             b.malformed_commands += 1
             return
-        if b.cmd_counter is not None:
-            gap = (cmd.counter - b.cmd_counter - 1) & 0xFF
-            if gap < 128:
-                b.commands_lost += gap
-        b.cmd_counter = cmd.counter
-        duty, enable = cmd.duty[b.slot], cmd.enable[b.slot]
-        if self._commands is not None and (duty != b.cmd_duty or enable != b.cmd_enable
-                                           or b.commands == 0):
-            self._commands.append(CommandChange(msg.timestamp, b.node_id, duty, enable))
-        b.cmd_duty = duty
+        b.count_gap(msg.arbitration_id, cmd.counter)
+        enable = cmd.enable[b.slot]
+        changed = (enable != b.cmd_enable or b.commands == 0
+                   or (duty_mode and duty != b.cmd_duty)
+                   or (not duty_mode and tension != b.cmd_tension))
+        if self._commands is not None and changed:
+            self._commands.append(CommandChange(msg.timestamp, b.node_id, duty, enable,
+                                                tension))
+        if duty_mode:
+            self.law.command_duty(b.index, duty, enable, now)
+            b.cmd_duty = duty
+            b.last_duty_cmd = now
+        else:
+            self.law.command_tension(b.index, tension, enable, now)
+            b.cmd_tension = tension
         b.cmd_enable = enable
-        b.last_cmd = now
         b.commands += 1
 
-    def _on_config(self, b: _Board, msg: can.Message, now: float) -> None:
+    def _on_config(self, b: EmulatedBoard, msg: can.Message, now: float) -> None:
         if now < b.offline_until:
             return
         try:
@@ -530,25 +506,15 @@ class ActuatorBoardEmulator:
         except p.MalformedFrameError:
             b.malformed_commands += 1
             return
+        if b.drop_config.get(w.key, 0) > 0:  # injected: lost on the bus
+            b.drop_config[w.key] -= 1
+            return
         b.config_writes += 1
-        if w.key == p.ConfigKey.COMMIT:
-            b.configured = True
-            b.commits += 1
-            self._send(p.make_config_ack(b.node_id, w.key, p.ConfigResult.OK, 1.0))
-        elif w.key == p.ConfigKey.CLEAR_FAULTS:
-            left = b.faults & b.persistent
-            if left != b.faults:
-                b.faults = left
-                b.fault_dirty = False
-                b.next_fault = now + FAULT_REPEAT
-                self._send(p.make_fault(b.node_id, b.faults, b.fault_count))
-            self._send(p.make_config_ack(b.node_id, w.key, p.ConfigResult.OK, float(left)))
-        else:
-            result = p.check_config_value(w.key, w.value)
-            if result == p.ConfigResult.OK:
-                b.config[w.key] = w.value
-            held = b.config.get(w.key, math.nan)
-            self._send(p.make_config_ack(b.node_id, w.key, result, held))
+        frames, changed = answer_config(b, w, now, self.ranges)
+        if changed:
+            self.law.configure(b.index, settings_of(changed))
+        for f in frames:
+            self._send(f)
 
     def _send(self, frame: p.CanFrame) -> None:
         self._transmit(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,

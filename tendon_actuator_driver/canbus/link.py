@@ -35,6 +35,11 @@ class LinkStats:
     """Duty commands the board missed, from its heartbeat (wrapping at 65536)."""
     last_fault: int = 0
     """The latest nonzero fault bits the board reported."""
+    commits_refused: int = 0
+    """COMMITs the board answered COMMIT_MISMATCH (a write of the batch was lost)."""
+    clears_sent: int = 0
+    """CLEAR_FAULTS writes sent, repeats included."""
+    control_frames: int = 0
 
 
 @dataclass
@@ -76,8 +81,28 @@ class BoardLink:
     config_sent_at: float = -math.inf
     config_error: str = ""
     clear_acked: bool = False
+    clear_left: int = -1
     duty: float = 0.0
     enable: bool = False
+    location: str = "host"
+    identity: Optional[p.Identity] = None
+    identity_sent_at: float = -math.inf
+    refused: str = ""
+    """Why the driver refuses this board (identity, conventions, a refused setting, a
+    failed read-back); empty: it does not. Set, the actuator reports CONFIG_REFUSED."""
+    batch_full: bool = False
+    reading: Set[int] = field(default_factory=set)
+    """Keys whose read-back is awaited."""
+    turns_wire: Optional[int] = None
+    turns: int = 0
+    multi_turn: float = math.nan
+    terms: Optional[p.ControlTerms] = None
+
+    @property
+    def fault_bits(self) -> int:
+        """The faults this actuator reports to the loop: the board's and the driver's."""
+        return (self.faults | (int(p.DeviceFault.COMM_TIMEOUT) if self.latched else 0)
+                | (int(p.DeviceFault.CONFIG_REFUSED) if self.refused else 0))
 
     def diagnostics(self, b: "BusStats", interface: str, bus_state: str,
                     now: float) -> Dict[str, str]:
@@ -85,7 +110,8 @@ class BoardLink:
         s = self.stats
         st = self.status
         hb = self.heartbeat
-        faults = self.faults | (int(p.DeviceFault.COMM_TIMEOUT) if self.latched else 0)
+        faults = self.fault_bits
+        ident = self.identity
         return {
             "can interface": interface,
             "can node id": str(self.node_id),
@@ -109,6 +135,13 @@ class BoardLink:
             "commands lost at board": str(s.commands_lost_at_board),
             "config pushes": str(s.config_pushes),
             "config error": self.config_error,
+            "board refused": self.refused,
+            "control location": self.location,
+            "board identity": (f"protocol {ident.protocol}, firmware {ident.fw_major}."
+                               f"{ident.fw_minor}, serial 0x{ident.serial:08X}"
+                               if ident is not None else "unknown"),
+            "status period (ms)": f"{self.settings.get(int(p.ConfigKey.STATUS_PERIOD_US), 0) / 1e3:g}",
+            "commits refused": str(s.commits_refused),
             "device faults": f"0x{faults:08X} {p.fault_names(faults)}".strip(),
             "last device fault": (f"0x{s.last_fault:08X} {p.fault_names(s.last_fault)}"
                                   .strip()),

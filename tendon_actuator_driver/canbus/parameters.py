@@ -49,8 +49,9 @@ def from_parameters(names: Sequence[str], get: Callable[[str], Any],
                     **extra: Any) -> CanBackend:
     """Build an unopened CanBackend from a node's parameter values.
 
-    `get(name)` returns the value of a parameter of `BUS_PARAMETERS`, or of
-    ``<actuator>.<name>`` for `ACTUATOR_PARAMETERS` and ``<actuator>.max_duty``; this
+    `get(name)` returns the value of a parameter of `BUS_PARAMETERS`, of ``control_rate``,
+    or of ``<actuator>.<name>`` for `ACTUATOR_PARAMETERS` and ``<actuator>.max_duty``,
+    ``.control_location`` and ``.state_rate``; this
     keeps rclpy out of this module (pass ``lambda n: node.get_parameter(n).value``).
     `extra` are further `CanBackend` keyword arguments that no parameter sets
     (``emulator_options``, ``bus_factory``), for tools and tests.
@@ -62,7 +63,10 @@ def from_parameters(names: Sequence[str], get: Callable[[str], Any],
                     channel=get("can.channel"), bitrate=int(get("can.bitrate")),
                     status_timeout=timeout, reconnect_delay=float(get("can.reconnect_delay")),
                     reconnect_max_delay=float(get("can.reconnect_max_delay")),
-                    emulate=emulate, **extra)
+                    emulate=emulate, locations=[str(get(f"{a}.control_location"))
+                                                for a in names],
+                    state_rates=[float(get(f"{a}.state_rate")) for a in names],
+                    control_rate=float(get("control_rate")), **extra)
     for i, a in enumerate(names):
         settings = {"current_limit": float(get(f"{a}.board_current_limit")),
                     "duty_limit": min(abs(float(get(f"{a}.max_duty"))), 1.0)}

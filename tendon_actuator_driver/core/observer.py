@@ -81,6 +81,7 @@ class LengthObserver:
         self.initialised = np.zeros(self.n, dtype=bool)
         """True once a valid reading has arrived."""
         self._prev = z.copy()
+        self._prev_multi = z.copy()
         self._elapsed = z.copy()
 
     @property
@@ -95,11 +96,15 @@ class LengthObserver:
         phi = self.cumulative_angle
         return self.spool_radius * (1.0 + 2.0 * self.ks_slope * phi) * self.angular_velocity
 
-    def update(self, hall_angle: np.ndarray, valid: np.ndarray, dt: float) -> None:
+    def update(self, hall_angle: np.ndarray, valid: np.ndarray, dt: float,
+               multi_turn: Optional[np.ndarray] = None,
+               counted: Optional[np.ndarray] = None) -> None:
         """Take one reading per actuator, `dt` (s) after the previous call.
 
         Invalid readings are skipped (angle and velocity held); the first valid reading
-        of an actuator initialises it at cumulative angle 0.
+        of an actuator initialises it at cumulative angle 0. Optional: where `counted`,
+        `multi_turn` is the angle a device counted itself, turns included (rad), and the
+        step is its exact difference, not unwrapped.
         """
         a = np.asarray(hall_angle, dtype=float)
         ok = np.asarray(valid, dtype=bool)
@@ -109,6 +114,11 @@ class LengthObserver:
         elapsed = self._elapsed
         raw = a - self._prev
         step = raw - TWO_PI * np.rint((raw - self.angular_velocity * elapsed) / TWO_PI)
+        if counted is not None and multi_turn is not None:
+            exact = np.asarray(counted, dtype=bool) & ok
+            m = np.where(exact, np.asarray(multi_turn, dtype=float), 0.0)
+            step = np.where(exact & run, m - self._prev_multi, step)
+            self._prev_multi = np.where(exact, m, self._prev_multi)
         step = np.where(run, step, 0.0)
         self.cumulative_angle += step
         # Backward-Euler low-pass of the rate over the time since the last reading.

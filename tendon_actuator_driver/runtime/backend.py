@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import numpy as np
 
@@ -32,6 +32,14 @@ class SensorSample:
     device_faults: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.uint32))
     """Fault bits reported by the device itself (0: none); empty when not reported.
     Bit `COMMS_TIMEOUT_BIT` means the backend lost the device, not a device fault."""
+    multi_turn_angle: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """The spool angle the device counted itself, turns included (rad), NaN where it has
+    none; empty when the backend reports none. Board mode counts turns on the board."""
+    reading_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """When each actuator's reading was taken (s, the loop clock); empty: at `stamp`."""
+    control_terms: Optional[Dict[str, np.ndarray]] = None
+    """The device's own controller terms (duty) by name: p, i, d, damping, ff; None when
+    the device does not close the loop or does not report them."""
 
 
 #: Set in `SensorSample.device_faults` by a backend that has lost touch with a device.
@@ -48,6 +56,9 @@ class Backend(abc.ABC):
     #: True when the backend owns time (the sim): the loop then advances a simulated
     #: clock by one period per cycle and may run faster or slower than real time.
     simulated: bool = False
+    #: True when its devices close the tension loop themselves (board mode): the loop
+    #: then calls `write_commands` instead of `write`.
+    board_control: bool = False
 
     def __init__(self, names: List[str]) -> None:
         self.names = list(names)
@@ -76,8 +87,18 @@ class Backend(abc.ABC):
         A simulated backend advances its plant by one control period here.
         """
 
+    def write_commands(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
+                       enable: np.ndarray) -> None:
+        """Send one command per actuator: a tension setpoint (N) that the device follows
+        with its own controller where not `duty_mode`, else `duty` as `write` does.
+
+        Only for backends with `board_control`; a simulated one advances one period here.
+        """
+        raise NotImplementedError(f'{type(self).__name__} does not close the loop itself')
+
     def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
-        """Pass device-side settings (limits, watchdog) to actuator `index`; default: none."""
+        """Pass device-side settings (limits, watchdog; in board mode the controller's gains
+        and limits, SI names of ``canbus.protocol.SETTINGS``) to actuator `index`."""
 
     def clear_faults(self, index: int) -> bool:
         """Ask actuator `index`'s device to clear its own faults; True when it did."""

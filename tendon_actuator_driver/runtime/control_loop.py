@@ -27,9 +27,9 @@ from ..core.safety import (DRIVING_MODES, FAULT_COMMS_TIMEOUT, FAULT_DEVICE,  # 
                            FAULT_OVER_TENSION, FAULT_SENSOR_RANGE, MODE_DISABLED, MODE_FAULT,
                            MODE_NAMES, MODE_OPEN_LOOP, MODE_PRETENSION, MODE_TARE,
                            MODE_TENSION, Refused, SafetyStateMachine, Ticket, describe_faults)
-from .loop_types import (HARDWARE_MAX_TENSION, NO_REFERENCE, STALL_GAP_PERIODS,  # noqa: F401
-                         TENSION_FILTER, TIMEOUT_ACTIONS, ActuatorSettings, Capture, Counters,
-                         LoopSnapshot)
+from .loop_types import (HARDWARE_MAX_TENSION, MAX_SPOOL_SPEED, NO_REFERENCE,  # noqa: F401
+                         STALL_GAP_PERIODS, TENSION_FILTER, TIMEOUT_ACTIONS, ActuatorSettings,
+                         Capture, Counters, LoopSnapshot, board_settings)
 from .procedures import Procedures
 
 
@@ -82,6 +82,11 @@ class ControlLoop(Procedures):
         self._timeout_action = [''] * n
         self._zero_on_timeout = np.zeros(n, dtype=bool)
         self._state_period = np.zeros(n)
+        self._board = np.zeros(n, dtype=bool)
+        self._located = np.zeros(n, dtype=bool)
+        """Where the board closes the loop (control_location 'board' on a backend that can)."""
+        self._hold = np.zeros(n)
+        self._reading_time = np.full(n, math.nan)
 
         self.safety = SafetyStateMachine(n)
         # The state machine's own arrays: read here, changed only through its events.
@@ -104,6 +109,7 @@ class ControlLoop(Procedures):
         self._referenced = np.zeros(n, dtype=bool)
         self._tension = np.full(n, math.nan)
         self._duty = np.zeros(n)
+        self._target = np.zeros(n)
         self._next_publish = np.zeros(n)
         self._sample: Optional[SensorSample] = None
         self.counters = Counters(
@@ -142,6 +148,14 @@ class ControlLoop(Procedures):
             else:
                 self.settings.append(s)
             g = s.gains
+            board = s.control_location == 'board' and self.backend.board_control
+            if bool(self._board[index]) != board and self._located[index]:
+                self.safety.disable(index, f'control_location changed to {s.control_location}')
+            self._located[index] = True
+            self._board[index] = board
+            self._hold[index] = s.board_setpoint_hold
+            if board:
+                self.backend.configure_actuator(index, board_settings(s))
             self.controller.set_gains(index, **vars(g))
             # Through set_gains: a new limit is bumpless too (max_duty 0 drives nothing).
             self.controller.set_gains(index, duty_limit=max(abs(s.max_duty), 1e-9))
@@ -427,7 +441,7 @@ class ControlLoop(Procedures):
             bad_hall = self._check_faults(sample, valid)
             # A reading outside [0, 2 pi) latches a fault and never reaches the observer,
             # whose cumulative angle it would make NaN for good.
-            self.observer.update(sample.hall_angle, valid & ~bad_hall, dt)
+            self._observe(sample, valid & ~bad_hall, dt)
             if self._restore:
                 for i in [i for i in self._restore if valid[i]]:
                     self._apply_restore(i, float(sample.hall_angle[i]))
@@ -448,7 +462,7 @@ class ControlLoop(Procedures):
 
             # A zero setpoint means relax: no duty, and no integral winding up against a
             # slack tendon whose load cell reads a hair below zero.
-            closed = tension_mode & valid & (self._setpoint > 0.0)
+            closed = tension_mode & valid & (self._setpoint > 0.0) & ~self._board
             measured = np.where(valid, self._tension, self._setpoint)
             duty = self.controller.update(
                 self._setpoint, measured, self.observer.velocity, closed, dt)
@@ -457,12 +471,22 @@ class ControlLoop(Procedures):
                                             -ramp, ramp)
             duty = np.where(self._mode == MODE_OPEN_LOOP, self._open_loop_duty, duty)
             duty = self._pretension(duty, dt)
+            # Board mode: the board closes the loop on the target (it rate-limits it the
+            # same way as _setpoint here); procedures drive duty from here in both modes.
+            on_board = tension_mode & self._board
             if stalled:
                 # The readings this duty came from may predate the stall: send nothing
-                # computed from them; the next cycle starts afresh.
+                # computed from them; the next cycle starts afresh. A board-mode setpoint
+                # is not computed from readings: it goes on.
                 duty = np.zeros(self.n)
             driving = self._driving()  # no mode changes after this in the cycle
             self._duty = self._limit_duty(duty, driving)
+            self._target = np.where(driving & on_board, target, 0.0)
+            if sample.control_terms is not None:
+                terms = sample.control_terms
+                raw = sum(terms[k] for k in ('p', 'i', 'd', 'damping', 'ff'))
+                self._duty = np.where(on_board, np.clip(raw, -self._max_duty, self._max_duty)
+                                      * driving, self._duty)
             self._t = self._next_time(dt)
             self._last_driven = np.where(driving & (self._duty != 0.0), self._t,
                                          self._last_driven)
@@ -474,7 +498,10 @@ class ControlLoop(Procedures):
                 due = self._due()
                 if due.any():
                     snap = self._make_snapshot(sample, due)
-        self.backend.write(self._duty, driving)
+        if self.backend.board_control:
+            self.backend.write_commands(self._target, self._duty, ~on_board, driving)
+        else:
+            self.backend.write(self._duty, driving)
         if snap is not None:
             self.on_state(snap)
         if self.on_cycle is not None:
@@ -500,7 +527,10 @@ class ControlLoop(Procedures):
             return False
         c.host_stalls += 1
         if self.stall_limit > 0.0 and gap >= self.stall_limit:
-            for i in np.flatnonzero(self._driving()):
+            # A board closing the loop holds its setpoint for board_setpoint_hold: only a
+            # longer stall has made it act.
+            held = (self._mode == MODE_TENSION) & self._board & (gap < self._hold)
+            for i in np.flatnonzero(self._driving() & ~held):
                 self._latch(int(i), FAULT_HOST_STALL)
         # Whatever came before the stall is old news: the controllers start again from
         # the readings of this cycle (bumpless, from the measured tension).
@@ -609,10 +639,69 @@ class ControlLoop(Procedures):
                 self._next_publish)
         return due
 
+    def _terms(self, sample: SensorSample) -> Dict[str, np.ndarray]:
+        """The controller's terms: this loop's, or the board's where the board closes it."""
+        c = self.controller
+        ours = {'p_term': c.p_term.copy(), 'i_term': c.i_term + c.transfer,
+                'd_term': c.d_term.copy(), 'ff_term': c.ff_term.copy(),
+                'damping_term': c.damping_term.copy()}
+        board = sample.control_terms
+        if board is None or not self._board.any():
+            return ours
+        names = {'p_term': 'p', 'i_term': 'i', 'd_term': 'd', 'ff_term': 'ff',
+                 'damping_term': 'damping'}
+        return {k: np.where(self._board, board[names[k]], v) for k, v in ours.items()}
+
+    def _observe(self, sample: SensorSample, ok: np.ndarray, dt: float) -> None:
+        """Feed the observer; refuse what it cannot unwrap safely (length unreferenced).
+
+        Where the device counts turns itself (board mode) its multi-turn angle is taken as
+        it is. Otherwise each new reading must come soon enough after the last one that the
+        spool, at most MAX_SPOOL_SPEED, cannot have turned half a turn beyond what the
+        velocity predicts; and the step taken must imply a physical speed. A reading that
+        fails either is refused: the observer restarts from it, unreferenced, with why.
+        """
+        ob = self.observer
+        n = self.n
+        multi = sample.multi_turn_angle if len(sample.multi_turn_angle) == n else None
+        counted = (self._board & np.isfinite(multi)) if multi is not None else np.zeros(n, bool)
+        rt = sample.reading_time if len(sample.reading_time) == n else None
+        if rt is None:
+            ob.update(sample.hall_angle, ok, dt, multi_turn=multi, counted=counted)
+            return
+        fresh = ok & (rt != self._reading_time)
+        gap = rt - self._reading_time
+        with np.errstate(invalid='ignore'):
+            reach = (MAX_SPOOL_SPEED + np.abs(ob.angular_velocity)) * gap
+            too_long = fresh & ~counted & ob.initialised & np.isfinite(gap) & (reach >= math.pi)
+        before = ob.cumulative_angle.copy()
+        ob.update(sample.hall_angle, ok, dt, multi_turn=multi, counted=counted)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            speed = np.abs(ob.cumulative_angle - before) / gap
+            too_fast = fresh & ~too_long & np.isfinite(gap) & (gap > 0) & (
+                speed > MAX_SPOOL_SPEED)
+        self._reading_time = np.where(fresh, rt, self._reading_time)
+        for i in np.flatnonzero(too_long | too_fast):
+            i = int(i)
+            if too_long[i]:
+                why = (f'reading gap of {gap[i] * 1e3:.0f} ms: the spool may have turned more '
+                       f'than half a turn (at up to {MAX_SPOOL_SPEED:g} rad/s)')
+            else:
+                why = (f'reading implies {speed[i]:.0f} rad/s, above the spool\'s '
+                       f'{MAX_SPOOL_SPEED:g} rad/s')
+            self._unreference(i, f'unreferenced: {why}; turns may be lost, set a reference')
+
+    def _unreference(self, index: int, why: str) -> None:
+        mask = np.zeros(self.n, dtype=bool)
+        mask[index] = True
+        self.observer.reset(mask)
+        self._referenced[index] = False
+        self._restore.pop(index, None)
+        self.length_status[index] = why
+
     def _make_snapshot(self, sample: SensorSample, due: np.ndarray) -> LoopSnapshot:
         m = self._measured
         nan = math.nan
-        c = self.controller
         ob = self.observer
         return LoopSnapshot(
             stamp_ns=self.stamp_ns,
@@ -630,10 +719,6 @@ class ControlLoop(Procedures):
             length=np.where(ob.initialised, ob.length, nan),
             velocity=np.where(ob.initialised, ob.velocity, nan),
             length_referenced=self._referenced.copy(),
-            p_term=c.p_term.copy(),
-            i_term=c.i_term + c.transfer,
-            d_term=c.d_term.copy(),
-            ff_term=c.ff_term.copy(),
-            damping_term=c.damping_term.copy(),
+            **self._terms(sample),
             due=due,
         )

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import threading
-from typing import Callable, Optional
+from typing import Callable, Dict, Optional
 
 import numpy as np
 
@@ -20,6 +20,11 @@ from .backend import SensorSample
 HARDWARE_MAX_TENSION = 350.0
 
 TIMEOUT_ACTIONS = ('hold', 'zero', 'disable')
+CONTROL_LOCATIONS = ('board', 'host')
+SETPOINT_ACTIONS = ('ramp', 'cut')
+#: Fastest the spool turns (rad/s): the motor's free-running ~950 rad/s (plant.py, back-EMF
+#: at 24 V) through the 21:1 gearbox is 45 rad/s; with a margin for the model's errors.
+MAX_SPOOL_SPEED = 60.0
 
 # Slack take-up: a velocity loop on the observed tendon speed. The reflected mass is
 # large (the paper's inertias give ~240 kg at the tendon), so a gentle proportional
@@ -90,6 +95,16 @@ class ActuatorSettings:
     0 accepts any age."""
     tare_max_correction: float = 10.0
     """Largest change of the zero (N) that tare accepts without an explicit override."""
+    control_location: str = 'board'
+    """'board': the device closes the tension loop (a backend with board_control), the
+    loop streams setpoints; 'host': this loop closes it and sends duty."""
+    board_setpoint_hold: float = 0.5
+    """Board mode: how long the board holds the last setpoint when setpoints stop (s); a
+    host stall shorter than this does not disturb the tension."""
+    board_setpoint_action: str = 'ramp'
+    """Board mode, after the hold: 'ramp' to 0 N at board_setpoint_ramp then cut, or 'cut'."""
+    board_setpoint_ramp: float = 100.0
+    """Board mode: ramp rate to 0 N when setpoints stop (N/s)."""
 
 
 @dataclass
@@ -148,3 +163,17 @@ class Counters:
         ring = self.wakeup_lateness
         k = self._wakeups
         return ring[:k].copy() if k <= ring.size else np.roll(ring, -(k % ring.size))
+
+
+def board_settings(s: ActuatorSettings) -> Dict[str, float]:
+    """What a board-mode device needs to run the loop as this loop would (SI names of the
+    protocol's SETTINGS): the controller's gains and limits, the load cell, the spool, the
+    setpoint rate limit and the setpoint watchdog."""
+    out = {k: float(v) for k, v in vars(s.gains).items()}
+    out.update(duty_limit=min(abs(s.max_duty), 1.0), max_setpoint_rate=s.max_setpoint_rate,
+               load_cell_gain=s.load_cell_gain, load_cell_offset=s.load_cell_offset,
+               spool_radius=s.spool_radius, ks_slope=s.ks_slope,
+               setpoint_hold=s.board_setpoint_hold,
+               setpoint_action=1.0 if s.board_setpoint_action == 'ramp' else 0.0,
+               setpoint_ramp=s.board_setpoint_ramp)
+    return out

@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 from typing import Dict, Optional, Tuple, Union
 
 from .control_loop import HARDWARE_MAX_TENSION, TIMEOUT_ACTIONS, ActuatorSettings
+from .loop_types import CONTROL_LOCATIONS, SETPOINT_ACTIONS
 from ..core.controller import TUNED
 from ..core.plant import PlantParams
 
@@ -83,6 +84,17 @@ ACTUATOR_PARAMS = (
     _spec('tare_max_correction', 10.0,
           'largest change of the zero that tare accepts (N); raise it to override',
           (0.0, HARDWARE_MAX_TENSION)),
+    _spec('control_location', 'board',
+          "where the tension loop runs: 'board' (the actuator's board, setpoints streamed) "
+          "or 'host' (this node's loop, duty streamed); changing it disables the actuator"),
+    _spec('board_setpoint_hold', 0.5,
+          'board mode: the board holds the last setpoint this long when setpoints stop, '
+          'then does board_setpoint_action (s)', (0.0, 60.0)),
+    _spec('board_setpoint_action', 'ramp',
+          "board mode, after the hold: 'ramp' the tension to 0 N at board_setpoint_ramp, "
+          "then cut, or 'cut' the motor at once"),
+    _spec('board_setpoint_ramp', 100.0,
+          'board mode: rate of the ramp to 0 N when setpoints stop (N/s)', (1.0, 1.0e5)),
 )
 
 SPECS: Dict[str, ParamSpec] = {s.name: s for s in ACTUATOR_PARAMS}
@@ -99,6 +111,10 @@ def check_value(name: str, value: Value) -> Optional[str]:
             return f'{name} must be a string'
         if name == 'timeout_action' and value not in TIMEOUT_ACTIONS:
             return f"{name} must be one of {', '.join(TIMEOUT_ACTIONS)}, got '{value}'"
+        if name == 'board_setpoint_action' and value not in SETPOINT_ACTIONS:
+            return f"{name} must be one of {', '.join(SETPOINT_ACTIONS)}, got '{value}'"
+        if name == 'control_location' and value not in CONTROL_LOCATIONS:
+            return f"{name} must be one of {', '.join(CONTROL_LOCATIONS)}, got '{value}'"
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return f'{name} must be a number, got {type(value).__name__}'

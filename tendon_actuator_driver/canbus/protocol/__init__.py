@@ -14,12 +14,15 @@ Intel (little-endian) bit field of the 64-bit word ``int.from_bytes(data, "littl
 a field starting at bit ``b`` of width ``w`` is ``(word >> b) & (2**w - 1)``, which is
 exactly how a DBC ``start|length@1`` signal reads.
 
-Identifiers are a function base plus the board's node id (1..63), as in CANopen, except
-the duty command: one frame carries the duty of a group of four boards, so four actuators
-cost one command frame per control cycle instead of four (see the bus budget in the
-document). Node ``k`` is slot ``(k - 1) % 4`` of group ``(k - 1) // 4``.
+Protocol version 2 (`PROTOCOL_VERSION`). Identifiers are a function base plus the board's
+node id (1..63), except the duty and setpoint commands: one frame carries a group of four
+boards, so four actuators cost one command frame per cycle instead of four (see the bus
+budget in the document). Node ``k`` is slot ``(k - 1) % 4`` of group ``(k - 1) // 4``.
+`frames` holds the v1 frames (status in its v2 layout), `board_frames` the frames v2
+adds for board-side control and `decode`.
 """
 
+from .board_frames import *  # noqa: F401,F403
 from .budget import *  # noqa: F401,F403
 from .frames import *  # noqa: F401,F403
 from .wire import *  # noqa: F401,F403

@@ -7,18 +7,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import struct
-from typing import Sequence, Tuple, Union
+from typing import Sequence, Tuple
 
-from .wire import (BoardState, CanFrame, check_node_id, classify, CONFIG_ACK_BASE, CONFIG_BASE,
-                   ConfigResult, DLC, counts_to_duty, CURRENT_A_PER_COUNT, DUTY_BASE, DUTY_SCALE,
-                   duty_to_counts, FAULT_BASE, FrameKind, hall_counts_to_rad, HEARTBEAT_BASE,
-                   load_cell_counts_to_volts, MalformedFrameError, MAX_GROUP, SLOTS_PER_GROUP,
-                   STATUS_BASE, STATUS_FLAGS_RESERVED, StatusFlag, UnknownFrameError)
+from .wire import (BoardState, CanFrame, check_node_id, CONFIG_ACK_BASE, CONFIG_BASE,
+                   ConfigResult, counts_to_duty, current_counts_to_amps, DLC, DUTY_BASE,
+                   DUTY_SCALE, duty_to_counts, FAULT_BASE, hall_counts_to_rad, HEARTBEAT_BASE,
+                   load_cell_counts_to_volts, MalformedFrameError, MAX_GROUP, READ_FLAG,
+                   SLOTS_PER_GROUP, STATUS_BASE, StatusFlag)
 
 __all__ = [
     'ConfigAck',
     'ConfigWrite',
-    'decode',
     'DutyCommand',
     'Fault',
     'Heartbeat',
@@ -35,6 +34,7 @@ __all__ = [
     'parse_heartbeat',
     'parse_status',
     'Status',
+    'STATUS_COUNTER_MODULO',
 ]
 
 
@@ -134,16 +134,18 @@ def parse_duty_command(group: int, data: bytes) -> DutyCommand:
 class Status:
     """Cyclic sensor status of one board (board -> driver, every status period).
 
-    Layout: ``load_cell`` u16 at bit 0, ``hall_angle`` u14 at bit 16, ``hall_error`` at
-    bit 30, bit 31 reserved, ``current`` s16 (mA) at bit 32, ``flags`` u8 at bit 48
-    (:class:`StatusFlag`, bits 5..7 reserved), ``counter`` u8 at bit 56.
+    Layout (v2): ``load_cell`` u16 at bit 0, ``hall_angle`` u14 at bit 16, ``hall_error``
+    at bit 30, bit 31 reserved, ``current`` s12 (10 mA) at bit 32, ``turns`` u8 at bit 44
+    (whole turns of the board's multi-turn spool angle, wrapping), ``flags`` u6 at bit 52
+    (:class:`StatusFlag`), ``counter`` u6 at bit 58.
     """
 
     node_id: int
     load_cell_counts: int
     hall_counts: int
     hall_error: bool
-    current_ma: int
+    current_counts: int
+    turns: int
     flags: StatusFlag
     counter: int
 
@@ -159,28 +161,33 @@ class Status:
 
     @property
     def motor_current(self) -> float:
-        """Motor current (A)."""
-        return self.current_ma * CURRENT_A_PER_COUNT
+        """Motor current (A); NaN when out of the measurable range."""
+        return current_counts_to_amps(self.current_counts)
 
 
-def make_status(node_id: int, load_cell_counts: int, hall_counts: int, current_ma: int,
-                flags: int, counter: int, hall_error: bool = False) -> CanFrame:
+STATUS_COUNTER_MODULO = 64
+"""The status counter is 6 bits: it wraps from 63 to 0."""
+
+
+def make_status(node_id: int, load_cell_counts: int, hall_counts: int, current_counts: int,
+                flags: int, counter: int, hall_error: bool = False, turns: int = 0) -> CanFrame:
     """Build a status frame from raw readings (what the board's firmware sends)."""
     check_node_id(node_id)
     word = (_put(0, 16, load_cell_counts) | _put(16, 14, hall_counts)
-            | _put(30, 1, int(bool(hall_error))) | _put_signed(32, 16, current_ma)
-            | _put(48, 8, int(flags)) | _put(56, 8, counter & 0xFF))
+            | _put(30, 1, int(bool(hall_error))) | _put_signed(32, 12, current_counts)
+            | _put(44, 8, turns & 0xFF) | _put(52, 6, int(flags))
+            | _put(58, 6, counter % STATUS_COUNTER_MODULO))
     return CanFrame(STATUS_BASE + node_id, _to_bytes(word))
 
 
 def parse_status(node_id: int, data: bytes) -> Status:
     """Decode a status frame; MalformedFrameError on length or reserved bits."""
     word = _word(data, "status")
-    if _field(word, 31, 1) or _field(word, 48, 8) & STATUS_FLAGS_RESERVED:
-        raise MalformedFrameError("status: reserved bits set")
+    if _field(word, 31, 1):
+        raise MalformedFrameError("status: reserved bit 31 set")
     return Status(node_id, _field(word, 0, 16), _field(word, 16, 14), bool(_field(word, 30, 1)),
-                  _signed(_field(word, 32, 16), 16), StatusFlag(_field(word, 48, 8)),
-                  _field(word, 56, 8))
+                  _signed(_field(word, 32, 12), 12), _field(word, 44, 8),
+                  StatusFlag(_field(word, 52, 6)), _field(word, 58, 6))
 
 
 @dataclass(frozen=True)
@@ -288,6 +295,11 @@ class ConfigAck:
     result: ConfigResult
     value: float
 
+    @property
+    def is_read(self) -> bool:
+        """True when this answers a read (``key | READ_FLAG``)."""
+        return bool(self.key & READ_FLAG)
+
 
 def make_config_ack(node_id: int, key: int, result: int, value: float) -> CanFrame:
     """Build the answer to a configuration write."""
@@ -306,32 +318,3 @@ def parse_config_ack(node_id: int, data: bytes) -> ConfigAck:
     except ValueError:
         raise MalformedFrameError(f"config ack: unknown result {_field(word, 8, 8)}") from None
     return ConfigAck(node_id, _field(word, 0, 8), result, _bits_f32(_field(word, 32, 32)))
-
-
-Decoded = Union[DutyCommand, Status, Fault, Heartbeat, ConfigWrite, ConfigAck]
-
-_PARSERS = {
-    FrameKind.DUTY: parse_duty_command,
-    FrameKind.STATUS: parse_status,
-    FrameKind.FAULT: parse_fault,
-    FrameKind.HEARTBEAT: parse_heartbeat,
-    FrameKind.CONFIG: parse_config,
-    FrameKind.CONFIG_ACK: parse_config_ack,
-}
-
-
-def decode(arbitration_id: int, data: bytes, is_extended_id: bool = False,
-           is_remote_frame: bool = False) -> Decoded:
-    """Decode any frame of the protocol.
-
-    Raises UnknownFrameError for identifiers outside the protocol (extended identifiers
-    included) and MalformedFrameError for our identifiers with an invalid payload (remote
-    frames included).
-    """
-    found = None if is_extended_id else classify(arbitration_id)
-    if found is None:
-        raise UnknownFrameError(f"identifier 0x{arbitration_id:X} is not part of the protocol")
-    kind, address = found
-    if is_remote_frame:
-        raise MalformedFrameError(f"remote frame on 0x{arbitration_id:X}")
-    return _PARSERS[kind](address, data)

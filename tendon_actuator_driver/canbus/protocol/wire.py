@@ -14,6 +14,23 @@ from typing import Dict, Optional, Tuple
 from ...core.errors import ConfigurationError, TendonActuatorError
 
 __all__ = [
+    'Convention',
+    'CONTROL_BASE',
+    'current_counts_to_amps',
+    'CURRENT_BITS',
+    'CURRENT_MAX_COUNTS',
+    'GAIN_KEYS',
+    'IDENTITY_BASE',
+    'PROTOCOL_VERSION',
+    'READ_FLAG',
+    'REQUIRED_CONVENTIONS',
+    'SAFETY_KEYS',
+    'SETPOINT_BASE',
+    'SetpointAction',
+    'TENSION_MAX_COUNTS',
+    'TENSION_N_PER_COUNT',
+    'tension_to_counts',
+    'to_float32',
     'amps_to_current_counts',
     'BITRATE',
     'BoardState',
@@ -89,7 +106,16 @@ CONFIG_ACK_BASE = 0x580
 CONFIG_BASE = 0x600
 """Driver -> board, configuration write: ``0x600 + node``."""
 HEARTBEAT_BASE = 0x700
-"""Board -> driver, heartbeat: ``0x700 + node``; lowest priority."""
+"""Board -> driver, heartbeat: ``0x700 + node``."""
+SETPOINT_BASE = 0x110
+"""Driver -> boards (v2), setpoint command of a group of four: ``0x110 + group``."""
+CONTROL_BASE = 0x280
+"""Board -> driver (v2), the board's control terms: ``0x280 + node``."""
+IDENTITY_BASE = 0x740
+"""Board -> driver (v2), identity and version: ``0x740 + node``; lowest priority."""
+
+PROTOCOL_VERSION = 2
+"""The protocol version this package speaks; a board reporting another is refused."""
 
 
 class FrameKind(enum.Enum):
@@ -101,6 +127,9 @@ class FrameKind(enum.Enum):
     CONFIG_ACK = "config_ack"
     CONFIG = "config"
     HEARTBEAT = "heartbeat"
+    SETPOINT = "setpoint"
+    CONTROL = "control"
+    IDENTITY = "identity"
 
 
 _NODE_BASES = (
@@ -109,13 +138,17 @@ _NODE_BASES = (
     (CONFIG_ACK_BASE, FrameKind.CONFIG_ACK),
     (CONFIG_BASE, FrameKind.CONFIG),
     (HEARTBEAT_BASE, FrameKind.HEARTBEAT),
+    (CONTROL_BASE, FrameKind.CONTROL),
+    (IDENTITY_BASE, FrameKind.IDENTITY),
 )
 
 
 def classify(arbitration_id: int) -> Optional[Tuple[FrameKind, int]]:
-    """Return ``(kind, node id)`` (``(DUTY, group)`` for commands), or None if not ours."""
+    """Return ``(kind, node id)`` (``(DUTY|SETPOINT, group)`` for commands), or None."""
     if DUTY_BASE <= arbitration_id <= DUTY_BASE + MAX_GROUP:
         return FrameKind.DUTY, arbitration_id - DUTY_BASE
+    if SETPOINT_BASE <= arbitration_id <= SETPOINT_BASE + MAX_GROUP:
+        return FrameKind.SETPOINT, arbitration_id - SETPOINT_BASE
     for base, kind in _NODE_BASES:
         node = arbitration_id - base
         if MIN_NODE_ID <= node <= MAX_NODE_ID:
@@ -173,8 +206,15 @@ HALL_COUNTS = 1 << HALL_BITS
 """Counts per spool revolution of the single-turn Hall angle: ``rad = counts * 2pi/16384``."""
 HALL_RAD_PER_COUNT = 2.0 * math.pi / HALL_COUNTS
 
-CURRENT_A_PER_COUNT = 1e-3
-"""Motor current resolution: one count is one milliampere (signed 16 bit, +-32.767 A)."""
+CURRENT_A_PER_COUNT = 0.01
+"""Motor current resolution (v2): one count is 10 mA, signed 12 bit, -20.47..+20.47 A;
+count -2048 means the current is out of the measurable range."""
+CURRENT_BITS = 12
+CURRENT_MAX_COUNTS = (1 << (CURRENT_BITS - 1)) - 1
+
+TENSION_N_PER_COUNT = 0.1
+"""Tension setpoint resolution (v2): 0.1 N per count, unsigned 12 bit, 0..409.5 N."""
+TENSION_MAX_COUNTS = (1 << 12) - 1
 
 DUTY_BITS = 12
 DUTY_SCALE = 1 << (DUTY_BITS - 1)
@@ -207,10 +247,23 @@ def rad_to_hall_counts(angle: float) -> int:
 
 
 def amps_to_current_counts(amps: float) -> int:
-    """Quantise a motor current (A) to signed milliamperes, saturating at int16."""
+    """Quantise a motor current (A) to 10 mA counts; beyond +-20.47 A (or NaN): -2048."""
     if math.isnan(amps):
+        return -CURRENT_MAX_COUNTS - 1
+    c = round(amps / CURRENT_A_PER_COUNT)
+    return int(c) if abs(c) <= CURRENT_MAX_COUNTS else -CURRENT_MAX_COUNTS - 1
+
+
+def current_counts_to_amps(counts: int) -> float:
+    """Convert current counts to amperes; the out-of-range count -2048 gives NaN."""
+    return math.nan if counts < -CURRENT_MAX_COUNTS else counts * CURRENT_A_PER_COUNT
+
+
+def tension_to_counts(tension: float) -> int:
+    """Quantise a tension setpoint (N) to 0.1 N counts, saturating at 0 and 409.5 N."""
+    if math.isnan(tension):
         return 0
-    return int(min(max(round(amps / CURRENT_A_PER_COUNT), -32768), 32767))
+    return int(min(max(round(tension / TENSION_N_PER_COUNT), 0), TENSION_MAX_COUNTS))
 
 
 def duty_to_counts(duty: float) -> int:
@@ -229,21 +282,27 @@ def counts_to_duty(counts: int) -> float:
 
 
 class StatusFlag(enum.IntFlag):
-    """Bits of the status frame's ``flags`` byte."""
+    """Bits of the status frame's ``flags`` field (6 bits in v2)."""
 
     ENABLED = 0x01
     """The motor driver is energised (commanded enable accepted)."""
     WATCHDOG = 0x02
-    """No valid duty command within the board's watchdog timeout; the motor is cut."""
+    """The watchdog of the slot's mode has fired: no valid duty command within
+    WATCHDOG_TIMEOUT_MS (duty mode, motor cut), or no setpoint within SP_HOLD_MS (tension
+    mode; the SP_ACTION is running or done). Set from power-on until the first command."""
     FAULT = 0x04
     """A device fault is active (see the fault frame); the motor is cut."""
     CONFIGURED = 0x08
-    """The board was configured since it booted; until then it refuses to enable."""
+    """A COMMIT was accepted since the board booted; until then it refuses to enable."""
     LIMIT = 0x10
-    """The commanded duty was clamped to the configured duty limit."""
+    """The duty was clamped to the configured duty limit."""
+    TENSION = 0x20
+    """The board closes the tension loop itself (the slot's last command was a tension
+    setpoint); clear: it drives the duty it was sent."""
 
 
-STATUS_FLAGS_RESERVED = 0xE0
+STATUS_FLAGS_RESERVED = 0x00
+"""No reserved bit is left in the 6-bit v2 flags field."""
 
 
 def flag_names(flags: int) -> str:
@@ -261,6 +320,9 @@ class DeviceFault(enum.IntFlag):
     HALL_SENSOR = 1 << 4
     LOAD_CELL = 1 << 5
     GATE_DRIVER = 1 << 6
+    CONFIG_REFUSED = 1 << 30
+    """Never sent by a board: the driver sets it when the board refused a setting, failed
+    its read-back, or its identity or sign conventions do not match."""
     COMM_TIMEOUT = 1 << 31
     """Never sent by a board: the driver sets it when the board's status frames stop."""
 
@@ -287,6 +349,30 @@ class BoardState(enum.IntEnum):
     FAULT = 4
 
 
+class Convention(enum.IntFlag):
+    """Sign conventions a board declares in its identity frame; v2 requires all three."""
+
+    HALL_REEL_IN = 0x01
+    """The Hall angle increases when the spool reels the tendon in."""
+    CURRENT_WITH_DUTY = 0x02
+    """The measured motor current is positive while a positive duty drives the motor."""
+    DUTY_REELS_IN = 0x04
+    """A positive duty (or tension) pulls: it reels the tendon in."""
+
+
+REQUIRED_CONVENTIONS = int(Convention.HALL_REEL_IN | Convention.CURRENT_WITH_DUTY
+                           | Convention.DUTY_REELS_IN)
+
+
+class SetpointAction(enum.IntEnum):
+    """What a board does when tension setpoints stop for SP_HOLD_MS (value of SP_ACTION)."""
+
+    CUT = 0
+    """Disable the motor at once."""
+    RAMP = 1
+    """Ramp the setpoint to 0 N at SP_RAMP_N_S, then disable the motor."""
+
+
 class ConfigKey(enum.IntEnum):
     """Keys of the configuration write; values are float32 in the units named."""
 
@@ -295,10 +381,45 @@ class ConfigKey(enum.IntEnum):
     CURRENT_LIMIT_A = 0x03
     STATUS_PERIOD_US = 0x04
     HEARTBEAT_PERIOD_MS = 0x05
+    CONTROL_PERIOD_MS = 0x06
+    """Period of the CONTROL frame (ms); 0: not sent."""
+    KP = 0x10
+    KI = 0x11
+    KD = 0x12
+    KFF = 0x13
+    KV = 0x14
+    D_FILTER_S = 0x15
+    I_LIMIT = 0x16
+    I_BAND_N = 0x17
+    SETPOINT_RATE_N_S = 0x18
+    LOAD_CELL_GAIN_N_V = 0x19
+    LOAD_CELL_OFFSET_V = 0x1A
+    SPOOL_RADIUS_M = 0x1B
+    KS_SLOPE = 0x1C
+    SP_HOLD_MS = 0x20
+    SP_ACTION = 0x21
+    SP_RAMP_N_S = 0x22
+    IDENTIFY = 0x7C
+    """Write any value: the board answers with its IDENTITY frame (no CONFIG_ACK)."""
     CLEAR_FAULTS = 0x7E
-    """Write any value: clears the latched device faults."""
+    """Write any value: clears the latched device faults; the ack's value is the fault
+    bits still latched (0: cleared)."""
     COMMIT = 0x7F
-    """Write any value after the settings: the board becomes CONFIGURED."""
+    """Value: the number of distinct keys written since the last COMMIT. Accepted only if
+    the board staged exactly that many; then every staged value takes effect at once and
+    the board is CONFIGURED."""
+
+
+READ_FLAG = 0x80
+"""A write to ``key | 0x80`` reads `key`: the value is ignored, nothing changes, and the
+ack (key ``key | 0x80``) carries the value in effect."""
+
+GAIN_KEYS: Dict[str, "ConfigKey"] = {
+    "kp": ConfigKey.KP, "ki": ConfigKey.KI, "kd": ConfigKey.KD, "kff": ConfigKey.KFF,
+    "kv": ConfigKey.KV, "d_filter": ConfigKey.D_FILTER_S, "i_limit": ConfigKey.I_LIMIT,
+    "i_band": ConfigKey.I_BAND_N,
+}
+"""The controller's gains (names of ControllerGains) and their keys."""
 
 
 class ConfigResult(enum.IntEnum):
@@ -306,29 +427,55 @@ class ConfigResult(enum.IntEnum):
 
     OK = 0
     UNKNOWN_KEY = 1
+    """The key is not known; the ack's value is the quiet NaN 0x7FC00000."""
     OUT_OF_RANGE = 2
+    """The value is outside the key's range (or NaN); not staged. The ack's value is the
+    value in effect."""
+    COMMIT_MISMATCH = 3
+    """COMMIT's count differs from the keys staged; the batch is discarded, nothing
+    changes. The ack's value is the count the board had staged."""
 
 
 CONFIG_RANGES: Dict[ConfigKey, Tuple[float, float, float]] = {
     # key: (minimum, maximum, value after a board reset), wire units
     ConfigKey.WATCHDOG_TIMEOUT_MS: (2.0, 1000.0, 100.0),
     ConfigKey.DUTY_LIMIT: (0.0, 1.0, 1.0),
-    ConfigKey.CURRENT_LIMIT_A: (0.1, 30.0, 8.0),
+    ConfigKey.CURRENT_LIMIT_A: (0.1, 20.0, 8.0),
     ConfigKey.STATUS_PERIOD_US: (250.0, 100_000.0, 1000.0),
     ConfigKey.HEARTBEAT_PERIOD_MS: (10.0, 10_000.0, 100.0),
+    ConfigKey.CONTROL_PERIOD_MS: (0.0, 10_000.0, 0.0),
+    ConfigKey.KP: (0.0, 1.0, 0.0),
+    ConfigKey.KI: (0.0, 100.0, 0.0),
+    ConfigKey.KD: (0.0, 1.0, 0.0),
+    ConfigKey.KFF: (0.0, 0.1, 0.0),
+    ConfigKey.KV: (0.0, 1000.0, 0.0),
+    ConfigKey.D_FILTER_S: (0.0, 1.0, 0.01),
+    ConfigKey.I_LIMIT: (0.0, 1.0, 0.0),
+    ConfigKey.I_BAND_N: (0.1, math.inf, math.inf),
+    ConfigKey.SETPOINT_RATE_N_S: (1.0, 1.0e6, 5000.0),
+    ConfigKey.LOAD_CELL_GAIN_N_V: (1.0, 10_000.0, 100.0),
+    ConfigKey.LOAD_CELL_OFFSET_V: (-1.0, 5.0, 0.0),
+    ConfigKey.SPOOL_RADIUS_M: (0.001, 0.05, 0.004),
+    ConfigKey.KS_SLOPE: (-0.01, 0.01, 0.0),
+    ConfigKey.SP_HOLD_MS: (0.0, 60_000.0, 0.0),
+    ConfigKey.SP_ACTION: (0.0, 1.0, 0.0),
+    ConfigKey.SP_RAMP_N_S: (1.0, 1.0e5, 100.0),
 }
-"""Accepted range and power-on default of every setting the board stores."""
+"""Accepted range and power-on default of every setting the board stores. The power-on
+gains are zero and the setpoint hold is 0 with CUT: an unconfigured board cannot pull."""
 
 
 def check_config_value(key: int, value: float) -> ConfigResult:
-    """Return how a board answers writing `value` to `key`."""
-    if key in (ConfigKey.CLEAR_FAULTS, ConfigKey.COMMIT):
+    """Return how a board answers writing `value` to `key` (COMMIT aside)."""
+    if key in (ConfigKey.CLEAR_FAULTS, ConfigKey.COMMIT, ConfigKey.IDENTIFY):
         return ConfigResult.OK
     try:
         lo, hi, _ = CONFIG_RANGES[ConfigKey(key)]
     except (ValueError, KeyError):
         return ConfigResult.UNKNOWN_KEY
     if not (lo <= value <= hi):  # also rejects NaN
+        return ConfigResult.OUT_OF_RANGE
+    if key == ConfigKey.SP_ACTION and value not in (0.0, 1.0):
         return ConfigResult.OUT_OF_RANGE
     return ConfigResult.OK
 
@@ -340,8 +487,37 @@ SETTINGS: Dict[str, Tuple[ConfigKey, float]] = {
     "current_limit": (ConfigKey.CURRENT_LIMIT_A, 1.0),
     "status_period": (ConfigKey.STATUS_PERIOD_US, 1e6),
     "heartbeat_period": (ConfigKey.HEARTBEAT_PERIOD_MS, 1e3),
+    "control_period": (ConfigKey.CONTROL_PERIOD_MS, 1e3),
+    "kp": (ConfigKey.KP, 1.0),
+    "ki": (ConfigKey.KI, 1.0),
+    "kd": (ConfigKey.KD, 1.0),
+    "kff": (ConfigKey.KFF, 1.0),
+    "kv": (ConfigKey.KV, 1.0),
+    "d_filter": (ConfigKey.D_FILTER_S, 1.0),
+    "i_limit": (ConfigKey.I_LIMIT, 1.0),
+    "i_band": (ConfigKey.I_BAND_N, 1.0),
+    "max_setpoint_rate": (ConfigKey.SETPOINT_RATE_N_S, 1.0),
+    "load_cell_gain": (ConfigKey.LOAD_CELL_GAIN_N_V, 1.0),
+    "load_cell_offset": (ConfigKey.LOAD_CELL_OFFSET_V, 1.0),
+    "spool_radius": (ConfigKey.SPOOL_RADIUS_M, 1.0),
+    "ks_slope": (ConfigKey.KS_SLOPE, 1.0),
+    "setpoint_hold": (ConfigKey.SP_HOLD_MS, 1e3),
+    "setpoint_action": (ConfigKey.SP_ACTION, 1.0),
+    "setpoint_ramp": (ConfigKey.SP_RAMP_N_S, 1.0),
 }
-"""Settings a driver passes in SI units (s, A, fraction), with their wire key and scale."""
+"""Settings a driver passes in SI units (s, A, N, fraction), with their wire key and scale."""
+
+SAFETY_KEYS = frozenset({ConfigKey.WATCHDOG_TIMEOUT_MS, ConfigKey.DUTY_LIMIT,
+                         ConfigKey.CURRENT_LIMIT_A, ConfigKey.SP_HOLD_MS, ConfigKey.SP_ACTION})
+"""Settings whose refusal leaves a board unsafe to drive: the driver then disables it."""
+
+
+def to_float32(value: float) -> float:
+    """`value` as the board holds it: rounded to float32 (overflow to +-inf)."""
+    try:
+        return struct.unpack("<f", struct.pack("<f", value))[0]
+    except OverflowError:
+        return math.copysign(math.inf, value)
 
 
 def setting_to_wire(name: str, value: float) -> Tuple[ConfigKey, float]:
@@ -356,10 +532,7 @@ def setting_to_wire(name: str, value: float) -> Tuple[ConfigKey, float]:
         wire = float(value) * scale
     except (TypeError, ValueError):
         raise ConfigurationError(f"setting {name!r} must be a number, got {value!r}") from None
-    try:  # what the board will actually hold: float32
-        wire = struct.unpack("<f", struct.pack("<f", wire))[0]
-    except OverflowError:
-        wire = math.copysign(math.inf, wire)
+    wire = to_float32(wire)  # what the board will actually hold
     lo, hi, _ = CONFIG_RANGES[key]
     if not (lo <= wire <= hi):
         raise ConfigurationError(
