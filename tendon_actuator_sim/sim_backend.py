@@ -3,8 +3,8 @@
 `SimBackend` steps every actuator's plant together, as arrays, by one control period on
 each `write()` or `write_commands()`. It behaves as a board-mode actuator: given tension
 setpoints it runs the boards' own law (`runtime.board_law.BoardLaw`: the core controller
-and observer) inside the backend at the control rate, as the emulated CAN boards do. The node, the control loop and every interface are the driver's: only
-this seam differs, so a robot switches between bench and simulation by the executable
+and observer) inside the backend at the control rate, as the emulated CAN boards do.
+The node, the control loop and every interface are the driver's: only this seam differs, so a robot switches between bench and simulation by the executable
 it launches, with the same YAML file.
 """
 

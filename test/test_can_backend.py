@@ -460,12 +460,18 @@ def test_from_parameters_builds_the_backend_a_node_describes():
     for a in NAMES:
         values.update({f"{a}.{prm.name}": prm.default for prm in ACTUATOR_PARAMETERS})
         values[f"{a}.max_duty"] = 0.9
-    values.update({"can.emulate": True, "b.node_id": 7, "c.board_watchdog_timeout": 0.2})
+        values[f"{a}.control_location"] = "board"
+        values[f"{a}.state_rate"] = 200.0
+    values.update({"can.emulate": True, "b.node_id": 7, "c.board_watchdog_timeout": 0.2,
+                   "control_rate": 1000.0, "d.control_location": "host"})
     be = from_parameters(NAMES, values.__getitem__)
     assert be.node_ids == [1, 7, 3, 4] and be.emulate and be.status_timeout == 0.5
     with be:
         wait_until(lambda: all_up(be), what="boards up")
         b = be.emulator.board(3)
+        # The status follows the state rate in board mode, the control rate in host mode.
+        assert b.config["STATUS_PERIOD_US"] == pytest.approx(5000.0)
+        assert be.emulator.board(4).config["STATUS_PERIOD_US"] == pytest.approx(1000.0)
         assert b.config["DUTY_LIMIT"] == pytest.approx(0.9)
         assert b.config["WATCHDOG_TIMEOUT_MS"] == pytest.approx(200.0)
         assert be.emulator.board(7).config["WATCHDOG_TIMEOUT_MS"] == pytest.approx(500.0)

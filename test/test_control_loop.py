@@ -91,11 +91,12 @@ def test_duty_never_exceeds_its_limit_whatever_the_gains(sim_loop):
     sim_loop.apply_settings(0, replace(default_settings(), max_duty=0.3,
                                        gains=replace(default_settings().gains, kp=1.0,
                                                      ki=100.0, kff=0.1)))
+    # What reaches the motor: the plant's input, whether the board (default) or the host
+    # closes the loop.
     written = []
-    backend = sim_loop.backend
-    original = backend.write
-    backend.write = lambda duty, enable: (written.append(np.array(duty)),
-                                          original(duty, enable))
+    plant = sim_loop.backend.plant
+    original = plant.step
+    plant.step = lambda duty: (written.append(np.array(duty)), original(duty))
     sim_loop.enable(0, True)
     for target in (300.0, 0.0, 250.0):
         sim_loop.command(0, target)
@@ -204,17 +205,24 @@ def test_watchdog_applies_its_action(sim_loop, action):
     assert sim_loop.modes[0] == MODE_TENSION
 
 
-def test_gain_change_is_bumpless(sim_loop):
+@pytest.mark.parametrize('location', ['board', 'host'])
+def test_gain_change_is_bumpless(sim_loop, location):
+    sim_loop.apply_settings(0, replace(sim_loop.settings[0], control_location=location))
+    applied = []
+    plant = sim_loop.backend.plant
+    original = plant.step
+    plant.step = lambda duty: (applied.append(float(duty[0])), original(duty))
     sim_loop.enable(0, True)
     sim_loop.command(0, 120.0)
     run(sim_loop, 1.0)
-    before = sim_loop.snapshot().duty[0]
+    before = applied[-1]
     s = sim_loop.settings[0]
     sim_loop.apply_settings(0, replace(s, gains=replace(s.gains, kp=s.gains.kp * 3,
                                                         ki=s.gains.ki * 2)))
     run(sim_loop, 0.001)
-    after = sim_loop.snapshot().duty[0]
-    assert abs(after - before) < 0.01
+    assert abs(applied[-1] - before) < 0.01
+    if location == 'board':  # the gains reached the board's own controller
+        assert sim_loop.backend.law.controller.kp[0] == pytest.approx(s.gains.kp * 3)
 
 
 def test_stop_leaves_motors_unpowered(sim_loop):

@@ -29,10 +29,17 @@ def db():
      0x100, "00 04 E0 FF 07 00 05 2A"),
     (p.make_duty_command(1, [-1.0], [True], 0x1FF),  # counter wraps, missing slots off
      0x101, "01 08 00 00 00 00 01 FF"),
-    (p.make_status(3, 0x1234, 0x2ABC, -1500, p.StatusFlag.ENABLED | p.StatusFlag.CONFIGURED,
-                   0xFE), 0x183, "34 12 BC 2A 24 FA 09 FE"),
-    (p.make_status(63, 0xFFFF, 0x3FFF, 32767, 0x1F, 0, hall_error=True),
-     0x1BF, "FF FF FF 7F FF 7F 1F 00"),
+    (p.make_status(3, 0x1234, 0x2ABC, -150, p.StatusFlag.ENABLED | p.StatusFlag.CONFIGURED,
+                   0x3E, turns=5), 0x183, "34 12 BC 2A 6A 5F 90 F8"),
+    (p.make_status(63, 0xFFFF, 0x3FFF, 2047, 0x3F, 64, hall_error=True, turns=-1),
+     0x1BF, "FF FF FF 7F FF F7 FF 03"),  # counter 64 wraps to 0, turns -1 to 255
+    (p.make_setpoint_command(0, [150.0, 0.0, 0.0, 500.0], [0.0, 0.5, 0.0, 0.0],
+                             [False, True, False, False], [True, True, False, True], 0x12A),
+     0x110, "DC 05 40 00 F0 FF 2B 2A"),  # 500 N saturates at 409.5, the counter wraps
+    (p.make_control_terms(2, 0.5, -0.25, 0.0, -0.125, 0.25), 0x282,
+     "00 04 E0 00 00 F0 00 02"),
+    (p.make_identity(4, 2, 1, 3, 7, 0x5A000004), 0x744, "02 01 03 07 04 00 00 5A"),
+    (p.make_config(2, p.ConfigKey.KP | p.READ_FLAG, 0.0), 0x602, "90 00 00 00 00 00 00 00"),
     (p.make_fault(2, p.DeviceFault.OVERCURRENT | p.DeviceFault.HALL_SENSOR, 3),
      0x082, "11 00 00 00 03 00 00 00"),
     (p.make_heartbeat(4, p.BoardState.READY, 1, 0x0102, 0x01020304),
@@ -84,7 +91,12 @@ def test_round_trip_every_frame():
     frames = [
         (p.make_duty_command(2, [0.1, -0.2, 0.3, -0.4], [True, True, False, True], 7),
          p.DutyCommand),
-        (p.make_status(9, 100, 200, -300, p.StatusFlag.WATCHDOG, 9), p.Status),
+        (p.make_status(9, 100, 200, -300, p.StatusFlag.WATCHDOG, 9, turns=-3), p.Status),
+        (p.make_setpoint_command(1, [10.0, 0, 0, 0], [0, -0.5, 0, 0],
+                                 [False, True, False, False], [True] * 4, 3),
+         p.SetpointCommand),
+        (p.make_control_terms(9, 0.1, 0.2, 0.3, -0.4, 0.5), p.ControlTerms),
+        (p.make_identity(9, 2, 1, 0, 7, 12345), p.Identity),
         (p.make_fault(9, 0x40, 1), p.Fault),
         (p.make_heartbeat(9, p.BoardState.FAULT, 3, 65535, 2**32 - 1), p.Heartbeat),
         (p.make_config(9, p.ConfigKey.WATCHDOG_TIMEOUT_MS, 20.0), p.ConfigWrite),
@@ -98,23 +110,41 @@ def test_round_trip_every_frame():
     assert cmd.enable == (True, True, False, True)
     np.testing.assert_allclose(cmd.duty, [0.1, -0.2, 0.3, -0.4], atol=0.5 / 2048)
     st = p.decode(frames[1][0].arbitration_id, frames[1][0].data)
-    assert (st.node_id, st.load_cell_counts, st.hall_counts, st.current_ma, st.counter) == \
-        (9, 100, 200, -300, 9)
+    assert (st.node_id, st.load_cell_counts, st.hall_counts, st.current_counts, st.counter,
+            st.turns) == (9, 100, 200, -300, 9, 253)
     assert st.flags == p.StatusFlag.WATCHDOG
-    assert st.motor_current == pytest.approx(-0.3)
+    assert st.motor_current == pytest.approx(-3.0)
+    sp = p.decode(frames[2][0].arbitration_id, frames[2][0].data)
+    assert sp.tension(0) == pytest.approx(10.0) and math.isnan(sp.duty(0))
+    assert sp.duty(1) == -0.5 and math.isnan(sp.tension(1))
+    terms = p.decode(frames[3][0].arbitration_id, frames[3][0].data)
+    np.testing.assert_allclose([terms.p, terms.i, terms.d, terms.damping, terms.ff],
+                               [0.1, 0.2, 0.3, -0.4, 0.5], atol=0.5 / 2048)
+    ident = p.decode(frames[4][0].arbitration_id, frames[4][0].data)
+    assert (ident.protocol, ident.conventions, ident.serial) == (2, 7, 12345)
+
+
+def test_current_range_and_out_of_range_count():
+    assert p.amps_to_current_counts(20.47) == 2047
+    assert p.amps_to_current_counts(-20.47) == -2047
+    assert p.amps_to_current_counts(25.0) == -2048  # beyond the range: flagged, not clipped
+    assert p.amps_to_current_counts(math.nan) == -2048
+    assert math.isnan(p.current_counts_to_amps(-2048))
+    assert p.current_counts_to_amps(-2047) == pytest.approx(-20.47)
 
 
 @pytest.mark.parametrize("arbitration_id, data, why", [
     (0x181, bytes(7), "short"),
     (0x181, bytes(8) + b"\0", "long"),
     (0x181, bytes.fromhex("00 00 00 80 00 00 00 00"), "status reserved bit 31"),
-    (0x181, bytes.fromhex("00 00 00 00 00 00 20 00"), "status reserved flag"),
+    (0x110, bytes.fromhex("00 08 00 00 00 00 10 00"), "setpoint duty -2048"),
+    (0x281, bytes.fromhex("00 00 00 00 00 00 00 10"), "control reserved bit 60"),
     (0x100, bytes.fromhex("00 00 00 00 00 00 10 00"), "duty reserved bit 52"),
     (0x100, bytes.fromhex("00 08 00 00 00 00 00 00"), "duty -2048"),
     (0x081, bytes.fromhex("00 00 00 00 00 01 00 00"), "fault reserved"),
     (0x701, bytes.fromhex("05 00 00 00 00 00 00 00"), "heartbeat state 5"),
     (0x601, bytes.fromhex("01 01 00 00 00 00 00 00"), "config reserved"),
-    (0x581, bytes.fromhex("01 03 00 00 00 00 00 00"), "ack result 3"),
+    (0x581, bytes.fromhex("01 04 00 00 00 00 00 00"), "ack result 4"),
     (0x581, bytes.fromhex("01 00 01 00 00 00 00 00"), "ack reserved"),
 ])
 def test_malformed_frames_are_rejected(arbitration_id, data, why):
@@ -128,8 +158,8 @@ def test_remote_frame_on_our_id_is_malformed():
 
 
 @pytest.mark.parametrize("arbitration_id, extended", [
-    (0x000, False), (0x7FF, False), (0x180, False), (0x1C0, False), (0x110, False),
-    (0x700, False), (0x181, True), (0x12345678, True)])
+    (0x000, False), (0x7FF, False), (0x180, False), (0x1C0, False), (0x120, False),
+    (0x700, False), (0x740, False), (0x280, False), (0x181, True), (0x12345678, True)])
 def test_unknown_identifiers(arbitration_id, extended):
     assert extended or p.classify(arbitration_id) is None
     with pytest.raises(p.UnknownFrameError):
@@ -149,11 +179,12 @@ def test_addressing():
     ids = set()
     for k in range(1, 64):
         for base in (p.FAULT_BASE, p.STATUS_BASE, p.CONFIG_ACK_BASE, p.CONFIG_BASE,
-                     p.HEARTBEAT_BASE):
+                     p.HEARTBEAT_BASE, p.CONTROL_BASE, p.IDENTITY_BASE):
             assert p.classify(base + k)[1] == k
             ids.add(base + k)
-    ids |= {p.DUTY_BASE + g for g in range(16)}
-    assert len(ids) == 5 * 63 + 16  # no identifier serves two purposes
+    ids |= {p.DUTY_BASE + g for g in range(16)} | {p.SETPOINT_BASE + g for g in range(16)}
+    assert len(ids) == 7 * 63 + 32  # no identifier serves two purposes
+    assert p.classify(p.SETPOINT_BASE + 3) == (p.FrameKind.SETPOINT, 3)
 
 
 def test_settings_translate_and_check():
@@ -166,6 +197,10 @@ def test_settings_translate_and_check():
         with pytest.raises(ConfigurationError):
             p.setting_to_wire(name, value)
     assert p.check_config_value(0x33, 1.0) == p.ConfigResult.UNKNOWN_KEY
+    assert p.check_config_value(p.ConfigKey.SP_ACTION, 0.5) == p.ConfigResult.OUT_OF_RANGE
+    assert p.check_config_value(p.ConfigKey.I_BAND_N, math.inf) == p.ConfigResult.OK
+    assert p.setting_to_wire("setpoint_hold", 0.5) == (
+        p.ConfigKey.SP_HOLD_MS, pytest.approx(500.0))
     assert p.check_config_value(p.ConfigKey.DUTY_LIMIT, 2.0) == p.ConfigResult.OUT_OF_RANGE
     assert p.check_config_value(p.ConfigKey.COMMIT, math.nan) == p.ConfigResult.OK
 
@@ -206,14 +241,16 @@ def test_dbc_lists_every_message(db):
     for k in DBC_NODES:
         for name, base, cycle in (("STATUS", 0x180, 1), ("FAULT", 0x080, None),
                                   ("HEARTBEAT", 0x700, 100), ("CONFIG", 0x600, None),
-                                  ("CONFIG_ACK", 0x580, None)):
+                                  ("CONFIG_ACK", 0x580, None), ("CONTROL", 0x280, 100),
+                                  ("IDENTITY", 0x740, None)):
             m = names[f"{name}_N{k}"]
             assert m.frame_id == base + k and m.length == 8 and not m.is_extended_frame
             assert m.cycle_time == cycle
     for g in DBC_GROUPS:
         m = names[f"DUTY_CMD_G{g}"]
         assert m.frame_id == 0x100 + g and m.cycle_time == 1
-    assert len(db.messages) == 5 * len(DBC_NODES) + len(DBC_GROUPS)
+        assert names[f"SETPOINT_CMD_G{g}"].frame_id == 0x110 + g
+    assert len(db.messages) == 7 * len(DBC_NODES) + 2 * len(DBC_GROUPS)
 
 
 def test_duty_command_matches_dbc(db):
@@ -241,15 +278,16 @@ def test_status_matches_dbc(db):
     for _ in range(200):
         k = int(rng.choice(list(DBC_NODES)))
         lc, hall = int(rng.integers(0, 65536)), int(rng.integers(0, 16384))
-        cur, flags = int(rng.integers(-32768, 32768)), int(rng.integers(0, 32))
-        counter, herr = int(rng.integers(0, 256)), bool(rng.random() < 0.5)
-        frame = p.make_status(k, lc, hall, cur, flags, counter, hall_error=herr)
+        cur, flags = int(rng.integers(-2047, 2048)), int(rng.integers(0, 64))
+        counter, herr = int(rng.integers(0, 64)), bool(rng.random() < 0.5)
+        turns = int(rng.integers(0, 256))
+        frame = p.make_status(k, lc, hall, cur, flags, counter, hall_error=herr, turns=turns)
         raw = _raw(db, frame)
         mine = p.decode(frame.arbitration_id, frame.data)
         assert (raw["LoadCell"], raw["HallAngle"], raw["MotorCurrent"], raw["Counter"],
-                raw["HallError"]) == (lc, hall, cur, counter, int(herr))
+                raw["HallError"], raw["Turns"]) == (lc, hall, cur, counter, int(herr), turns)
         bits = sum(raw[f"Flag{n}"] << i for i, n in enumerate(
-            ["Enabled", "Watchdog", "Fault", "Configured", "Limit"]))
+            ["Enabled", "Watchdog", "Fault", "Configured", "Limit", "Tension"]))
         assert bits == flags == int(mine.flags)
         phys = db.decode_message(frame.arbitration_id, frame.data)
         assert phys["LoadCell"] == pytest.approx(mine.load_cell_v, rel=1e-12)
@@ -293,7 +331,7 @@ def test_config_frames_match_dbc(db):
         assert db.decode_message(frame.arbitration_id, frame.data)["Key"] == key.name
         assert p.decode(frame.arbitration_id, frame.data).value == value
         assert db.encode_message(frame.arbitration_id, raw, scaling=False) == frame.data
-        result = p.ConfigResult(int(rng.integers(0, 3)))
+        result = p.ConfigResult(int(rng.integers(0, 4)))
         frame = p.make_config_ack(k, key, result, value)
         raw = _raw(db, frame)
         ack = p.decode(frame.arbitration_id, frame.data)
@@ -312,3 +350,65 @@ def test_dbc_value_tables_match_enums(db):
     m = db.get_message_by_name("CONFIG_ACK_N1")
     assert {int(v): str(n) for v, n in m.get_signal_by_name("Result").choices.items()} == \
         {int(r): r.name for r in p.ConfigResult}
+
+
+def test_setpoint_command_matches_dbc(db):
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        g = int(rng.choice(list(DBC_GROUPS)))
+        tension = rng.uniform(-5.0, 420.0, 4)
+        duty = rng.uniform(-1.05, 1.05, 4)
+        mode, enable = rng.random(4) < 0.5, rng.random(4) < 0.5
+        counter = int(rng.integers(0, 256))
+        frame = p.make_setpoint_command(g, tension, duty, mode, enable, counter)
+        raw = _raw(db, frame)
+        mine = p.decode(frame.arbitration_id, frame.data)
+        assert raw["Counter"] == mine.counter == counter
+        for s in range(4):
+            assert raw[f"DutyMode{s}"] == int(mode[s]) and raw[f"Enable{s}"] == int(enable[s])
+            if mode[s]:  # the raw 12 bits are the duty's two's complement
+                want = p.duty_to_counts(duty[s]) & 0xFFF
+                assert mine.duty(s) == p.counts_to_duty(p.duty_to_counts(duty[s]))
+            else:
+                want = p.tension_to_counts(tension[s])
+                assert mine.tension(s) == pytest.approx(want * 0.1)
+            assert raw[f"Value{s}"] == want
+        assert db.encode_message(frame.arbitration_id, raw, scaling=False) == frame.data
+
+
+def test_control_and_identity_match_dbc(db):
+    rng = np.random.default_rng(6)
+    for _ in range(100):
+        k = int(rng.choice(list(DBC_NODES)))
+        terms = rng.uniform(-1.0, 1.0, 5)
+        frame = p.make_control_terms(k, *terms)
+        phys = db.decode_message(frame.arbitration_id, frame.data)
+        mine = p.decode(frame.arbitration_id, frame.data)
+        np.testing.assert_allclose([phys[n] for n in ("TermP", "TermI", "TermD",
+                                                      "TermDamping", "TermFF")],
+                                   [mine.p, mine.i, mine.d, mine.damping, mine.ff])
+        np.testing.assert_allclose([mine.p, mine.i, mine.d, mine.damping, mine.ff], terms,
+                                   atol=0.5 / 2048)
+        vals = [int(v) for v in rng.integers(0, 256, 4)] + [int(rng.integers(0, 2**32))]
+        frame = p.make_identity(k, *vals)
+        raw = _raw(db, frame)
+        assert [raw[n] for n in ("Protocol", "FwMajor", "FwMinor", "Conventions",
+                                 "Serial")] == vals
+        assert db.encode_message(frame.arbitration_id, raw, scaling=False) == frame.data
+
+
+def test_bus_budget_v2():
+    """The figures of doc/can_protocol.md's budget table (worst case, every board faulted)."""
+    def load(n, rate, loc):
+        return p.bus_budget([p.ActuatorTraffic(k, loc, p.status_rate(loc, rate, 1000.0))
+                             for k in range(1, n + 1)], 1000.0)
+    eight = load(8, 500.0, p.BOARD)
+    assert eight.frames_per_s == {"duty": 0.0, "setpoint": 500.0, "status": 4000.0,
+                                  "control": 80.0, "heartbeat": 80.0, "fault": 80.0}
+    assert eight.load == pytest.approx(4740 * 135 / 1e6)  # 64 %: the issue's goal is 70 %
+    assert load(4, 1000.0, p.BOARD).load == pytest.approx(4370 * 135 / 1e6)
+    assert load(8, 1000.0, p.BOARD).load > 1.0
+    assert load(4, 100.0, p.HOST).load == pytest.approx((1000 + 4 * 1020) * 135 / 1e6)
+    mixed = p.bus_budget([p.ActuatorTraffic(1, p.HOST, 1000.0),
+                          p.ActuatorTraffic(2, p.BOARD, 100.0)], 1000.0)
+    assert mixed.frames_per_s["setpoint"] == 1000.0  # a host slot: every control cycle

@@ -477,7 +477,7 @@ class CanBackend(Backend):
         frames = []
         for g in self._groups:
             t, d, dm, on = slots[g]
-            if g in self._host_groups:
+            if g in self._host_groups and all(dm):  # v1 duty frame: nothing closes on board
                 frame = p.make_duty_command(g, d, on, self._cmd_counter[g])
             else:
                 content = (tuple(t), tuple(d), tuple(dm), tuple(on))
@@ -720,10 +720,12 @@ class CanBackend(Backend):
 
     def _on_status(self, a: BoardLink, st: p.Status, now: float) -> None:
         lost_config = not (st.flags & p.StatusFlag.CONFIGURED)
-        if lost_config and a.configured:
+        was = a.status
+        if lost_config and was is not None and was.flags & p.StatusFlag.CONFIGURED:
             _LOG.warning("node %d lost its configuration (reset); sending it again",
                          a.node_id)
             self._board_reset(a, now)
+            a.reset_seen = True
         m = p.STATUS_COUNTER_MODULO
         if a.counter is not None and a.link == LINK_UP:
             gap = (st.counter - a.counter - 1) % m
@@ -773,9 +775,12 @@ class CanBackend(Backend):
         if prev is not None:
             if hb.uptime_ms < prev.uptime_ms:  # rebooted: its counters restarted
                 a.stats.commands_lost_at_board += hb.cmd_lost
-                if a.configured:  # not yet seen in the status flags (or never will be)
+                if a.reset_seen:  # the status flags told first: the same reset
+                    a.reset_seen = False
+                else:  # not seen in the status flags (a board that restores its settings)
                     _LOG.warning("node %d rebooted (heartbeat uptime went back)", a.node_id)
                     self._board_reset(a, now)
+                    a.status = None  # its flags from before the reset tell nothing now
             else:
                 a.stats.commands_lost_at_board += (hb.cmd_lost - prev.cmd_lost) & 0xFFFF
         a.heartbeat = hb

@@ -16,8 +16,8 @@ reports device faults. Behind it one :class:`~.core.plant.Plant` steps every act
 
 Tests break it on purpose: `mute`, `drop_status`, `drop_config`, `garble`, `reset_board`,
 `send_raw`, `raise_fault`; and build boards that disagree with the driver (`protocol`,
-`conventions`, `config_ranges`). `fault_injection.FaultInjectingBus` wraps any bus and fails it on demand
-(send or receive errors, bus-off), for the driver's reopen-with-back-off.
+`conventions`, `config_ranges`). `fault_injection.FaultInjectingBus` wraps any bus and
+fails it on demand (send or receive errors, bus-off), for the driver's reopen-with-back-off.
 
 Run on its own against a real or virtual SocketCAN interface::
 
@@ -45,6 +45,7 @@ from ..core.plant import Plant, PlantParams
 from ..runtime.board_law import BoardLaw
 
 _LOG = logging.getLogger(__name__)
+
 
 class ActuatorBoardEmulator:
     """Boards at `node_ids` on one bus, their actuators simulated by one plant.
@@ -336,13 +337,15 @@ class ActuatorBoardEmulator:
             self._plant_t = now - 50 * self.dt
             steps = 50
         law = self.law
-        for k in range(steps):
-            # The board's loop: one law step per plant step, on what the sensors read.
+        if steps:
+            # The board's loop: one law step per tick, on what the sensors read, over the
+            # time the tick covers (one period, unless this host fell behind).
             s = self.plant.sensors()
             hall = s.hall_angle
             duty = law.step(s.load_cell_v, hall, np.isfinite(hall), allowed, alive,
-                            self._plant_t + (k + 1) * self.dt, self.dt)
-            self.plant.step(duty)
+                            self._plant_t + steps * self.dt, steps * self.dt)
+            for _ in range(steps):
+                self.plant.step(duty)
         self._plant_t += steps * self.dt
         if steps:
             self._sensors = self.plant.sensors()

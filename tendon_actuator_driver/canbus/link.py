@@ -97,6 +97,8 @@ class BoardLink:
     turns: int = 0
     multi_turn: float = math.nan
     terms: Optional[p.ControlTerms] = None
+    reset_seen: bool = False
+    """A reset was counted from the status flags; the heartbeat showing it is not another."""
 
     @property
     def fault_bits(self) -> int:
@@ -140,7 +142,8 @@ class BoardLink:
             "board identity": (f"protocol {ident.protocol}, firmware {ident.fw_major}."
                                f"{ident.fw_minor}, serial 0x{ident.serial:08X}"
                                if ident is not None else "unknown"),
-            "status period (ms)": f"{self.settings.get(int(p.ConfigKey.STATUS_PERIOD_US), 0) / 1e3:g}",
+            "status period (ms)":
+                f"{self.settings.get(int(p.ConfigKey.STATUS_PERIOD_US), 0) / 1e3:g}",
             "commits refused": str(s.commits_refused),
             "device faults": f"0x{faults:08X} {p.fault_names(faults)}".strip(),
             "last device fault": (f"0x{s.last_fault:08X} {p.fault_names(s.last_fault)}"

@@ -58,6 +58,7 @@ class BoardLaw:
         self.limited = np.zeros(n, dtype=bool)
         self._was_closing = np.zeros(n, dtype=bool)
         self._origin = z.copy()
+        self._was_closed = False
 
     # ----------------------------------------------------------------- configuration
     def configure(self, index: int, values: Dict[str, float]) -> None:
@@ -164,8 +165,12 @@ class BoardLaw:
         # A zero setpoint means relax: no duty, no integral against a slack tendon.
         closed = closing & ok & (self.setpoint > 0.0)
         measured = np.where(ok, self.tension, self.setpoint)
-        duty = self.controller.update(self.setpoint, measured, self.observer.velocity,
-                                      closed, dt)
+        if closed.any() or self._was_closed:
+            duty = self.controller.update(self.setpoint, measured, self.observer.velocity,
+                                          closed, dt)
+        else:  # nothing closes, nor did: its state is clear already (it costs ~0.1 ms)
+            duty = np.zeros(self.n)
+        self._was_closed = bool(closed.any())
         duty = np.where(self.tension_mode, duty, self.duty_command)
         lim = self.duty_limit
         self.limited = on & (np.abs(duty) > lim)
