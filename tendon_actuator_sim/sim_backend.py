@@ -4,8 +4,9 @@
 each `write()` or `write_commands()`. It behaves as a board-mode actuator: given tension
 setpoints it runs the boards' own law (`runtime.board_law.BoardLaw`: the core controller
 and observer) inside the backend at the control rate, as the emulated CAN boards do.
-The node, the control loop and every interface are the driver's: only this seam differs, so a robot switches between bench and simulation by the executable
-it launches, with the same YAML file.
+The node, the control loop and every interface are the driver's: only this seam differs,
+so a robot switches between bench and simulation by the executable it launches, with the
+same YAML file.
 """
 
 from __future__ import annotations
