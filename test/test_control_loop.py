@@ -390,3 +390,42 @@ def test_a_dead_loop_leaves_nothing_enabled():
     assert 'not active' in loop.enable(0, True)
     with pytest.raises(Refused):
         loop.begin_procedure(0, 'tare')
+
+
+class StampedBackend(ScriptedBackend):
+    """Readings with the time each was taken: a stalled link delivers a late one."""
+
+    def __init__(self) -> None:
+        super().__init__(1)
+        self.reading_time = 0.0
+
+    def read(self) -> SensorSample:
+        s = super().read()
+        s.reading_time = np.array([self.reading_time])
+        return s
+
+
+@pytest.mark.parametrize('gap, step, refused', [
+    (0.001, 0.03, None),             # 30 rad/s over 1 ms: a fast but physical spool
+    (0.080, 3.0, 'reading gap'),     # 80 ms: at 60 rad/s it may have turned 0.8 turn
+    (0.001, 0.5, 'implies 500'),     # half a radian in a millisecond: not a spool
+])
+def test_host_observer_refuses_what_it_cannot_unwrap(gap, step, refused):
+    be = StampedBackend()
+    loop = make_loop(be, control_location='host')
+    for k in range(20):  # a still spool, read every millisecond
+        be.reading_time = k * 0.001
+        loop.step()
+    assert loop.set_length_reference(0, 0.25) is None
+    assert loop.snapshot().length_referenced[0]
+    be.reading_time += gap
+    be.hall = (be.hall + step) % (2 * math.pi)
+    loop.step()
+    snap = loop.snapshot()
+    if refused is None:
+        assert snap.length_referenced[0]
+        assert snap.spool_angle[0] == pytest.approx(step)
+    else:
+        # Never silently wrong: unreferenced, and the reason says why.
+        assert not snap.length_referenced[0]
+        assert refused in loop.length_status[0] and 'unreferenced' in loop.length_status[0]

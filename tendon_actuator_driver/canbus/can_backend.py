@@ -732,7 +732,14 @@ class CanBackend(Backend):
             if gap < m // 2:  # a larger one is a restart or a repeat, not frames lost
                 a.stats.status_lost += gap
         # The board's turn count wraps at 256: a step is the nearest of its aliases.
-        if a.turns_wire is None or st.hall_error:
+        if st.hall_error:
+            pass
+        elif a.turns_wire is None and math.isfinite(a.multi_turn):
+            # The board's count restarted (a reset): carry on from the angle we had, as a
+            # single-turn observer would, by the nearest alias of the new reading.
+            prev = a.multi_turn / p.HALL_RAD_PER_COUNT
+            a.turns = int(round((prev - st.hall_counts) / p.HALL_COUNTS))
+        elif a.turns_wire is None:
             a.turns = st.turns - 256 if st.turns >= 128 else st.turns
         else:
             a.turns += (st.turns - a.turns_wire + 128) % 256 - 128

@@ -677,8 +677,10 @@ class ControlLoop(Procedures):
         before = ob.cumulative_angle.copy()
         ob.update(sample.hall_angle, ok, dt, multi_turn=multi, counted=counted)
         with np.errstate(invalid='ignore', divide='ignore'):
-            speed = np.abs(ob.cumulative_angle - before) / gap
-            too_fast = fresh & ~too_long & np.isfinite(gap) & (gap > 0) & (
+            # Readings are stamped on arrival: a burst of them arrives closer together than
+            # they were taken, at least a control period apart in host mode.
+            speed = np.abs(ob.cumulative_angle - before) / np.maximum(gap, self.period)
+            too_fast = fresh & ~too_long & ~counted & np.isfinite(gap) & (
                 speed > MAX_SPOOL_SPEED)
         self._reading_time = np.where(fresh, rt, self._reading_time)
         for i in np.flatnonzero(too_long | too_fast):
