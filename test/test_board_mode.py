@@ -152,3 +152,37 @@ def test_board_mode_matches_the_sim_step_response():
         want = sim_t[int(t * 1000)]
         got = can_t[np.argmin(np.abs(can_t[:, 0] - t)), 1]
         assert got == pytest.approx(want, rel=0.02), t
+
+
+@pytest.mark.parametrize('action', ['ramp', 'cut'])
+def test_setpoint_watchdog_holds_then_acts(bench, action):
+    emu, be = bench()
+    be.configure_actuator(0, {'kp': 0.008, 'ki': 0.03, 'kff': 1 / 465, 'kv': 14.0,
+                              'i_limit': 0.15, 'i_band': 3.0, 'load_cell_offset': 0.5,
+                              'setpoint_hold': 0.3, 'setpoint_ramp': 200.0,
+                              'setpoint_action': 1.0 if action == 'ramp' else 0.0})
+    wait_until(lambda: be.board_configured(0), what='configured')
+    on = np.array([True, False])
+
+    def stream(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            be.write_commands(np.array([100.0, 0.0]), np.zeros(2), np.zeros(2, bool), on)
+            time.sleep(0.002)
+    stream(2.0)
+    held = emu.plant.tension[0]
+    assert held == pytest.approx(100.0, abs=8.0)
+    time.sleep(0.2)  # a host stall shorter than the hold: nothing changes
+    b = emu.board(1)
+    assert b.enabled and not b.watchdog and b.setpoint == pytest.approx(100.0)
+    assert emu.plant.tension[0] == pytest.approx(held, abs=3.0)
+    time.sleep(0.25)  # past the hold
+    b = emu.board(1)
+    assert b.watchdog
+    if action == 'ramp':
+        assert b.enabled and b.setpoint < 100.0
+        wait_until(lambda: not emu.board(1).enabled, 2.0, 'cut once at 0 N')
+    else:
+        assert not b.enabled
+    stream(0.05)  # setpoints again: it drives again, no stale ramp left
+    assert emu.board(1).enabled and not emu.board(1).watchdog
