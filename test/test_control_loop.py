@@ -429,3 +429,22 @@ def test_host_observer_refuses_what_it_cannot_unwrap(gap, step, refused):
         # Never silently wrong: unreferenced, and the reason says why.
         assert not snap.length_referenced[0]
         assert refused in loop.length_status[0] and 'unreferenced' in loop.length_status[0]
+
+
+@pytest.mark.parametrize('late_periods, level', [
+    ([0.1] * 1000, 'ok'),                 # on time
+    ([0.1] * 900 + [3.0] * 100, 'warn'),  # 10 % late
+    ([3.0] * 600 + [0.1] * 400, 'error'),  # most of them late
+    ([0.1] * 999 + [80.0], 'error'),      # fallen far behind just now
+])
+def test_diagnostics_warn_on_missed_deadlines(late_periods, level):
+    from tendon_actuator_driver.runtime.diagnostics import deadline_health
+    be = ScriptedBackend()
+    be.simulated = False  # hardware: its deadlines are real
+    loop = make_loop(be)
+    for x in late_periods:
+        loop.counters.record_wakeup(x * loop.period)
+    got, message, missed = deadline_health(loop)
+    assert got == level, message
+    if level != 'ok':
+        assert 'cycles' in message

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Dict, List, Optional, Sequence
 
+import numpy as np
+
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
 from .control_loop import (MODE_DISABLED, MODE_NAMES, MODE_TENSION, NO_REFERENCE,
@@ -16,6 +18,29 @@ from .control_loop import (MODE_DISABLED, MODE_NAMES, MODE_TENSION, NO_REFERENCE
 
 _LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
            'error': DiagnosticStatus.ERROR}
+
+#: Control deadlines: over this fraction of the recent cycles late, WARN; over
+#: DEADLINE_ERROR, or the latest cycle this many periods late, ERROR.
+DEADLINE_WINDOW = 1000
+DEADLINE_WARN = 0.05
+DEADLINE_ERROR = 0.5
+BEHIND_PERIODS = 50
+
+
+def deadline_health(loop: ControlLoop) -> tuple:
+    """(level, message, missed fraction) of the loop's recent control deadlines."""
+    late = loop.counters.lateness()[-DEADLINE_WINDOW:]
+    if late.size == 0 or loop.backend.simulated:  # a sim catches up: its time just waits
+        return 'ok', '', 0.0
+    period = loop.period / (loop.real_time_factor or 1.0)
+    missed = float(np.mean(late > period))
+    if missed > DEADLINE_ERROR or late[-1] > BEHIND_PERIODS * period:
+        return 'error', (f'control loop far behind: {missed:.0%} of the last {late.size} '
+                         f'cycles late, the latest by {late[-1] * 1e3:.0f} ms'), missed
+    if missed > DEADLINE_WARN:
+        return 'warn', (f'control deadlines missed: {missed:.0%} of the last {late.size} '
+                        'cycles'), missed
+    return 'ok', '', missed
 
 
 def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: ControlLoop,
@@ -25,6 +50,7 @@ def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: Con
     """One status per actuator of `loop`; `extra`: the backend's own values per actuator."""
     c = loop.counters
     running = loop.running
+    deadlines = deadline_health(loop) if running else ('ok', '', 0.0)
     statuses = []
     for i, name in enumerate(names):
         faults = int(loop.faults[i])
@@ -35,6 +61,8 @@ def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: Con
             level, message = 'error', f'fault: {describe_faults(faults)}'
         elif not running:
             level, message = 'warn', 'inactive: control loop not running'
+        elif deadlines[0] != 'ok':
+            level, message = deadlines[0], deadlines[1]
         elif tripped:
             level, message = 'warn', 'command watchdog tripped: no tension command'
         elif snap is not None and not snap.measured[i]:
@@ -58,6 +86,7 @@ def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: Con
             'faults latched': str(int(c.faults_latched[i])),
             'length': loop.length_status[i],
             'control deadlines missed': str(c.deadlines_missed),
+            'control deadlines missed, recent (%)': f'{deadlines[2] * 100:.1f}',
             'host stalls': str(c.host_stalls),
             'longest stall (s)': f'{c.longest_stall:.3f}',
             'control loop scheduling': loop.priority_error or (
