@@ -58,6 +58,7 @@ def healthy(st) -> bool:
     return st.level == DiagnosticStatus.OK or st.message.startswith(
         ('control deadlines missed', 'control loop far behind'))
 
+
 def harness() -> int:
     """Run the driver as its executable does, with its emulated boards in reach."""
     import can
