@@ -247,7 +247,8 @@ def driver_child(report: str) -> int:
     if 'backend' in made:
         log = made['backend'].emulator.command_log()
         out['commands'] = {'t': [c.timestamp for c in log], 'node': [c.node_id for c in log],
-                           'duty': [c.duty for c in log]}
+                           'duty': [c.duty for c in log], 'tension': [c.tension for c in log],
+                           'taken': [c.taken for c in log]}
     if 'loop' in made:
         c = made['loop'].counters
         out['loop'] = {'cycles': c.cycles, 'missed': c.deadlines_missed,
@@ -257,7 +258,7 @@ def driver_child(report: str) -> int:
     return code
 
 
-def yaml_params(n: int, path: Path) -> List[str]:
+def yaml_params(n: int, path: Path, location: str = 'host') -> List[str]:
     import yaml
     names = [f'act{i}' for i in range(n)]
     params = {'actuators': names, 'control_rate': RATE, 'can.emulate': True,
@@ -265,18 +266,19 @@ def yaml_params(n: int, path: Path) -> List[str]:
     for name in names:
         params[f'{name}.max_setpoint_rate'] = 1.0e6  # a step shows in one cycle's duty
         params[f'{name}.state_rate'] = 100.0
+        params[f'{name}.control_location'] = location
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
     return names
 
 
-def latency(n: int, steps: int, spacing: float) -> dict:
+def latency(n: int, steps: int, spacing: float, location: str = 'host') -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
     from tendon_actuator_msgs.msg import ActuatorState
 
     tmp = Path(tempfile.mkdtemp(prefix='bench_driver_'))
-    names = yaml_params(n, tmp / 'params.yaml')
+    names = yaml_params(n, tmp / 'params.yaml', location)
     report = tmp / 'report.json'
     log = open(tmp / 'driver.log', 'w')
     proc = subprocess.Popen([sys.executable, __file__, '--driver-child', str(report),
@@ -339,14 +341,20 @@ def latency(n: int, steps: int, spacing: float) -> dict:
     t = np.array(data['commands']['t'])
     board = np.array(data['commands']['node'])
     duty = np.array(data['commands']['duty'])
+    tension = np.array(data['commands']['tension'])
+    taken = np.array(data['commands']['taken'])
     arrivals = np.array(data['arrivals']).reshape(-1, 3)
-    lat, to_node, clear, missing = [], [], [], 0
+    lat, to_node, clear, missing, applied = [], [], [], 0, []
     spans = probe_result['spans']
     for before, _, k, value in sent:
         idx = np.flatnonzero(board == k)
         tk, dk = t[idx], duty[idx]
-        jump = np.diff(dk) * (1.0 if value == HIGH else -1.0)
-        hit = np.flatnonzero((tk[1:] > before) & (jump > JUMP))
+        if location == 'board':  # the setpoint frame that carries the new tension
+            hit = np.flatnonzero((tk[1:] > before)
+                                 & (np.abs(tension[idx][1:] - value) < 0.05))
+        else:
+            jump = np.diff(dk) * (1.0 if value == HIGH else -1.0)
+            hit = np.flatnonzero((tk[1:] > before) & (jump > JUMP))
         # Found only before the next command to this actuator: a step seen later is the
         # next one, this one lost on the way (best effort), not late.
         if hit.size == 0 or tk[1 + hit[0]] - before > n * spacing:
@@ -354,6 +362,7 @@ def latency(n: int, steps: int, spacing: float) -> dict:
             continue
         on_bus = tk[1 + hit[0]]
         lat.append(on_bus - before)
+        applied.append(taken[idx][1 + hit[0]] - before)
         got = arrivals[(arrivals[:, 0] > before) & (arrivals[:, 1] == k)
                        & (arrivals[:, 2] == value), 0]
         to_node.append(got[0] - before if got.size and got[0] <= on_bus else np.nan)
@@ -364,6 +373,7 @@ def latency(n: int, steps: int, spacing: float) -> dict:
     lat, clear, to_node = np.array(lat), np.array(clear, dtype=bool), np.array(to_node)
     arrived = np.isfinite(to_node)
     return {'n': n, 'steps': len(sent), 'latency': percentiles_ms(lat),
+            'to_board': percentiles_ms(np.array(applied)), 'location': location,
             'to_node': percentiles_ms(to_node[arrived]),
             'to_bus': percentiles_ms((lat - to_node)[arrived]),
             'unstalled': {'count': int(clear.sum()), **percentiles_ms(lat[clear])},

@@ -65,6 +65,9 @@ class CommandChange:
     enable: bool
     tension: float = math.nan
     """The commanded tension (N); NaN for a duty."""
+    taken: float = math.nan
+    """When the board took the command into its loop (s since the epoch, `time.time()`):
+    from then on its next loop step applies it."""
 
 
 @dataclass

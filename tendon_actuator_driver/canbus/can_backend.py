@@ -194,8 +194,8 @@ class CanBackend(Backend):
                 f"{(bitrate or p.BITRATE) / 1e6:g} Mbit/s is above 100 %: "
                 f"{self.budget.total_frames_per_s:.0f} frames/s ({f['status']:.0f} status, "
                 f"{f['duty'] + f['setpoint']:.0f} commands) for {self.n} actuators; lower "
-                f"their state_rate, set control_location 'board' (status then follows "
-                f"state_rate), or put the actuators on two buses")
+                f"their state_rate (in board mode the status follows it), move host-mode "
+                f"ones to control_location 'board', or put the actuators on two buses")
         self.node_ids = ids
         self.emulate = bool(emulate)
         self.interface = "virtual" if self.emulate else interface

@@ -488,7 +488,7 @@ class ActuatorBoardEmulator:
                    or (not duty_mode and tension != b.cmd_tension))
         if self._commands is not None and changed:
             self._commands.append(CommandChange(msg.timestamp, b.node_id, duty, enable,
-                                                tension))
+                                                tension, time.time()))
         if duty_mode:
             self.law.command_duty(b.index, duty, enable, now)
             b.cmd_duty = duty
