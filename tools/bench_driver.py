@@ -238,9 +238,9 @@ def driver_child(report: str) -> int:
     arrivals: List[tuple] = []
     take = ActuatorNode._command_callback
 
-    def noted(self, index: int, value: float) -> None:
+    def noted(self, index: int, value: float, *rest) -> None:
         arrivals.append((time.time(), index + 1, value))
-        take(self, index, value)
+        take(self, index, value, *rest)
     ActuatorNode._command_callback = noted
     code = run(Factory(), [sys.argv[0]] + sys.argv[sys.argv.index('--ros-args'):])
     out: dict = {'code': code, 'arrivals': arrivals}
