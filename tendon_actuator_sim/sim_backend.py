@@ -50,6 +50,8 @@ class SimBackend(Backend):
         self.law = BoardLaw(self.n)
         """What the boards would run in board mode; settings come by configure_actuator."""
         self._settings: List[Dict[str, float]] = [{} for _ in range(self.n)]
+        self._out = np.zeros(self.n)
+        self._boards = False
 
     def open(self) -> None:
         self.plant = Plant(self.n, self.params, dt=self.dt, seed=self.seed, slack=self.slack)
@@ -61,6 +63,7 @@ class SimBackend(Backend):
         known = {k: float(v) for k, v in settings.items()}
         self._settings[index].update(known)
         self.law.configure(index, known)
+        self._boards = self._boards or 'kp' in known  # the loop's board settings
 
     def close(self) -> None:
         if self.plant is not None:
@@ -70,6 +73,13 @@ class SimBackend(Backend):
     def read(self) -> SensorSample:
         s = self.plant.sensors()
         law = self.law
+        # The board's loop step, on what the sensors read now and the last command it
+        # got (a board applies a setpoint at its next step); its duty drives the coming
+        # period, and its terms go with this reading.
+        one = np.ones(self.n, dtype=bool)
+        if self._boards:  # only when a board closes a loop (host mode: plain duty, cheap)
+            self._out = law.step(s.load_cell_v, s.hall_angle, np.isfinite(s.hall_angle), one,
+                                 one, self.plant.t, self.dt)
         c = law.controller
         board = law.tension_mode
         terms = {'p': c.p_term, 'i': c.i_term + c.transfer, 'd': c.d_term,
@@ -77,7 +87,8 @@ class SimBackend(Backend):
         return SensorSample(stamp=self.plant.t, load_cell_v=s.load_cell_v,
                             hall_angle=s.hall_angle, motor_current=s.motor_current,
                             valid=self._valid,
-                            multi_turn_angle=np.where(law.observer.initialised,
+                            multi_turn_angle=np.where(law.observer.initialised
+                                                      & self._boards,
                                                       law.multi_turn_angle, np.nan),
                             control_terms={k: np.where(board, v, 0.0)
                                            for k, v in terms.items()})
@@ -87,7 +98,8 @@ class SimBackend(Backend):
 
     def write_commands(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
                        enable: np.ndarray) -> None:
-        # The board's loop step on what the sensors read now, then one plant period.
+        # Duty goes to the motor at once (host mode, procedures), as a board drives it; a
+        # tension setpoint reaches the board's loop at its next step (read()).
         law = self.law
         t = self.plant.t
         for i in range(self.n):
@@ -95,11 +107,9 @@ class SimBackend(Backend):
                 law.command_duty(i, float(duty[i]), bool(enable[i]), t)
             else:
                 law.command_tension(i, float(tension[i]), bool(enable[i]), t)
-        s = self.plant.sensors()
-        ok = np.isfinite(s.hall_angle)
-        out = law.step(s.load_cell_v, s.hall_angle, ok, np.ones(self.n, dtype=bool),
-                       np.ones(self.n, dtype=bool), t + self.dt, self.dt)
-        self.plant.step(out)
+        lim = law.duty_limit
+        direct = np.where(enable, np.clip(duty, -lim, lim), 0.0)
+        self.plant.step(np.where(duty_mode, direct, self._out))
 
     def diagnostics(self) -> List[Dict[str, str]]:
         if self.plant is None:

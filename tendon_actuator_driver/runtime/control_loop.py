@@ -84,6 +84,7 @@ class ControlLoop(Procedures):
         self._state_period = np.zeros(n)
         self._board = np.zeros(n, dtype=bool)
         self._located = np.zeros(n, dtype=bool)
+        self._host_closed = True
         """Where the board closes the loop (control_location 'board' on a backend that can)."""
         self._hold = np.zeros(n)
         self._reading_time = np.full(n, math.nan)
@@ -464,8 +465,12 @@ class ControlLoop(Procedures):
             # slack tendon whose load cell reads a hair below zero.
             closed = tension_mode & valid & (self._setpoint > 0.0) & ~self._board
             measured = np.where(valid, self._tension, self._setpoint)
-            duty = self.controller.update(
-                self._setpoint, measured, self.observer.velocity, closed, dt)
+            if closed.any() or self._host_closed:
+                duty = self.controller.update(
+                    self._setpoint, measured, self.observer.velocity, closed, dt)
+            else:  # nothing closes here, nor did (board mode): its state is clear already
+                duty = np.zeros(self.n)
+            self._host_closed = bool(closed.any())
             ramp = self._open_loop_rate * dt
             self._open_loop_duty += np.clip(self._open_loop_target - self._open_loop_duty,
                                             -ramp, ramp)
