@@ -53,8 +53,11 @@ REPLY = '@@'  # marks the harness's replies on its stdout
 
 
 def healthy(st) -> bool:
-    """OK, or only late control deadlines: this shared test host misses many (the
-    diagnostics say so, as they should), which is no fault of the actuator."""
+    """Tell whether a status is OK, or shows only late control deadlines.
+
+    This shared test host misses many (the diagnostics say so, as they should), which is
+    no fault of the actuator.
+    """
     return st.level == DiagnosticStatus.OK or st.message.startswith(
         ('control deadlines missed', 'control loop far behind'))
 

@@ -160,8 +160,11 @@ class EmulatedBoard:
         return new
 
     def count_gap(self, group_key: int, counter: int) -> None:
-        """The counter-gap rule: a gap of 1..127 is that many commands lost; 128..255 is a
-        repeat or a restart of the sender, not counted."""
+        """Count the commands lost before `counter`, by the counter-gap rule.
+
+        A gap of 1..127 is that many commands lost; 128..255 is a repeat or a restart of
+        the sender, not counted.
+        """
         last = self.cmd_counter.get(group_key)
         if last is not None:
             gap = (counter - last - 1) & 0xFF
@@ -182,8 +185,11 @@ def settings_of(config: Mapping[int, float]) -> Dict[str, float]:
 def answer_config(b: EmulatedBoard, w: p.ConfigWrite, now: float,
                   ranges: Mapping[int, Tuple[float, float, float]]
                   ) -> Tuple[List[p.CanFrame], Optional[Dict[int, float]]]:
-    """The board's answer to one CONFIG write: frames to send, and the settings a COMMIT
-    put into effect (None when nothing took effect)."""
+    """Answer one CONFIG write as a board does.
+
+    Returns the frames to send, and the settings a COMMIT put into effect (None when
+    nothing took effect).
+    """
     node = b.node_id
     key = w.key
     if key == p.ConfigKey.COMMIT:

@@ -345,9 +345,12 @@ class CanBackend(Backend):
 
     def write_commands(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
                        enable: np.ndarray) -> None:
-        """Send every group its command: a duty frame every call to a group of host-mode
-        actuators, else a setpoint frame when it changed (at most `setpoint_rate` per
-        second) and at least every SETPOINT_KEEPALIVE; timed-out actuators get disabled."""
+        """Send every group its command; timed-out actuators get disabled.
+
+        A duty frame every call to a group of host-mode actuators, else a setpoint frame
+        when it changed (at most `setpoint_rate` per second) and at least every
+        SETPOINT_KEEPALIVE.
+        """
         n = self.n
         tension = np.broadcast_to(np.asarray(tension, dtype=float), (n,))
         duty = np.broadcast_to(np.asarray(duty, dtype=float), (n,))

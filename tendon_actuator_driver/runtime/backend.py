@@ -89,16 +89,20 @@ class Backend(abc.ABC):
 
     def write_commands(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
                        enable: np.ndarray) -> None:
-        """Send one command per actuator: a tension setpoint (N) that the device follows
-        with its own controller where not `duty_mode`, else `duty` as `write` does.
+        """Send one command per actuator: a tension setpoint, or a duty.
 
-        Only for backends with `board_control`; a simulated one advances one period here.
+        Where not `duty_mode`, a tension setpoint (N) that the device follows with its own
+        controller; else `duty` as `write` does. Only for backends with `board_control`;
+        a simulated one advances one period here.
         """
         raise NotImplementedError(f'{type(self).__name__} does not close the loop itself')
 
     def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
-        """Pass device-side settings (limits, watchdog; in board mode the controller's gains
-        and limits, SI names of ``canbus.protocol.SETTINGS``) to actuator `index`."""
+        """Pass device-side settings to actuator `index`; default: none.
+
+        Limits and watchdog; in board mode the controller's gains and limits too (SI
+        names of ``canbus.protocol.SETTINGS``).
+        """
 
     def clear_faults(self, index: int) -> bool:
         """Ask actuator `index`'s device to clear its own faults; True when it did."""

@@ -118,8 +118,11 @@ class BoardLaw:
     # ----------------------------------------------------------------- one loop step
     @property
     def multi_turn_angle(self) -> np.ndarray:
-        """The board's multi-turn spool angle (rad): the first reading plus the turns
-        counted since; its whole turns go in the status frame."""
+        """The board's multi-turn spool angle (rad).
+
+        The first reading plus the turns counted since; its whole turns go in the status
+        frame.
+        """
         return self._origin + self.observer.cumulative_angle
 
     def whole_turns(self) -> np.ndarray:

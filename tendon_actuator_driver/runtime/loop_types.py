@@ -166,9 +166,11 @@ class Counters:
 
 
 def board_settings(s: ActuatorSettings) -> Dict[str, float]:
-    """What a board-mode device needs to run the loop as this loop would (SI names of the
-    protocol's SETTINGS): the controller's gains and limits, the load cell, the spool, the
-    setpoint rate limit and the setpoint watchdog."""
+    """Return what a board-mode device needs to run the loop as this loop would.
+
+    SI names of the protocol's SETTINGS: the controller's gains and limits, the load cell,
+    the spool, the setpoint rate limit and the setpoint watchdog.
+    """
     out = {k: float(v) for k, v in vars(s.gains).items()}
     out.update(duty_limit=min(abs(s.max_duty), 1.0), max_setpoint_rate=s.max_setpoint_rate,
                load_cell_gain=s.load_cell_gain, load_cell_offset=s.load_cell_offset,

@@ -115,8 +115,11 @@ class BusBudget:
 
 
 def status_rate(location: str, state_rate_hz: float, control_rate_hz: float) -> float:
-    """The status rate a board is configured with: the control rate when the host closes
-    the loop, else the actuator's state rate (never above the control rate)."""
+    """Return the status rate a board is configured with (Hz).
+
+    The control rate when the host closes the loop, else the actuator's state rate (never
+    above the control rate).
+    """
     if location == HOST:
         return control_rate_hz
     return min(state_rate_hz, control_rate_hz)
