@@ -331,7 +331,8 @@ def test_device_fault_and_comms_timeout_reach_diagnostics_with_zero_duty(driver,
     m = w.wait_state('a', lambda m: m.faults & ActuatorState.FAULT_DEVICE, 3.0,
                      'device fault latched')
     assert m.mode == ActuatorState.MODE_FAULT and m.duty == 0.0
-    st, v = w.wait_diag('a', lambda st, v: st.level == DiagnosticStatus.ERROR, 3.0,
+    st, v = w.wait_diag('a', lambda st, v: st.level == DiagnosticStatus.ERROR
+                        and 'device fault' in st.message, 3.0,
                         'device fault on /diagnostics')
     assert 'device fault' in st.message
     assert v['device faults'] == '0x00000001 OVERCURRENT'
@@ -355,7 +356,8 @@ def test_device_fault_and_comms_timeout_reach_diagnostics_with_zero_duty(driver,
     m = w.wait_state('b', lambda m: m.faults & ActuatorState.FAULT_COMMS_TIMEOUT, 3.0,
                      'comms timeout latched')
     assert m.mode == ActuatorState.MODE_FAULT and m.duty == 0.0
-    st, v = w.wait_diag('b', lambda st, v: st.level == DiagnosticStatus.ERROR, 3.0,
+    st, v = w.wait_diag('b', lambda st, v: st.level == DiagnosticStatus.ERROR
+                        and 'comms timeout' in st.message, 3.0,
                         'comms timeout on /diagnostics')
     assert 'comms timeout' in st.message and v['can link'] == 'timeout (latched)'
     # The silent board still hears: it is told zero duty, disabled.

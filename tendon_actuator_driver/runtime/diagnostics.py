@@ -22,6 +22,8 @@ _LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
 #: Control deadlines: over this fraction of the recent cycles late, WARN; over
 #: DEADLINE_ERROR, or the latest cycle this many periods late, ERROR.
 DEADLINE_WINDOW = 1000
+DEADLINE_MIN_CYCLES = 200
+"""Fewer recent cycles than this (just started) tell nothing yet."""
 DEADLINE_WARN = 0.05
 DEADLINE_ERROR = 0.5
 BEHIND_PERIODS = 50
@@ -30,7 +32,7 @@ BEHIND_PERIODS = 50
 def deadline_health(loop: ControlLoop) -> tuple:
     """(level, message, missed fraction) of the loop's recent control deadlines."""
     late = loop.counters.lateness()[-DEADLINE_WINDOW:]
-    if late.size == 0 or loop.backend.simulated:  # a sim catches up: its time just waits
+    if late.size < DEADLINE_MIN_CYCLES or loop.backend.simulated:  # a sim catches up
         return 'ok', '', 0.0
     period = loop.period / (loop.real_time_factor or 1.0)
     missed = float(np.mean(late > period))
