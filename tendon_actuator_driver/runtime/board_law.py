@@ -144,6 +144,12 @@ class BoardLaw:
             self._origin[first] = np.asarray(hall_angle, dtype=float)[first]
         y = self.load_cell_gain * (np.asarray(load_cell_v, dtype=float) - self.load_cell_offset)
         self.tension = np.where(ok, y, self.tension)
+        if not self.enable.any() and not self._was_closing.any() and not self._was_closed:
+            # Nothing drives, nor did: only the turns are counted (the rest is at rest).
+            self.setpoint[:] = 0.0
+            self.limited[:] = False
+            self.output = np.zeros(self.n)
+            return self.output.copy()
 
         # Setpoint watchdog (tension mode): hold, then ramp to zero or cut.
         tm = self.tension_mode & self.enable
