@@ -1,9 +1,12 @@
 """The sim backend: the plant model behind the driver's own node.
 
 `SimBackend` steps every actuator's plant together, as arrays, by one control period on
-each `write()`. The node, the control loop and every interface are the driver's: only
-this seam differs, so a robot switches between bench and simulation by the executable
-it launches, with the same YAML file.
+each `write()` or `write_commands()`. It behaves as a board-mode actuator: given tension
+setpoints it runs the boards' own law (`runtime.board_law.BoardLaw`: the core controller
+and observer) inside the backend at the control rate, as the emulated CAN boards do.
+The node, the control loop and every interface are the driver's: only this seam differs,
+so a robot switches between bench and simulation by the executable it launches, with the
+same YAML file.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import numpy as np
 
 from tendon_actuator_driver.core.errors import ConfigurationError
 from tendon_actuator_driver.runtime.backend import Backend, SensorSample
+from tendon_actuator_driver.runtime.board_law import BoardLaw
 from tendon_actuator_driver.core.plant import Plant, PlantParams
 from tendon_actuator_driver.runtime.params import ParamSpec
 
@@ -27,6 +31,7 @@ class SimBackend(Backend):
     """Simulated actuators: the plant model, with the bench's sensor departures."""
 
     simulated = True
+    board_control = True
 
     def __init__(self, names: Sequence[str], dt: float,
                  params: Optional[Sequence[PlantParams]] = None,
@@ -43,9 +48,23 @@ class SimBackend(Backend):
         self.clock_rate = clock_rate
         self.plant: Optional[Plant] = None
         self._valid = np.ones(self.n, dtype=bool)
+        self.law = BoardLaw(self.n)
+        """What the boards would run in board mode; settings come by configure_actuator."""
+        self._settings: List[Dict[str, float]] = [{} for _ in range(self.n)]
+        self._out = np.zeros(self.n)
+        self._boards = False
 
     def open(self) -> None:
         self.plant = Plant(self.n, self.params, dt=self.dt, seed=self.seed, slack=self.slack)
+        self.law = BoardLaw(self.n)
+        for i, s in enumerate(self._settings):
+            self.law.configure(i, s)
+
+    def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
+        known = {k: float(v) for k, v in settings.items()}
+        self._settings[index].update(known)
+        self.law.configure(index, known)
+        self._boards = self._boards or 'kp' in known  # the loop's board settings
 
     def close(self) -> None:
         if self.plant is not None:
@@ -54,12 +73,44 @@ class SimBackend(Backend):
 
     def read(self) -> SensorSample:
         s = self.plant.sensors()
+        law = self.law
+        # The board's loop step, on what the sensors read now and the last command it
+        # got (a board applies a setpoint at its next step); its duty drives the coming
+        # period, and its terms go with this reading.
+        one = np.ones(self.n, dtype=bool)
+        if self._boards:  # only when a board closes a loop (host mode: plain duty, cheap)
+            self._out = law.step(s.load_cell_v, s.hall_angle, np.isfinite(s.hall_angle), one,
+                                 one, self.plant.t, self.dt)
+        c = law.controller
+        board = law.tension_mode
+        terms = {'p': c.p_term, 'i': c.i_term + c.transfer, 'd': c.d_term,
+                 'damping': c.damping_term, 'ff': c.ff_term}
         return SensorSample(stamp=self.plant.t, load_cell_v=s.load_cell_v,
                             hall_angle=s.hall_angle, motor_current=s.motor_current,
-                            valid=self._valid)
+                            valid=self._valid,
+                            multi_turn_angle=np.where(law.observer.initialised
+                                                      & self._boards,
+                                                      law.multi_turn_angle, np.nan),
+                            control_terms={k: np.where(board, v, 0.0)
+                                           for k, v in terms.items()})
 
     def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
-        self.plant.step(np.where(enable, duty, 0.0))
+        self.write_commands(np.zeros(self.n), duty, np.ones(self.n, dtype=bool), enable)
+
+    def write_commands(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
+                       enable: np.ndarray) -> None:
+        # Duty goes to the motor at once (host mode, procedures), as a board drives it; a
+        # tension setpoint reaches the board's loop at its next step (read()).
+        law = self.law
+        t = self.plant.t
+        for i in range(self.n):
+            if duty_mode[i]:
+                law.command_duty(i, float(duty[i]), bool(enable[i]), t)
+            else:
+                law.command_tension(i, float(tension[i]), bool(enable[i]), t)
+        lim = law.duty_limit
+        direct = np.where(enable, np.clip(duty, -lim, lim), 0.0)
+        self.plant.step(np.where(duty_mode, direct, self._out))
 
     def diagnostics(self) -> List[Dict[str, str]]:
         if self.plant is None:

@@ -91,11 +91,12 @@ def test_duty_never_exceeds_its_limit_whatever_the_gains(sim_loop):
     sim_loop.apply_settings(0, replace(default_settings(), max_duty=0.3,
                                        gains=replace(default_settings().gains, kp=1.0,
                                                      ki=100.0, kff=0.1)))
+    # What reaches the motor: the plant's input, whether the board (default) or the host
+    # closes the loop.
     written = []
-    backend = sim_loop.backend
-    original = backend.write
-    backend.write = lambda duty, enable: (written.append(np.array(duty)),
-                                          original(duty, enable))
+    plant = sim_loop.backend.plant
+    original = plant.step
+    plant.step = lambda duty: (written.append(np.array(duty)), original(duty))
     sim_loop.enable(0, True)
     for target in (300.0, 0.0, 250.0):
         sim_loop.command(0, target)
@@ -204,17 +205,24 @@ def test_watchdog_applies_its_action(sim_loop, action):
     assert sim_loop.modes[0] == MODE_TENSION
 
 
-def test_gain_change_is_bumpless(sim_loop):
+@pytest.mark.parametrize('location', ['board', 'host'])
+def test_gain_change_is_bumpless(sim_loop, location):
+    sim_loop.apply_settings(0, replace(sim_loop.settings[0], control_location=location))
+    applied = []
+    plant = sim_loop.backend.plant
+    original = plant.step
+    plant.step = lambda duty: (applied.append(float(duty[0])), original(duty))
     sim_loop.enable(0, True)
     sim_loop.command(0, 120.0)
     run(sim_loop, 1.0)
-    before = sim_loop.snapshot().duty[0]
+    before = applied[-1]
     s = sim_loop.settings[0]
     sim_loop.apply_settings(0, replace(s, gains=replace(s.gains, kp=s.gains.kp * 3,
                                                         ki=s.gains.ki * 2)))
     run(sim_loop, 0.001)
-    after = sim_loop.snapshot().duty[0]
-    assert abs(after - before) < 0.01
+    assert abs(applied[-1] - before) < 0.01
+    if location == 'board':  # the gains reached the board's own controller
+        assert sim_loop.backend.law.controller.kp[0] == pytest.approx(s.gains.kp * 3)
 
 
 def test_stop_leaves_motors_unpowered(sim_loop):
@@ -382,3 +390,61 @@ def test_a_dead_loop_leaves_nothing_enabled():
     assert 'not active' in loop.enable(0, True)
     with pytest.raises(Refused):
         loop.begin_procedure(0, 'tare')
+
+
+class StampedBackend(ScriptedBackend):
+    """Readings with the time each was taken: a stalled link delivers a late one."""
+
+    def __init__(self) -> None:
+        super().__init__(1)
+        self.reading_time = 0.0
+
+    def read(self) -> SensorSample:
+        s = super().read()
+        s.reading_time = np.array([self.reading_time])
+        return s
+
+
+@pytest.mark.parametrize('gap, step, refused', [
+    (0.001, 0.03, None),             # 30 rad/s over 1 ms: a fast but physical spool
+    (0.080, 3.0, 'reading gap'),     # 80 ms: at 60 rad/s it may have turned 0.8 turn
+    (0.001, 0.5, 'implies 500'),     # half a radian in a millisecond: not a spool
+])
+def test_host_observer_refuses_what_it_cannot_unwrap(gap, step, refused):
+    be = StampedBackend()
+    loop = make_loop(be, control_location='host')
+    for k in range(20):  # a still spool, read every millisecond
+        be.reading_time = k * 0.001
+        loop.step()
+    assert loop.set_length_reference(0, 0.25) is None
+    assert loop.snapshot().length_referenced[0]
+    be.reading_time += gap
+    be.hall = (be.hall + step) % (2 * math.pi)
+    loop.step()
+    snap = loop.snapshot()
+    if refused is None:
+        assert snap.length_referenced[0]
+        assert snap.spool_angle[0] == pytest.approx(step)
+    else:
+        # Never silently wrong: unreferenced, and the reason says why.
+        assert not snap.length_referenced[0]
+        assert refused in loop.length_status[0] and 'unreferenced' in loop.length_status[0]
+
+
+@pytest.mark.parametrize('late_periods, level', [
+    ([0.1] * 1000, 'ok'),                 # on time
+    ([0.1] * 900 + [3.0] * 100, 'warn'),  # 10 % late
+    ([3.0] * 600 + [0.1] * 400, 'error'),  # most of them late
+    ([0.1] * 999 + [80.0], 'error'),      # fallen far behind just now
+])
+def test_diagnostics_warn_on_missed_deadlines(late_periods, level):
+    from tendon_actuator_driver.runtime.diagnostics import deadline_health
+    be = ScriptedBackend()
+    be.simulated = False  # hardware: its deadlines are real
+    loop = make_loop(be)
+    for x in late_periods:
+        loop.counters.record_wakeup(x * loop.period)
+    got, message, missed = deadline_health(loop)
+    assert got == level, message
+    if level != 'ok':
+        assert 'cycles' in message
