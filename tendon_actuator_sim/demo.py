@@ -29,8 +29,14 @@ from tendon_actuator_driver.runtime.signals import stop_on_signal
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--config', type=Path, default=None, help='actuator YAML file')
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0] + ' Starts its own sim node (no hardware, no '
+        'other node needed) and stops it at the end.',
+        epilog='examples: ros2 run tendon_actuator demo; ros2 run tendon_actuator demo '
+               '--steps 100 200 --hold 3')
+    parser.add_argument('--config', type=Path, default=None,
+                        help="the sim's parameters file (default: the package's "
+                             'two_actuators.yaml)')
     parser.add_argument('--actuator', default='biceps', help='actuator to step')
     parser.add_argument('--steps', type=float, nargs='+', default=[50.0, 150.0, 300.0, 100.0],
                         help='tension setpoints (N)')

@@ -441,7 +441,10 @@ def write_plots(out: str, ol: OpenLoopResult, cl: ClosedLoopResult, ob: Observer
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run every protocol, write results.md and the PNGs; 0 when every criterion passes."""
     parser = argparse.ArgumentParser(
-        prog='reproduce', description="Reproduce the paper's bench protocols in simulation.")
+        prog='reproduce', description="Reproduce the paper's bench protocols in simulation "
+        '(no node or hardware needed): writes results.md, the table beside the paper\'s '
+        'Tables 4-5, and the figures.',
+        epilog='example: ros2 run tendon_actuator reproduce --out out/reproduce')
     parser.add_argument('--out', default=os.path.join('out', 'reproduce'),
                         help='output directory (default: out/reproduce)')
     parser.add_argument('--seed', type=int, default=1, help='random seed (default: 1)')

@@ -168,10 +168,16 @@ def write_report(before: List[Run], after: List[Run], out: Path, plots: bool) ->
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--out', type=Path, default=Path('out/slack_study'))
-    parser.add_argument('--seed', type=int, default=1)
-    parser.add_argument('--no-plots', action='store_true')
+    parser = argparse.ArgumentParser(
+        description=__doc__.split('\n\n')[1].replace('\n', ' '),
+        epilog='example: ros2 run tendon_actuator slack_study --out out/slack_study '
+               '(no node or hardware needed)')
+    parser.add_argument('--out', type=Path, default=Path('out/slack_study'),
+                        help='folder for results.md and the plots (default: out/slack_study)')
+    parser.add_argument('--seed', type=int, default=1,
+                        help='random seed of the slack lengths and sensor noise (default: 1)')
+    parser.add_argument('--no-plots', action='store_true',
+                        help='write results.md only, no PNG plots')
     args = parser.parse_args(argv if argv is not None else sys.argv[1:])
     before = run_protocol(False, args.seed)
     after = run_protocol(True, args.seed)

@@ -79,3 +79,46 @@ def test_consistent_reading_restores_the_turn_count(turns, saved_raw, new_raw):
 def test_moved_spool_is_refused():
     ok, offset, reason = check(StoredLength(10.0, 1.0, 0.1), 1.3, 0.05)
     assert not ok and offset == pytest.approx(0.3) and 'moved' in reason
+
+
+@pytest.mark.parametrize('document', [
+    [], {'a': 1}, {'format': 'tendon_actuator/length_store', 'version': 1, 'actuators': []},
+    {'format': 'tendon_actuator/length_store', 'version': 1,
+     'actuators': {'a': {'cumulative_angle': 1.0, 'hall_angle': 'x', 'length': 0.1}}},
+    {'format': 'tendon_actuator/length_store', 'version': 1,
+     'actuators': {'a': {'cumulative_angle': 1.0}}},
+])
+def test_a_file_that_is_not_a_store_is_told_apart(tmp_path, document):
+    """Valid JSON of the wrong shape: StoreFormatError (the node then refuses to start)."""
+    path = tmp_path / 'store.json'
+    path.write_text(json.dumps(document))
+    with pytest.raises(length_store.StoreFormatError):
+        length_store.check_format(path)
+    with pytest.raises(length_store.StoreFormatError):
+        length_store.load(path)
+
+
+def test_a_damaged_store_is_not_a_format_error(tmp_path):
+    path = tmp_path / 'store.json'
+    length_store.save(path, {'a': StoredLength(2.0, 2.0, 0.25)})
+    length_store.check_format(path)  # sound: passes
+    path.write_text(path.read_text().replace('0.25', '0.35'))
+    length_store.check_format(path)  # damaged, not foreign: refused by load alone
+    with pytest.raises(StoreError, match='checksum') as caught:
+        length_store.load(path)
+    assert not isinstance(caught.value, length_store.StoreFormatError)
+
+
+def test_default_paths_follow_the_resolved_name_and_the_backend(monkeypatch):
+    monkeypatch.setenv('ROS_HOME', '/home/u/.ros')
+    paths = {length_store.default_path(name, kind)
+             for name in ('/tendon_actuator', '/left', '/arm/left') for kind in ('sim', 'can')}
+    assert len(paths) == 6
+    assert length_store.default_path('/arm/left', 'can') == \
+        '/home/u/.ros/tendon_actuator/arm/left.can.json'
+
+
+@pytest.mark.parametrize('value, off', [('', True), ('off', True), ('OFF', True),
+                                        ('none', True), ('/tmp/x.json', False)])
+def test_off_words(value, off):
+    assert length_store.is_off(value) is off

@@ -142,7 +142,7 @@ BASE = {'actuators': ['biceps'], 'sim.seed': 1}
      ["'biceps.timeout_action'", "'Disable'", 'hold, zero, disable']),
     ('/tendon_actuator', {'biceps': {'max_tension': 400.0}},
      ["'biceps.max_tension'", '400', '0.0', '350']),
-    ('/**', {'control_rate': 1000}, ["'control_rate'", '1000', 'floating-point']),
+    ('/**', {'control_rate': '1000 Hz'}, ["'control_rate'", "'1000 Hz'", 'floating-point']),
     ('/**', {'biceps': {'max_tenison': 250.0}},
      ["unknown parameter 'biceps.max_tenison'", "did you mean 'biceps.max_tension'?"]),
     ('/tendon_actuator', {'sim': {'real_time_factr': 2.0}},

@@ -13,6 +13,7 @@ set -euo pipefail
 
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 VENV="$ROOT/.venv"
+CALLER_DIR=$PWD  # `run` and CMD run there, so relative paths mean what the caller meant
 cd "$ROOT"
 
 # What we need from PyPI besides ROS itself, each for a reason:
@@ -107,7 +108,8 @@ set -u
 
 case "${1:-}" in
   "") log "ready: source $ROOT/install/setup.bash (with PATH=$VENV/bin:\$PATH)";;
-  run) shift; exe=$1; shift; exec "$ROOT/install/tendon_actuator/lib/tendon_actuator/$exe" "$@";;
+  run) shift; exe=$1; shift; cd "$CALLER_DIR"
+    exec "$ROOT/install/tendon_actuator/lib/tendon_actuator/$exe" "$@";;
   test) shift; exec python -m pytest "$@";;
-  *) exec "$@";;
+  *) cd "$CALLER_DIR"; exec "$@";;
 esac

@@ -273,8 +273,10 @@ def _panels(bags: Sequence[BagData], runs: Sequence[tables.RunReport]
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog='analyze', description='Step-response tables and plots from rosbag2 MCAP bags.',
-    )
+        prog='analyze', description='Step-response tables and plots from rosbag2 MCAP bags '
+        '(as the recorder or experiment --record writes them; no node needed).',
+        epilog='examples: ros2 run tendon_actuator analyze bags/paper_sim --out '
+               'reports/paper_sim; analyze bags/pid bags/ffpid --labels PID FF-PID')
     parser.add_argument('bag', type=Path, metavar='BAG', help='bag directory or .mcap file')
     parser.add_argument('bag2', type=Path, nargs='?', metavar='BAG2',
                         help='a second bag: one comparison table, BAG against BAG2')

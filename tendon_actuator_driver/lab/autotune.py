@@ -79,7 +79,10 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog='autotune', description=__doc__.splitlines()[0].split(': ', 1)[1],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog='Exit status: 0 request met, 1 not met or run failed, 2 bad arguments.')
+        epilog='Needs a running sim or driver node with the actuator enabled.\n'
+               'example: ros2 run tendon_actuator autotune --actuator biceps --rise-time 0.3 '
+               '--overshoot 0.05\n'
+               'Exit status: 0 request met, 1 not met or run failed, 2 bad arguments.')
     parser.add_argument('--actuator', required=True, help='name of the actuator to tune')
     parser.add_argument('--rise-time', type=float, required=True,
                         help='largest 10-90 %% rise time of the step (s)')

@@ -376,10 +376,13 @@ class Experiment:
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog='experiment', description="Run the paper's bench protocols on running actuators.",
+        prog='experiment', description="Run the paper's bench protocols on running actuators "
+        '(a sim or driver node already running, or --sim to start one).',
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog='protocols:\n' + __doc__.split('Protocols (paper section 4):\n\n')[1]
-        .split('\n\nTime is')[0])
+        .split('\n\nTime is')[0] + '\n\nexamples:\n'
+        '  ros2 run tendon_actuator experiment --sim --protocol paper --record bags/paper_sim\n'
+        '  ros2 run tendon_actuator experiment --actuators biceps --setpoints 50 100')
     parser.add_argument('--actuators', nargs='+', default=[], metavar='A',
                         help='actuator names (default: every ActuatorState topic found)')
     parser.add_argument('--protocol', choices=('steps', 'sweep', 'paper'), default='steps',

@@ -163,7 +163,7 @@ def clock_status(node) -> DiagnosticStatus:
     """The diagnostic status of a node's clock (with a ClockWatchingTimeSource installed)."""
     source = node._time_source
     level, message = clock_health(source.ros_time_is_active, source.clock_age())
-    return DiagnosticStatus(level=_LEVELS[level], name=f'{node.get_name()}: clock',
+    return DiagnosticStatus(level=_LEVELS[level], name=f'{node.get_fully_qualified_name()}: clock',
                             message=message)
 
 

@@ -36,6 +36,10 @@ class StoreError(TendonActuatorError):
     """The store exists but cannot be trusted (unreadable, wrong format, bad checksum)."""
 
 
+class StoreFormatError(StoreError):
+    """The file is JSON but not a length store of this version: someone else's file."""
+
+
 @dataclass(frozen=True)
 class StoredLength:
     """One actuator's length reference at the moment it was saved."""
@@ -80,7 +84,11 @@ def save(path: Path, entries: Dict[str, StoredLength]) -> None:
 
 
 def load(path: Path) -> Dict[str, StoredLength]:
-    """Read the store; {} if there is none. Raises StoreError if it cannot be trusted."""
+    """Read the store; {} if there is none. Raises StoreError if it cannot be trusted.
+
+    StoreFormatError (a StoreError) when the file is valid JSON but not a store of ours:
+    the node then refuses to start rather than write over someone else's file.
+    """
     path = Path(path)
     if not path.exists():
         return {}
@@ -88,23 +96,53 @@ def load(path: Path) -> Dict[str, StoredLength]:
         document = json.loads(path.read_text())
     except (OSError, ValueError) as e:
         raise StoreError(f'{path}: unreadable ({e})') from None
-    if not isinstance(document, dict) or document.get('format') != FORMAT:
-        raise StoreError(f'{path}: not a tendon_actuator length store')
-    if document.get('version') != VERSION:
-        raise StoreError(f"{path}: version {document.get('version')} is not {VERSION}")
+    entries = _structure(path, document)
     checksum = document.pop('sha256', None)
     if checksum != _digest(document):
         raise StoreError(f'{path}: checksum mismatch (damaged or edited)')
-    try:
-        entries = {name: StoredLength(**{k: float(v) for k, v in e.items()})
-                   for name, e in document['actuators'].items()}
-    except (KeyError, TypeError, ValueError) as e:
-        raise StoreError(f'{path}: malformed entry ({e})') from None
     for name, e in entries.items():
         if not all(math.isfinite(v) for v in asdict(e).values()) \
                 or not 0.0 <= e.hall_angle < TWO_PI:
             raise StoreError(f'{path}: entry {name} holds impossible values')
     return entries
+
+
+_FIELDS = tuple(StoredLength.__dataclass_fields__)
+
+
+def _structure(path: Path, document) -> Dict[str, StoredLength]:
+    """The entries of a parsed store; StoreFormatError if it is not shaped like one."""
+    if not isinstance(document, dict) or document.get('format') != FORMAT:
+        raise StoreFormatError(f'{path}: not a tendon_actuator length store (no "format": '
+                               f'"{FORMAT}")')
+    if document.get('version') != VERSION:
+        raise StoreFormatError(f"{path}: length store version {document.get('version')!r}, "
+                               f'this node reads version {VERSION}')
+    actuators = document.get('actuators')
+    if not isinstance(actuators, dict):
+        raise StoreFormatError(f'{path}: "actuators" must map actuator names to entries')
+    entries = {}
+    for name, e in actuators.items():
+        if not isinstance(e, dict) or sorted(e) != sorted(_FIELDS) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in e.values()):
+            raise StoreFormatError(f'{path}: entry {name!r} must hold the numbers '
+                                   f"{', '.join(_FIELDS)}")
+        entries[name] = StoredLength(**{k: float(v) for k, v in e.items()})
+    return entries
+
+
+def check_format(path: Path) -> None:
+    """Raise StoreFormatError if `path` exists, is JSON, and is not shaped like a store.
+
+    A file that is unreadable or fails its checksum passes here: that is a damaged store,
+    refused at configure with the lengths unreferenced (load).
+    """
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return
+    _structure(path, document)
 
 
 def angle_offset(saved: float, reading: float) -> float:
@@ -122,12 +160,30 @@ def check(entry: StoredLength, reading: float, tolerance: float) -> Tuple[bool, 
     if abs(offset) > tolerance:
         return False, offset, (
             f'stored single-turn angle {entry.hall_angle:.4f} rad disagrees with the '
-            f'reading {reading:.4f} rad by {offset:+.4f} rad (tolerance {tolerance:g}): '
-            'the spool moved while the node was down')
+            f'reading {reading:.4f} rad by {offset:+.4f} rad (restore_tolerance '
+            f'{tolerance:g} rad): either the spool moved while the node was down or the '
+            'store was written by another bench; set the length again')
     return True, offset, 'restored from the length store'
 
 
-def default_path(node_name: str) -> str:
-    """Where a node keeps its store by default: $ROS_HOME/tendon_actuator/<node>.json."""
+#: Values of the `length_store` parameter that turn the store off.
+OFF_WORDS = ('', 'off', 'none')
+
+
+def is_off(value: str) -> bool:
+    """True when a `length_store` value turns the store off ('', 'off' or 'none')."""
+    return str(value).strip().lower() in OFF_WORDS
+
+
+def default_path(node_name: str, backend: str = '') -> str:
+    """Where a node keeps its store by default.
+
+    `$ROS_HOME/tendon_actuator/<namespace>/<node>.<backend>.json`, from the fully
+    qualified, resolved node name (`/arm/left`), so that two nodes renamed or put in
+    namespaces apart, and a sim and a driver of the same name, never share a store: each
+    store describes the spools of one backend. A bare name has no namespace.
+    """
     home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
-    return os.path.join(home, 'tendon_actuator', f'{node_name}.json')
+    parts = [p for p in node_name.split('/') if p] or ['tendon_actuator']
+    leaf = f'{parts[-1]}.{backend}.json' if backend else f'{parts[-1]}.json'
+    return os.path.join(home, 'tendon_actuator', *parts[:-1], leaf)

@@ -19,20 +19,16 @@ from __future__ import annotations
 
 import collections
 import ctypes
-import faulthandler
 import functools
 import re
-import signal
-import sys
 import threading
 from typing import Callable, Deque, List, Optional, Protocol
 
 import numpy as np
-import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
@@ -45,15 +41,15 @@ from tendon_actuator_msgs.msg import ActuatorState
 
 from .backend import Backend
 from .command_intake import COMMAND_QOS, CommandIntake
+from . import entry
 from . import guards
 from . import length_store
-from .control_loop import ControlLoop, LoopSnapshot
+from .control_loop import NO_REFERENCE, ControlLoop, LoopSnapshot
 from .diagnostics import actuator_statuses
 from ..core.errors import ConfigurationError, TendonActuatorError
 from .param_checks import CheckedDeclarations, parameter_descriptor
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
 from .services import ActuatorServices
-from .signals import ignore_signals, stop_on_signal
 from .state_cdr import ActuatorStateEncoder
 
 #: State: reliable so that any subscriber (echo, recorder, a controller) matches it, and a
@@ -145,10 +141,16 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self.declare_parameter('autostart', True, parameter_descriptor(
             'configure and activate at start-up, without a lifecycle manager',
             read_only=True))
-        self.declare_parameter('length_store', length_store.default_path(node_name),
-                               parameter_descriptor(
-            "file that keeps each actuator's length reference across restarts; '' disables",
-            read_only=True))
+        # `-p length_store:=off` arrives as the YAML boolean false: it means 'off'.
+        override = self._parameter_overrides.get('length_store')
+        if override is not None and override.type_ == Parameter.Type.BOOL and not override.value:
+            self._parameter_overrides['length_store'] = Parameter('length_store', value='off')
+        self.declare_parameter(
+            'length_store', length_store.default_path(self.get_fully_qualified_name(),
+                                                      factory.kind),
+            parameter_descriptor("file that keeps each actuator's length reference across "
+                                 "restarts; 'off' (or '') disables", read_only=True))
+        self._check_store(self.get_parameter('length_store').value)
         self.declare_parameter('length_store_period', 1.0, parameter_descriptor(
             'how often the length store is written while running (s); it is also written '
             'on every stop', 0.1, 3600.0, read_only=True))
@@ -167,8 +169,11 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             'joint state publication rate (Hz)', 1.0, 1000.0, read_only=True))
         self.declare_parameter('joint_prefix', '', parameter_descriptor(
             'joint name = joint_prefix + actuator name', read_only=True))
-        unset = Parameter('actuators', value=[])
-        self.names = self._check_names(list(self.get_parameter_or('actuators', unset).value))
+        try:
+            given = list(self.get_parameter('actuators').value)
+        except ParameterUninitializedException:
+            given = None
+        self.names = self._check_names(given)
         for name in self.names:
             for spec in ACTUATOR_PARAMS:
                 self.declare_parameter(f'{name}.{spec.name}', spec.default, parameter_descriptor(
@@ -192,6 +197,9 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self._joint_pub = None
         self._encoders = [ActuatorStateEncoder(n, n) for n in self.names]
         self._last_refusal: List[str] = [''] * len(self.names)
+        self._joint_commands_refused = 0
+        self._store_error = ''
+        self._length_logged: List[str] = [''] * len(self.names)
         self._pending: Deque[LoopSnapshot] = collections.deque(maxlen=STATE_BACKLOG)
         self._states_dropped = 0
         self._states_published = 0
@@ -207,9 +215,13 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
 
     # ------------------------------------------------------------- configuration
     @staticmethod
-    def _check_names(names: List[str]) -> List[str]:
+    def _check_names(names: Optional[List[str]]) -> List[str]:
         if not names:
-            raise ConfigurationError("parameter 'actuators' must name at least one actuator")
+            unset = 'empty' if names is not None else 'not set (or empty)'
+            raise ConfigurationError(
+                f"parameter 'actuators' is {unset}: "
+                'a list of at least one name is required, from a parameters file '
+                "(actuators: [biceps, triceps]) or -p 'actuators:=[biceps]' (see --help)")
         for n in names:
             if not NAME_RE.match(n):
                 raise ConfigurationError(
@@ -218,6 +230,17 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         if len(set(names)) != len(names):
             raise ConfigurationError(f'actuator names must be unique: {names}')
         return names
+
+    @staticmethod
+    def _check_store(path: str) -> None:
+        if length_store.is_off(path):
+            return
+        try:
+            length_store.check_format(path)
+        except length_store.StoreFormatError as e:
+            raise ConfigurationError(
+                f"parameter 'length_store' = '{path}' refused: {e}; allowed: a length "
+                "store written by this node, a file that does not exist yet, or 'off'") from None
 
     def _split(self, full: str):
         name, _, key = full.partition('.')
@@ -358,13 +381,15 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
 
     def _restore_lengths(self) -> None:
         path = self.get_parameter('length_store').value
-        self._store_path = path
-        if not path:
+        self._store_path = '' if length_store.is_off(path) else path
+        if not self._store_path:
             return
         tolerance = self.get_parameter('restore_tolerance').value
         try:
             entries = length_store.load(path)
         except length_store.StoreError as e:
+            if isinstance(e, length_store.StoreFormatError):
+                self._store_path = ''  # someone else's file: never written over
             self.get_logger().warning(f'length store refused, lengths unreferenced: {e}')
             self.loop.refuse_length_store(f'length store refused: {e}')
             return
@@ -381,8 +406,10 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         try:
             length_store.save(self._store_path, entries)
         except OSError as e:
-            self.get_logger().error(f'cannot write the length store: {e}',
-                                    throttle_duration_sec=10.0)
+            self._store_error = f'cannot write the length store: {e}'
+            self.get_logger().error(self._store_error, throttle_duration_sec=10.0)
+        else:
+            self._store_error = ''
 
     def _stop_driving(self) -> None:
         """Stop the loop with every motor unpowered, and the state publisher with it."""
@@ -452,9 +479,12 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
     def _joint_command_callback(self, msg: JointState, sent_ns: int = 0) -> None:
         """Effort commands by joint name; joints that are not ours are someone else's."""
         if len(msg.effort) != len(msg.name):
-            self.get_logger().warning(
-                f'joint command refused: {len(msg.name)} names but {len(msg.effort)} efforts',
-                throttle_duration_sec=1.0)
+            reason = f'joint command refused: {len(msg.name)} names but {len(msg.effort)} efforts'
+            self._joint_commands_refused += 1
+            for joint in msg.name:
+                if joint in self._joint_index:
+                    self._last_refusal[self._joint_index[joint]] = reason
+            self.get_logger().warning(reason, throttle_duration_sec=1.0)
             return
         for joint, effort in zip(msg.name, msg.effort):
             index = self._joint_index.get(joint)
@@ -544,62 +574,40 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         arr.header.stamp = self.get_clock().now().to_msg()
         snap = loop.snapshot()
         extra = self._backend.diagnostics() if self._backend is not None else []
-        arr.status.extend(actuator_statuses(
-            self.get_name(), self.names, self._factory.kind, loop, snap, extra,
-            self._last_refusal, self._states_published, self._states_dropped))
+        extra = [dict(extra[i] if i < len(extra) else {}, **{
+            'joint commands refused': str(self._joint_commands_refused),
+            'length store': self._store_error or (self._store_path or 'off')})
+            for i in range(len(self.names))]
+        statuses = actuator_statuses(
+            self.get_fully_qualified_name(), self.names, self._factory.kind, loop, snap,
+            extra, self._last_refusal, self._states_published, self._states_dropped)
+        for status in statuses:
+            if self._store_error and status.level == DiagnosticStatus.OK:
+                status.level, status.message = DiagnosticStatus.WARN, self._store_error
+        self._log_length_status(loop)
+        arr.status.extend(statuses)
         arr.status.append(guards.clock_status(self))
         pub.publish(arr)
 
+    def _log_length_status(self, loop: ControlLoop) -> None:
+        """Log each actuator's length status when it changes: a refused restore in full."""
+        for i, (name, status) in enumerate(zip(self.names, loop.length_status)):
+            if status != self._length_logged[i]:
+                self._length_logged[i] = status
+                if status.startswith('unreferenced: ') and status != NO_REFERENCE:
+                    self.get_logger().warning(f'{name}: length {status}')
+                elif status.startswith('restored'):
+                    self.get_logger().info(f'{name}: length {status}')
+
 
 def run(factory: BackendFactory, args: Optional[List[str]] = None) -> int:
-    """Entry point shared by the driver and the sim executables."""
-    # The control loop thread must get the interpreter promptly after each sleep, even
-    # while the executor or the state publisher is busy: hand the GIL over every 0.1 ms.
-    sys.setswitchinterval(1e-4)
-    # `kill -USR1 <pid>` prints every thread's stack: the first thing to ask of a hang.
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
-    rclpy.init(args=args)
-    node = None
-    executor = None
-    try:
-        with stop_on_signal():
-            try:
-                node = ActuatorNode(factory)
-            except ConfigurationError as e:
-                print(f'tendon_actuator: configuration error: {e}', file=sys.stderr)
-                return 2
-            if node.get_parameter('autostart').value:
-                node.trigger_configure()
-                if node.loop is None:
-                    return 1
-                node.trigger_activate()
-            # A thread per actuator for its slow services, and three more: the default
-            # group (lifecycle, parameters, timers), and enable and the stops (two may
-            # run at once).
-            executor = MultiThreadedExecutor(num_threads=3 + len(node.names))
-            executor.add_node(node)
-            executor.spin()
-    finally:
-        ignore_signals()
-        if node is not None:
-            node.destroy_node()
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-            # Jazzy's MultiThreadedExecutor never shuts its thread pool down; an idle
-            # worker then kept the interpreter from exiting after Ctrl-C now and then
-            # (faulthandler: main thread in threading._shutdown, a worker in _worker).
-            pool = getattr(executor, '_executor', None)
-            if pool is not None:
-                pool.shutdown(wait=False, cancel_futures=True)
-        rclpy.try_shutdown()
-    return 0
+    """Entry point shared by the driver and the sim executables (see `entry.run`)."""
+    return entry.run(factory, args)
 
 
 def make_main(factory_builder: Callable[[], BackendFactory]) -> Callable[[], int]:
     """A console-script `main` for a backend factory."""
-    def main(args: Optional[List[str]] = None) -> int:
-        return run(factory_builder(), args if args is not None else sys.argv)
-    return main
+    return entry.make_main(factory_builder)
 
 
 __all__ = ['ActuatorNode', 'BackendFactory', 'COMMAND_QOS', 'CommandIntake', 'STATE_QOS',

@@ -94,6 +94,33 @@ def unknown_parameters(given: Iterable[str], known: Collection[str],
     return f"unknown parameter{'s' if len(parts) > 1 else ''} {', '.join(parts)}"
 
 
+#: Integers beyond this are not all exactly representable as doubles: left as they are.
+_EXACT_INTEGER = 2 ** 53
+
+
+def integers_as_doubles(params: List[Parameter]) -> List[Parameter]:
+    """Each INTEGER parameter as the DOUBLE of the same value (exact below 2**53).
+
+    rclpy refuses an integer for a floating-point parameter ("Wrong parameter type"), the
+    classic first `ros2 param set ... kp 1`. The number is the same, so take it as such;
+    the other way round (2.5 for an integer) still fails, since it would change the value.
+    """
+    out = []
+    for p in params:
+        if p.type_ == Parameter.Type.INTEGER and abs(p.value) < _EXACT_INTEGER:
+            p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+        out.append(p)
+    return out
+
+
+def _declares_double(item: tuple) -> bool:
+    """True when a declaration tuple (name, default[, descriptor]) is of a DOUBLE."""
+    default = item[1]
+    if isinstance(default, Parameter.Type):
+        return default == Parameter.Type.DOUBLE
+    return isinstance(default, float)
+
+
 class CheckedDeclarations:
     """Node mixin: an override refused at declaration raises one clear ConfigurationError.
 
@@ -102,14 +129,31 @@ class CheckedDeclarations:
     """
 
     def declare_parameters(self, namespace, parameters, ignore_override=False):
-        """Declare as rclpy does, one parameter at a time, so a refusal names its own."""
+        """Declare as rclpy does, one parameter at a time, so a refusal names its own.
+
+        An integer given for a floating-point parameter (`control_rate: 1000`) is taken
+        as that number: see `integers_as_doubles`.
+        """
+        if not getattr(self, '_integers_accepted', False):
+            self._integers_accepted = True
+            self.add_pre_set_parameters_callback(self._integers_as_doubles_callback)
         declared = []
         for item in parameters:
+            name = f'{namespace}.{item[0]}' if namespace else item[0]
+            override = self._parameter_overrides.get(name)
+            if override is not None and len(item) > 1 and _declares_double(item):
+                self._parameter_overrides[name] = integers_as_doubles([override])[0]
             try:
                 declared += super().declare_parameters(namespace, [item], ignore_override)
             except (InvalidParameterTypeException, InvalidParameterValueException) as e:
                 raise ConfigurationError(self._describe_refusal(namespace, item, e)) from None
         return declared
+
+    def _integers_as_doubles_callback(self, params: List[Parameter]) -> List[Parameter]:
+        """`ros2 param set /node a.kp 1`: the integer 1 for a double parameter is 1.0."""
+        doubles = {p.name for p in params if p.name in self._descriptors and
+                   self._descriptors[p.name].type == Parameter.Type.DOUBLE.value}
+        return [integers_as_doubles([p])[0] if p.name in doubles else p for p in params]
 
     def _describe_refusal(self, namespace: str, item: tuple, error: Exception) -> str:
         name = f'{namespace}.{item[0]}' if namespace else item[0]
@@ -146,5 +190,5 @@ class CheckedDeclarations:
             raise ConfigurationError(message)
 
 
-__all__ = ['CheckedDeclarations', 'STANDARD_PREFIXES', 'allowed_range',
+__all__ = ['CheckedDeclarations', 'STANDARD_PREFIXES', 'allowed_range', 'integers_as_doubles',
            'parameter_descriptor', 'refusal', 'unknown_parameters']

@@ -12,7 +12,7 @@ uint8 MODE_FAULT = 3         # latched fault: duty 0 until clear_fault, then DIS
 uint8 MODE_PRETENSION = 4    # reeling in slack until the load cell sees the pretension
 uint8 MODE_TARE = 5          # measuring the load-cell zero, motor unpowered
 
-uint32 FAULT_OVER_TENSION = 1     # measured tension above max_tension
+uint32 FAULT_OVER_TENSION = 1     # measured tension above max_tension + tension_fault_margin
 uint32 FAULT_SENSOR_RANGE = 2     # a sensor reading outside its physical range
 uint32 FAULT_COMMS_TIMEOUT = 4    # no sensor data from the device within the timeout
 uint32 FAULT_DEVICE = 8           # the device reported a fault of its own
