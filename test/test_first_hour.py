@@ -19,6 +19,7 @@ from conftest import ROOT, StateWatcher, executable, get_params, set_params
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
 from tendon_actuator_msgs.srv import SetLengthReference  # noqa: E402
 
 EXECUTABLES = ['sim', 'driver', 'demo', 'reproduce', 'slack_study', 'recorder', 'experiment',
@@ -192,6 +193,17 @@ def test_refused_joint_commands_and_a_failing_store_show_in_diagnostics(
     st, v = w.wait_diag('a', lambda st, v: v['joint commands refused'] != '0', 10.0,
                         'the refused joint command counted')
     assert '2 names but 1 efforts' in v['last refusal']
+    # Absurd numbers are refused in a few words, not in 309 digits.
+    r = client.call(SetLengthReference, '/a/set_length_reference',
+                    SetLengthReference.Request(length=-1e308))
+    assert not r.success and r.message == 'length -1e+308 m refused: allowed -10 to 10 m ' \
+        '(as initial_length)', r.message
+    cmd = client.node.create_publisher(Float64, '/a/tension_command', 10)
+    client.spin_until(lambda: cmd.get_subscription_count() > 0, 10.0, 'command subscriber')
+    cmd.publish(Float64(data=1e308))
+    st, v = w.wait_diag('a', lambda st, v: 'max_tension' in v['last refusal'], 10.0,
+                        'the refused setpoint')
+    assert v['last refusal'] == 'setpoint 1e+308 N is above max_tension 300.0 N'
     set_reference(client, '', 0.1)  # something to store: the write fails from now on
     st, v = w.wait_diag('a', lambda st, v: 'cannot write the length store' in st.message,
                         10.0, 'the failing store on /diagnostics')

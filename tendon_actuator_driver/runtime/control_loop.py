@@ -173,9 +173,9 @@ class ControlLoop(Procedures):
         if not isinstance(value, (int, float)) or not math.isfinite(value):
             return f'setpoint {value!r} is not a finite number'
         if value < 0.0:
-            return f'setpoint {value:.3f} N is negative (a tendon can only pull)'
-        if value > self._max_tension[index]:
-            return (f'setpoint {value:.3f} N is above max_tension '
+            return f'setpoint {value:.6g} N is negative (a tendon can only pull)'
+        if value > self._max_tension[index]:  # .6g: 1e308 is not printed in 309 digits
+            return (f'setpoint {value:.6g} N is above max_tension '
                     f'{self._max_tension[index]:.1f} N')
         return None
 

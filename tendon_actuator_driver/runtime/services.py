@@ -21,6 +21,7 @@ from std_srvs.srv import SetBool, Trigger
 from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
 
 from .control_loop import MODE_PRETENSION, Refused
+from .params import SPECS
 from ..core.calibration import PAPER_DUTIES, SWEEP_RAMP_RATE, fit_feedforward, sweep_step_time
 
 #: Bounds of a calibration request: steps, hold time per step (s), the whole sweep (s).
@@ -218,6 +219,11 @@ class ActuatorServices:
     def _length_callback(self, index, request, response):
         loop = self._loop(response)
         if loop is None:
+            return response
+        low, high = SPECS['initial_length'].low, SPECS['initial_length'].high
+        if not (math.isfinite(request.length) and low <= request.length <= high):
+            response.message = (f'length {request.length:.6g} m refused: allowed {low:g} '
+                                f'to {high:g} m (as initial_length)')
             return response
         reason = loop.set_length_reference(index, request.length)
         response.success = reason is None
