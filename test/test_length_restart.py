@@ -58,6 +58,7 @@ def test_restart_restores_then_refuses_tampered_and_inconsistent(
     assert not w.last('a').length_referenced
     assert st.level == DiagnosticStatus.WARN and 'checksum mismatch' in v['length']
     proc.stop()
+    assert 'length store refused, lengths unreferenced' in proc.output()
 
     # The store is sound but the spool is elsewhere (another bench, a moved spool).
     store.write_text(good)
@@ -65,3 +66,8 @@ def test_restart_restores_then_refuses_tampered_and_inconsistent(
     st, v = w.wait_diag('a', lambda st, v: 'disagrees' in v['length'], 3.0, 'mismatch')
     assert not w.last('a').length_referenced
     assert st.level == DiagnosticStatus.WARN and 'disagrees' in v['length']
+    # The whole reason, once, in the log too: not only in diagnostics.
+    proc.stop()
+    lines = [line for line in proc.output().splitlines() if 'disagrees' in line]
+    assert len(lines) == 1 and v['length'] in lines[0], proc.output()
+    assert lines[0].endswith('set the length again'), lines[0]
