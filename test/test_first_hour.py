@@ -86,11 +86,14 @@ BAD_FILES = [
 ]
 
 
-@pytest.mark.parametrize('exe', ['sim', 'driver'])
-@pytest.mark.parametrize('case, content, words', BAD_FILES, ids=[c[0] for c in BAD_FILES])
+#: Every case for the sim; the driver shares its checks, so three cases are enough for it.
+BAD_RUNS = [('sim', *c) for c in BAD_FILES] + [
+    ('driver', *c) for c in BAD_FILES if c[0] in ('no actuators', 'rate 1e6', 'not YAML')]
+
+
+@pytest.mark.parametrize('exe, case, content, words', BAD_RUNS,
+                         ids=[f'{r[0]}: {r[1]}' for r in BAD_RUNS])
 def test_a_bad_configuration_file_stops_with_one_line(tmp_path, exe, case, content, words):
-    if exe == 'driver' and case not in ('no actuators', 'rate 1e6', 'not YAML'):
-        pytest.skip('the driver shares the sim\'s checks; three cases are enough for it')
     if isinstance(content, str):
         path = tmp_path / 'params.yaml'
         path.write_text(content)
