@@ -24,6 +24,7 @@ from .control_loop import MODE_PRETENSION, Refused
 from ..core.calibration import (PAPER_DUTIES, SWEEP_RAMP_RATE, SweepGuard, TAKE_UP_TAUT,
                                 TAKE_UP_TIME, fit_feedforward, sweep_time, take_up_duty)
 from .loop_types import HARDWARE_MAX_TENSION
+from .params import SPECS
 
 #: Bounds of a calibration request: steps, hold time per step (s), the whole sweep (s).
 MAX_SWEEP_STEPS = 20
@@ -232,6 +233,11 @@ class ActuatorServices:
     def _length_callback(self, index, request, response):
         loop = self._loop(response)
         if loop is None:
+            return response
+        low, high = SPECS['initial_length'].low, SPECS['initial_length'].high
+        if not (math.isfinite(request.length) and low <= request.length <= high):
+            response.message = (f'length {request.length:.6g} m refused: allowed {low:g} '
+                                f'to {high:g} m (as initial_length)')
             return response
         reason = loop.set_length_reference(index, request.length)
         response.success = reason is None
