@@ -56,10 +56,13 @@ class RobotSimBackend(SimBackend):
         self._thread: Optional[threading.Thread] = None
         self._running = False
 
-    def open(self) -> None:
+    def _make_plant(self):
         self.twin = RobotTwin(self._model, self.tendons, dt=self.dt, params=self.params,
                               seed=self.seed, slack=self.slack)
-        self.plant = self.twin.plant
+        return self.twin.plant
+
+    def open(self) -> None:
+        super().open()  # the twin's plant, and the boards' law over it
         self._cycles = 0
         if self._node is not None and self._topic:
             self._msg = JointState(name=self.twin.joint_names)
@@ -79,14 +82,12 @@ class RobotSimBackend(SimBackend):
         if self._pub is not None:
             self._node.destroy_publisher(self._pub)
             self._pub = None
-        if self.twin is not None:
-            self.twin.step(np.zeros(self.n))
+        super().close()  # the motors' last period at duty 0
         self.twin = None
-        self.plant = None
 
-    def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
+    def _drive(self, duty: np.ndarray) -> None:
         twin = self.twin
-        twin.step(np.where(enable, duty, 0.0))
+        twin.step(duty)
         self._cycles += 1
         if self._pub is not None and self._cycles % self._every == 0:
             # Stamped on the loop's clock, as the actuators' states are.

@@ -55,7 +55,7 @@ class SimBackend(Backend):
         self._boards = False
 
     def open(self) -> None:
-        self.plant = Plant(self.n, self.params, dt=self.dt, seed=self.seed, slack=self.slack)
+        self.plant = self._make_plant()
         self.law = BoardLaw(self.n)
         for i, s in enumerate(self._settings):
             self.law.configure(i, s)
@@ -68,8 +68,16 @@ class SimBackend(Backend):
 
     def close(self) -> None:
         if self.plant is not None:
-            self.plant.step(np.zeros(self.n))
+            self._drive(np.zeros(self.n))
         self.plant = None
+
+    def _make_plant(self) -> Plant:
+        """The actuators' plant (a subclass may couple it to a robot model)."""
+        return Plant(self.n, self.params, dt=self.dt, seed=self.seed, slack=self.slack)
+
+    def _drive(self, duty: np.ndarray) -> None:
+        """Advance the plant one control period with the motors at `duty`."""
+        self.plant.step(duty)
 
     def read(self) -> SensorSample:
         s = self.plant.sensors()
@@ -110,7 +118,7 @@ class SimBackend(Backend):
                 law.command_tension(i, float(tension[i]), bool(enable[i]), t)
         lim = law.duty_limit
         direct = np.where(enable, np.clip(duty, -lim, lim), 0.0)
-        self.plant.step(np.where(duty_mode, direct, self._out))
+        self._drive(np.where(duty_mode, direct, self._out))
 
     def diagnostics(self) -> List[Dict[str, str]]:
         if self.plant is None:

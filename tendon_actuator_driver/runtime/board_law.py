@@ -64,7 +64,8 @@ class BoardLaw:
     def configure(self, index: int, values: Dict[str, float]) -> None:
         """Apply settings (names of protocol `SETTINGS`, SI units); gains bumplessly."""
         gains = {k: v for k, v in values.items()
-                 if k in ('kp', 'ki', 'kd', 'kff', 'kv', 'd_filter', 'i_limit', 'i_band')}
+                 if k in ('kp', 'ki', 'kd', 'kff', 'kv', 'd_filter', 'i_limit', 'i_band',
+                          'i_band_rel')}
         if 'duty_limit' in values:
             self.duty_limit[index] = float(values['duty_limit'])
             gains['duty_limit'] = max(float(values['duty_limit']), 1e-9)

@@ -396,6 +396,7 @@ class ConfigKey(enum.IntEnum):
     LOAD_CELL_OFFSET_V = 0x1A
     SPOOL_RADIUS_M = 0x1B
     KS_SLOPE = 0x1C
+    I_BAND_REL = 0x1D
     SP_HOLD_MS = 0x20
     SP_ACTION = 0x21
     SP_RAMP_N_S = 0x22
@@ -417,7 +418,7 @@ ack (key ``key | 0x80``) carries the value in effect."""
 GAIN_KEYS: Dict[str, "ConfigKey"] = {
     "kp": ConfigKey.KP, "ki": ConfigKey.KI, "kd": ConfigKey.KD, "kff": ConfigKey.KFF,
     "kv": ConfigKey.KV, "d_filter": ConfigKey.D_FILTER_S, "i_limit": ConfigKey.I_LIMIT,
-    "i_band": ConfigKey.I_BAND_N,
+    "i_band": ConfigKey.I_BAND_N, "i_band_rel": ConfigKey.I_BAND_REL,
 }
 """The controller's gains (names of ControllerGains) and their keys."""
 
@@ -457,6 +458,7 @@ CONFIG_RANGES: Dict[ConfigKey, Tuple[float, float, float]] = {
     ConfigKey.LOAD_CELL_OFFSET_V: (-1.0, 5.0, 0.0),
     ConfigKey.SPOOL_RADIUS_M: (0.001, 0.05, 0.004),
     ConfigKey.KS_SLOPE: (-0.01, 0.01, 0.0),
+    ConfigKey.I_BAND_REL: (0.0, 10.0, 0.0),
     ConfigKey.SP_HOLD_MS: (0.0, 60_000.0, 0.0),
     ConfigKey.SP_ACTION: (0.0, 1.0, 0.0),
     ConfigKey.SP_RAMP_N_S: (1.0, 1.0e5, 100.0),
@@ -496,6 +498,7 @@ SETTINGS: Dict[str, Tuple[ConfigKey, float]] = {
     "d_filter": (ConfigKey.D_FILTER_S, 1.0),
     "i_limit": (ConfigKey.I_LIMIT, 1.0),
     "i_band": (ConfigKey.I_BAND_N, 1.0),
+    "i_band_rel": (ConfigKey.I_BAND_REL, 1.0),
     "max_setpoint_rate": (ConfigKey.SETPOINT_RATE_N_S, 1.0),
     "load_cell_gain": (ConfigKey.LOAD_CELL_GAIN_N_V, 1.0),
     "load_cell_offset": (ConfigKey.LOAD_CELL_OFFSET_V, 1.0),
