@@ -39,6 +39,7 @@ setup(
             'experiment = tendon_actuator_driver.lab.experiment:main',
             'analyze = tendon_actuator_driver.lab.analyze:main',
             'autotune = tendon_actuator_driver.lab.autotune:main',
+            'identify = tendon_actuator_driver.lab.identify:main',
         ],
     },
 )

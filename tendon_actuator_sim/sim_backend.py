@@ -12,9 +12,11 @@ same YAML file.
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, List, Optional, Sequence
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+import yaml
 
 from tendon_actuator_driver.core.errors import ConfigurationError
 from tendon_actuator_driver.runtime.backend import Backend, SensorSample
@@ -150,10 +152,48 @@ SIM_ACTUATOR_PARAMETERS = (
     ParamSpec('sim.spring_stiffness', PlantParams().spring_stiffness,
               'stiffness of the simulated load (N/m): the bench spring; with sim.model, '
               'a spring in series with the tendon', 100.0, 1.0e7),
+    ParamSpec('sim.plant_file', '',
+              "a plant parameter YAML (`identify BAG --out FILE`): its params replace the "
+              "plant's defaults, its slack is the start's unless sim.slack is given; '': "
+              'the defaults'),
     ParamSpec('sim.tendon', '',
               "with sim.model: the model's tendon this actuator pulls; '': the actuator's "
               'name'),
 )
+
+
+#: The top-level key of a plant file (as tendon_actuator_driver.lab.identify writes it).
+PLANT_FILE_KEY = 'tendon_actuator_plant'
+
+
+def load_plant_file(path: str, base: PlantParams) -> Tuple[PlantParams, Optional[float]]:
+    """`base` with a plant file's params, and the file's slack (m; None if it has none).
+
+    Raises ConfigurationError, naming the file, when it cannot be read, is not a plant
+    file, names a field PlantParams does not have, or gives a value it refuses.
+    """
+    try:
+        doc: Any = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
+        raise ConfigurationError(f'sim.plant_file {path}: cannot be read ({e})') from None
+    body = doc.get(PLANT_FILE_KEY) if isinstance(doc, dict) else None
+    if not isinstance(body, dict) or not isinstance(body.get('params', {}), dict):
+        raise ConfigurationError(f'sim.plant_file {path}: not a plant file (no '
+                                 f'{PLANT_FILE_KEY}.params mapping)')
+    values = body.get('params', {})
+    known = {f.name for f in dataclasses.fields(PlantParams)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigurationError(f'sim.plant_file {path}: unknown plant parameter(s) '
+                                 f'{", ".join(unknown)}')
+    try:
+        params = dataclasses.replace(base, **{k: float(v) for k, v in values.items()})
+        Plant(1, params)  # validates every field
+        slack = body.get('slack')
+        slack = None if slack is None else float(slack)
+    except (TypeError, ValueError) as e:
+        raise ConfigurationError(f'sim.plant_file {path}: {e}') from None
+    return params, slack
 
 
 class SimBackendFactory:
@@ -183,17 +223,25 @@ class SimBackendFactory:
 
     def create(self, node, names: List[str]) -> SimBackend:
         get = lambda key: node.get_parameter(key).value  # noqa: E731
-        base = PlantParams()
-        if not get('sim.noise'):
-            base = dataclasses.replace(base, **{f: 0.0 for f in NOISE_FIELDS})
-        params = [dataclasses.replace(base, spring_stiffness=get(f'{n}.sim.spring_stiffness'))
-                  for n in names]
+        params, file_slack = [], []
+        for n in names:
+            p = dataclasses.replace(PlantParams(),
+                                    spring_stiffness=get(f'{n}.sim.spring_stiffness'))
+            fitted = None
+            if get(f'{n}.sim.plant_file'):
+                p, fitted = load_plant_file(get(f'{n}.sim.plant_file'), p)
+            if not get('sim.noise'):
+                p = dataclasses.replace(p, **{f: 0.0 for f in NOISE_FIELDS})
+            params.append(p)
+            file_slack.append(fitted)
         seed = get('sim.seed')
         seed = None if seed < 0 else seed
-        # A negative slack parameter means 'as on the bench': drawn from the plant's range.
+        # A negative slack parameter means 'as on the bench': the plant file's, or drawn
+        # from the plant's range.
         rng = np.random.default_rng(seed)
-        slack = [s if s >= 0 else rng.uniform(p.slack_min, p.slack_max)
-                 for s, p in zip((get(f'{n}.sim.slack') for n in names), params)]
+        slack = [s if s >= 0 else f if f is not None else rng.uniform(p.slack_min, p.slack_max)
+                 for s, f, p in zip((get(f'{n}.sim.slack') for n in names), file_slack,
+                                    params)]
         if get('sim.model'):
             # The robot twin (MuJoCo): imported only when asked for.
             try:
