@@ -9,7 +9,7 @@ what the driver reports: the noisy, delayed load-cell voltage through its nomina
 and offset. `identify.main` fits the bag in this process; every identified value must be
 within 10 % of the hidden one, and the sim built by the real node's factory from the
 written YAML (`a.sim.plant_file`), driven by the bag's duty, must reproduce the bag's
-tension within 3 % RMS of the mean step.
+tension within 3 % RMS of the median step.
 """
 
 from __future__ import annotations
@@ -111,7 +111,7 @@ def test_each_hidden_parameter_is_identified_within_10_percent(identified):
 
 def test_the_sim_built_from_the_yaml_reproduces_the_bag(identified):
     """The node's own sim factory reads a.sim.plant_file; driven by the bag's duty, open
-    loop, its load-cell tension follows the bag's within 3 % RMS of the mean step."""
+    loop, its load-cell tension follows the bag's within 3 % RMS of the median step."""
     from tendon_actuator_driver.lab.analyze import read_bag
     from tendon_actuator_driver.runtime.node import ActuatorNode
     from tendon_actuator_sim.sim_backend import SimBackendFactory
@@ -141,7 +141,7 @@ def test_the_sim_built_from_the_yaml_reproduces_the_bag(identified):
         sim.write(np.array([duty[j]]), on)
     sim.close()
     rms = float(np.sqrt(np.mean((samples[k] - run.tension) ** 2)))
-    step = identify.mean_step(run)
+    step = identify.typical_step(run)
     assert step > 40.0
     assert rms < 0.03 * step, (rms, step)
     # The default sim does not: the fit is what makes the twin match.

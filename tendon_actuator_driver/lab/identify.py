@@ -26,7 +26,7 @@ least squares (Levenberg-Marquardt, numpy only) on the recorded tension:
 
 Every other parameter keeps its `PlantParams` default. Writes the parameter YAML the
 sim reads (``<actuator>.sim.plant_file``, tendon_actuator_sim.sim_backend) and prints the
-fit: each value against its default, the residual RMS and its share of the mean duty
+fit: each value against its default, the residual RMS and its share of the median duty
 step's tension change. Exit status: 0 on a fit, 1 when the run has nothing to fit (no
 duty change, no tension), 2 when the bag cannot be read.
 """
@@ -81,7 +81,7 @@ class Fit:
     rms: float
     """RMS of the recorded minus the simulated tension over the run (N)."""
     step: float
-    """Mean tension change of the run's duty steps, in the recorded tension (N)."""
+    """Median tension change of the run's duty steps, in the recorded tension (N)."""
     iterations: int
 
     def values(self) -> Dict[str, float]:
@@ -135,15 +135,18 @@ def holds(run: Run) -> List[Tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b - a >= 4]
 
 
-def mean_step(run: Run) -> float:
-    """Mean change of the settled tension (last quarter of each hold) between holds."""
+def typical_step(run: Run) -> float:
+    """Median change of the settled tension (last quarter of each hold) between holds.
+
+    The median, so that a sweep's one drop back to rest does not stand for its steps.
+    """
     levels = [float(np.mean(run.tension[b - max((b - a) // 4, 1):b])) for a, b in holds(run)]
     jumps = np.abs(np.diff(levels))
     jumps = jumps[jumps >= _MIN_STEP_N]
     if jumps.size == 0:
         raise IdentifyError(f'{run.name}: no duty step changes the tension by '
                             f'{_MIN_STEP_N:.0f} N or more')
-    return float(np.mean(jumps))
+    return float(np.median(jumps))
 
 
 # ------------------------------------------------------------------ simulation
@@ -234,7 +237,7 @@ def fit_run(run: Run, base: PlantParams = PlantParams(), dt: float = 1e-3,
     noise_n = steady_noise(run, simulated)
     params = dataclasses.replace(params, load_cell_noise=noise_n / load_cell_gain)
     return Fit(params, slack, noise_n, simulated, float(np.sqrt(np.mean(r * r))),
-               mean_step(run), it)
+               typical_step(run), it)
 
 
 def steady_noise(run: Run, simulated: np.ndarray) -> float:
@@ -265,7 +268,7 @@ def plant_document(fit: Fit, actuator: str, source: str) -> dict:
         'source': source,
         'params': params,
         'slack': values['slack'],
-        'fit': {'rms_residual_n': round(fit.rms, 4), 'mean_step_n': round(fit.step, 3),
+        'fit': {'rms_residual_n': round(fit.rms, 4), 'median_step_n': round(fit.step, 3),
                 'rms_share_of_step': round(fit.rms / fit.step, 5),
                 'load_cell_noise_n': round(fit.load_cell_noise_n, 4),
                 'iterations': fit.iterations},
@@ -295,7 +298,7 @@ def plot_fit(path: Path, run: Run, fit: Fit, dpi: int = 110) -> None:
     duty_ax.set_ylabel('duty', color='tab:blue')
     top.legend(loc='upper left')
     top.set_title(f'{run.name}: bag vs fitted sim, RMS {fit.rms:.2f} N = '
-                  f'{100 * fit.rms / fit.step:.2f} % of the mean step ({fit.step:.0f} N)')
+                  f'{100 * fit.rms / fit.step:.2f} % of the median step ({fit.step:.0f} N)')
     bottom.plot(run.t, run.tension - fit.simulated, lw=0.6, color='0.3')
     bottom.set_ylabel('bag - sim (N)')
     bottom.set_xlabel('time (s)')
@@ -354,7 +357,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         ref = 0.5 * (default.slack_min + default.slack_max) if key == 'slack' \
             else getattr(default, key)
         print(f'  {key:18s} {value:12.6g}   (default {ref:.6g}, x{value / ref:.3f})')
-    print(f'  residual RMS {fit.rms:.3f} N = {100 * fit.rms / fit.step:.2f} % of the mean '
+    print(f'  residual RMS {fit.rms:.3f} N = {100 * fit.rms / fit.step:.2f} % of the median '
           f'step ({fit.step:.1f} N); load-cell noise {fit.load_cell_noise_n:.3f} N RMS')
     print(f'wrote {args.out}')
     if args.plot is not None:
