@@ -35,7 +35,7 @@ BASE_NS = 1_700_000_000_000_000_000
 DT = 1e-3
 EVERY = 10  # plant steps per published state: 100 Hz
 STATE = 'tendon_actuator_msgs/msg/ActuatorState'
-#: (duty, seconds): from rest, steps up and down through 40-210 N, back to rest.
+#: (duty, seconds): from rest, steps up and down to 0.40 duty, back to rest.
 HOLDS = [(0.0, 0.5), (0.15, 1.5), (0.30, 1.5), (0.40, 1.5), (0.25, 1.5), (0.10, 1.5),
          (0.20, 1.5), (0.35, 1.5), (0.0, 1.0)]
 NOMINAL = PlantParams()
