@@ -191,4 +191,4 @@ def test_a_run_without_duty_steps_or_a_bag_is_refused(tmp_path, capsys):
     assert identify.main(['identify', str(tmp_path / 'none'), '--out',
                           str(tmp_path / 'p.yaml')]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith('identify: ')
+    assert len(err) == 1 and err[0].startswith('identify: ') and 'no such bag' in err[0]

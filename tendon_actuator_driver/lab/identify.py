@@ -28,7 +28,8 @@ Every other parameter keeps its `PlantParams` default. Writes the parameter YAML
 sim reads (``<actuator>.sim.plant_file``, tendon_actuator_sim.sim_backend) and prints the
 fit: each value against its default, the residual RMS and its share of the median duty
 step's tension change. Exit status: 0 on a fit, 1 when the run has nothing to fit (no
-duty change, no tension), 2 when the bag cannot be read.
+duty change, no tension change, no steady stretch), 2 when the bag cannot be read or the
+file or plot cannot be written.
 """
 
 from __future__ import annotations
@@ -216,7 +217,7 @@ def fit_run(run: Run, base: PlantParams = PlantParams(), dt: float = 1e-3,
         trials = []
         for lt in (lam * 0.1, lam, lam * 10.0):
             a = jtj + lt * np.diag(np.diag(jtj) + 1e-12)
-            step = -np.linalg.solve(a, g)
+            step = -np.linalg.lstsq(a, g, rcond=None)[0]
             scale = max(1.0, float(np.max(np.abs(step))) / 0.5)  # at most x1.65 a step
             trials.append((lt, z + step / scale))
         results = evaluate([zz for _, zz in trials])
@@ -311,7 +312,14 @@ def plot_fit(path: Path, run: Run, fit: Fit, dpi: int = 110) -> None:
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog='identify', description='Fit the plant to an open-loop bench run in a bag and '
-        'write the parameter YAML the sim reads (<actuator>.sim.plant_file).')
+        'write the parameter YAML the sim reads (<actuator>.sim.plant_file).',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog='Needs a bag of one actuator run open loop from rest, for example the duty '
+        'sweep.\nexamples:\n'
+        '  ros2 run tendon_actuator experiment --protocol sweep --record bags/sweep\n'
+        '  ros2 run tendon_actuator identify bags/sweep --out plant.yaml --plot fit.png\n'
+        'then, in the params file: <actuator>: {sim: {plant_file: plant.yaml}}\n'
+        'exit status: 0 a fit, 1 nothing to fit, 2 the bag cannot be read')
     parser.add_argument('bag', type=Path, help='bag directory or .mcap file')
     parser.add_argument('--actuator', default='',
                         help='the actuator to fit (default: the only one in the bag)')
@@ -349,7 +357,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     except IdentifyError as e:
         print(f'identify: {e}', file=sys.stderr)
         return 1
-    write_plant_file(args.out, plant_document(fit, name, str(args.bag)))
+    try:
+        write_plant_file(args.out, plant_document(fit, name, str(args.bag)))
+    except OSError as e:
+        print(f'identify: cannot write {args.out} ({e.strerror or e})', file=sys.stderr)
+        return 2
     default = PlantParams()
     print(f'{name}: {run.t.size} samples over {run.t[-1]:.1f} s, {fit.iterations} '
           'iterations')
@@ -361,7 +373,11 @@ def main(argv: Optional[List[str]] = None) -> int:
           f'step ({fit.step:.1f} N); load-cell noise {fit.load_cell_noise_n:.3f} N RMS')
     print(f'wrote {args.out}')
     if args.plot is not None:
-        plot_fit(args.plot, run, fit)
+        try:
+            plot_fit(args.plot, run, fit)
+        except (OSError, ValueError) as e:
+            print(f'identify: cannot draw {args.plot} ({e})', file=sys.stderr)
+            return 2
         print(f'wrote {args.plot}')
     return 0
 
