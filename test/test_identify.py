@@ -110,8 +110,11 @@ def test_each_hidden_parameter_is_identified_within_10_percent(identified):
 
 
 def test_the_sim_built_from_the_yaml_reproduces_the_bag(identified):
-    """The node's own sim factory reads a.sim.plant_file; driven by the bag's duty, open
-    loop, its load-cell tension follows the bag's within 3 % RMS of the median step."""
+    """The node's own sim factory reads a.sim.plant_file and matches the bag.
+
+    Driven by the bag's duty, open loop, its load-cell tension follows the bag's within
+    3 % RMS of the median step.
+    """
     from tendon_actuator_driver.lab.analyze import read_bag
     from tendon_actuator_driver.runtime.node import ActuatorNode
     from tendon_actuator_sim.sim_backend import SimBackendFactory

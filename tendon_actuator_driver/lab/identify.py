@@ -121,8 +121,10 @@ def run_from_series(series, dt: float = 1e-3) -> Run:
 
 
 def duty_grid(run: Run, dt: float) -> Tuple[np.ndarray, np.ndarray]:
-    """The duty on the plant's step grid (each state's duty held until the next state)
-    and the step index of each sample."""
+    """Return the duty on the plant's step grid, and the step index of each sample.
+
+    Each state's duty is held from its stamp until the next state's.
+    """
     steps = int(round(run.t[-1] / dt)) + 1
     k = np.rint(run.t / dt).astype(np.intp)
     j = np.searchsorted(k, np.arange(steps), side='right') - 1
@@ -130,7 +132,7 @@ def duty_grid(run: Run, dt: float) -> Tuple[np.ndarray, np.ndarray]:
 
 
 def holds(run: Run) -> List[Tuple[int, int]]:
-    """(first, end) sample ranges of constant duty, longest first is not implied."""
+    """Return the (first, end) sample ranges of constant duty, 4 samples or longer."""
     change = np.flatnonzero(np.abs(np.diff(run.duty)) > 1e-9) + 1
     edges = np.concatenate(([0], change, [run.t.size]))
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b - a >= 4]
