@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 
 import pytest
@@ -22,8 +23,10 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from tendon_actuator_msgs.srv import SetLengthReference  # noqa: E402
 
-EXECUTABLES = ['sim', 'driver', 'demo', 'reproduce', 'slack_study', 'recorder', 'experiment',
-               'analyze', 'autotune']
+#: Every console script setup.py installs: a new executable is checked without an edit here.
+EXECUTABLES = re.findall(r"'(\w+) = tendon_actuator_\w+(?:\.\w+)*:main'",
+                         (ROOT / 'setup.py').read_text())
+assert {'sim', 'driver', 'recorder', 'identify', 'elbow_demo'} <= set(EXECUTABLES)
 
 
 def run(exe, *args, cwd=None, timeout=60):
