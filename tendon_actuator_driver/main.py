@@ -1,7 +1,11 @@
 """`ros2 run tendon_actuator driver`: the actuator node over CAN (python-can).
 
 With `-p can.emulate:=true` the boards are emulated on a private virtual bus, backed by
-the plant model, so the whole driver runs end to end without hardware.
+the plant model, so the whole driver runs end to end without hardware (one emulated bus
+per configured bus).
+
+Several buses: ``can.buses: [arm, hand]``, ``can.<bus>.interface`` / ``.channel`` /
+``.bitrate`` for each, ``<actuator>.bus`` for each actuator (see `canbus.parameters`).
 """
 
 from __future__ import annotations
@@ -9,6 +13,7 @@ from __future__ import annotations
 from typing import List
 
 from rcl_interfaces.msg import IntegerRange
+from rclpy.parameter import Parameter
 
 from .canbus import can_backend
 from .canbus import parameters as can_parameters
@@ -20,9 +25,21 @@ class CanBackendFactory:
 
     kind = 'can'
 
+    def __init__(self) -> None:
+        self.buses: List[str] = []
+
     def declare_parameters(self, node, names: List[str]) -> None:
         for spec in can_parameters.BUS_PARAMETERS:
             self._declare(node, spec.name, spec)
+        # The named buses come first: their own parameters are declared from the list.
+        declared = node.declare_parameter(
+            can_parameters.BUSES_PARAMETER, Parameter.Type.STRING_ARRAY,
+            parameter_descriptor(can_parameters.BUSES_DESCRIPTION, read_only=True))
+        given = getattr(declared, 'value', None)
+        self.buses = can_parameters.check_bus_names(list(given or []))
+        for bus in self.buses:
+            for spec in can_parameters.BUS_KEYS:
+                self._declare(node, f'can.{bus}.{spec.name}', spec)
         for name in names:
             for spec in can_parameters.ACTUATOR_PARAMETERS:
                 self._declare(node, f'{name}.{spec.name}', spec)
@@ -31,7 +48,13 @@ class CanBackendFactory:
     def parameter_names(names: List[str]) -> List[str]:
         """Every parameter this factory declares for actuators `names`."""
         return [s.name for s in can_parameters.BUS_PARAMETERS] + [
+            can_parameters.BUSES_PARAMETER] + [
             f'{n}.{s.name}' for n in names for s in can_parameters.ACTUATOR_PARAMETERS]
+
+    @staticmethod
+    def bus_namespaces(names: List[str]) -> List[str]:
+        """Where the per-bus parameters ``can.<bus>.*`` are, whatever the buses are named."""
+        return ['can.']
 
     @staticmethod
     def foreign_namespaces(names: List[str]) -> List[str]:
@@ -52,8 +75,9 @@ class CanBackendFactory:
                                             to_value=int(spec.high), step=1)]
         node.declare_parameter(full_name, spec.default, d)
 
-    def create(self, node, names: List[str]) -> can_backend.CanBackend:
-        return can_parameters.from_parameters(names, lambda n: node.get_parameter(n).value)
+    def create(self, node, names: List[str]) -> can_backend.Backend:
+        return can_parameters.from_parameters(names, lambda n: node.get_parameter(n).value,
+                                              buses=self.buses)
 
 
 main = make_main(CanBackendFactory)

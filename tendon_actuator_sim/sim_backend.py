@@ -181,6 +181,12 @@ class SimBackendFactory:
         from tendon_actuator_driver.main import CanBackendFactory
         return CanBackendFactory.parameter_names(names)
 
+    @staticmethod
+    def foreign_namespaces(names: List[str]) -> List[str]:
+        """The driver's per-bus parameters (``can.<bus>.*``), named after its can.buses."""
+        from tendon_actuator_driver.main import CanBackendFactory
+        return CanBackendFactory.bus_namespaces(names)
+
     def create(self, node, names: List[str]) -> SimBackend:
         get = lambda key: node.get_parameter(key).value  # noqa: E731
         base = PlantParams()

@@ -587,9 +587,11 @@ class CanBackend(Backend):
 
         Overdue as the I/O thread last saw the bus: when this process was stalled (frozen,
         descheduled) the frames that came meanwhile are still in the socket, and a board
-        is not timed out for this host's silence.
+        is not timed out for this host's silence. With no bus (failed, not reopened yet)
+        no frame can be waiting: the boards time out by the clock.
         """
-        now = min(now, self._last_poll)
+        if self._bus is not None:
+            now = min(now, self._last_poll)
         for a in self._acts:
             if a.link == LINK_UP and now - a.last_rx > self.status_timeout:
                 a.link = LINK_TIMEOUT

@@ -1,15 +1,24 @@
 """The CAN backend's node parameters, and the backend built from their values.
 
 Declared by the `driver` executable; plain data and a builder, no rclpy.
+
+One bus (today's default): ``can.interface``, ``can.channel``, ``can.bitrate``. Several:
+list them once in ``can.buses`` (``[arm, hand]``), give each ``can.<bus>.interface``,
+``.channel``, ``.bitrate`` (`BUS_KEYS`), and put each actuator on one with
+``<actuator>.bus``; an actuator whose ``bus`` is empty is on the ``can.*`` bus. The other
+``can.*`` parameters (emulate, timeouts, back-off) apply to every bus.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+import re
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Union
 
 from . import protocol as p
 from ..runtime.params import ParamSpec
+from ..core.errors import ConfigurationError
 from .can_backend import CanBackend, DEFAULT_SETTINGS
+from .multibus import MultiBusBackend
 
 
 BUS_PARAMETERS = (
@@ -40,13 +49,104 @@ ACTUATOR_PARAMETERS = (
               "0: 0.1, or 0.5 when emulating", 0.0, 1.0),
     ParamSpec("board_current_limit", DEFAULT_SETTINGS["current_limit"],
               "the board latches OVERCURRENT above this motor current (A)", 0.1, 30.0),
+    ParamSpec("bus", "", "the CAN bus of this actuator's board, one of can.buses; "
+              "'': the can.* bus"),
 )
 """Per-actuator parameters, declared as ``<actuator>.<name>``. The board also enforces
 the node's ``<actuator>.max_duty`` as its duty limit."""
 
 
+BUSES_PARAMETER = "can.buses"
+"""The node's named buses (a list of strings; unset or empty: only the ``can.*`` bus)."""
+BUSES_DESCRIPTION = ("names of the node's CAN buses, each set by can.<bus>.interface, "
+                     ".channel, .bitrate; an actuator picks one with <actuator>.bus")
+
+BUS_KEYS = (
+    ParamSpec("interface", "socketcan", "python-can interface of this bus"),
+    ParamSpec("channel", "can0", "interface channel of this bus"),
+    ParamSpec("bitrate", p.BITRATE, "bit rate of this bus (bit/s)", 10_000, 1_000_000),
+    ParamSpec("fd", False, "CAN FD on this bus (not built yet: must be false)"),
+)
+"""Per-bus parameters, declared as ``can.<bus>.<name>`` for each of ``can.buses``."""
+
+DEFAULT_BUS = ""
+"""The ``<actuator>.bus`` of an actuator on the ``can.*`` bus."""
+
+_BUS_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+
+def check_bus_names(buses: Sequence[str]) -> List[str]:
+    """The bus names of ``can.buses``, or ConfigurationError saying what is wrong."""
+    buses = [str(b) for b in buses]
+    reserved = {s.name.split(".", 1)[1] for s in BUS_PARAMETERS}
+    for b in buses:
+        if not _BUS_NAME.match(b):
+            raise ConfigurationError(f"can.buses: bus name {b!r} must be a letter then "
+                                     "letters, digits or '_' (it names parameters)")
+        if b in reserved:
+            raise ConfigurationError(f"can.buses: bus name {b!r} is a can.* parameter; "
+                                     "choose another")
+    if len(set(buses)) != len(buses):
+        raise ConfigurationError(f"can.buses: names must be distinct, got {buses}")
+    return buses
+
+
+def bus_parameter_names(buses: Sequence[str]) -> List[str]:
+    """The ``can.<bus>.<key>`` parameters of `buses`."""
+    return [f"can.{b}.{s.name}" for b in buses for s in BUS_KEYS]
+
+
 def from_parameters(names: Sequence[str], get: Callable[[str], Any],
-                    **extra: Any) -> CanBackend:
+                    buses: Sequence[str] = (),
+                    per_bus: Optional[Mapping[str, Mapping[str, Any]]] = None,
+                    **extra: Any) -> Union[CanBackend, MultiBusBackend]:
+    """Build an unopened backend from a node's parameter values.
+
+    Every actuator on the ``can.*`` bus (no `buses`, or every ``<actuator>.bus`` empty):
+    one `CanBackend`, as before. Else a `MultiBusBackend` of one `CanBackend` per bus in
+    use, each checked against its own bus budget. `buses` are the names of
+    ``can.buses``; `per_bus` are further keyword arguments for one bus's backend (by bus
+    name, ``""`` for the ``can.*`` bus), as `extra` are for all of them.
+    """
+    buses = check_bus_names(buses)
+    on = [str(get(f"{a}.bus")) for a in names]
+    for a, b in zip(names, on):
+        if b != DEFAULT_BUS and b not in buses:
+            known = ", ".join(buses) if buses else "none: can.buses is empty"
+            raise ConfigurationError(f"actuator {a!r}: bus {b!r} is not one of can.buses "
+                                     f"({known})")
+    ids = [int(get(f"{a}.node_id")) or i + 1 for i, a in enumerate(names)]
+    per_bus = dict(per_bus or {})
+    if all(b == DEFAULT_BUS for b in on):
+        return _one_bus(list(names), ids, get, None, **dict(extra, **per_bus.get("", {})))
+    parts: Dict[str, CanBackend] = {}
+    for b in [DEFAULT_BUS] + buses:
+        mine = [i for i, x in enumerate(on) if x == b]
+        if not mine:
+            continue
+        try:
+            parts[b or "can"] = _one_bus([names[i] for i in mine], [ids[i] for i in mine],
+                                         get, b or None, **dict(extra, **per_bus.get(b, {})))
+        except ConfigurationError as e:
+            raise ConfigurationError(f"bus {b or 'can'!r}: {e}") from None
+    return MultiBusBackend(names, parts)
+
+
+def _one_bus(names: List[str], ids: List[int], get: Callable[[str], Any],
+             bus: Optional[str], **extra: Any) -> CanBackend:
+    """One bus's backend: ``can.<bus>.*`` (``can.*`` when `bus` is None) for its link."""
+    key = (lambda k: f"can.{k}") if bus is None else (lambda k: f"can.{bus}.{k}")
+    if bus is not None and bool(get(key("fd"))):
+        raise ConfigurationError(f"{key('fd')}: CAN FD is not built yet (issue 12 item 2); "
+                                 "set it false and use a classic bus")
+    return from_parameters_one(names, ids, get, interface=str(get(key("interface"))),
+                               channel=get(key("channel")),
+                               bitrate=int(get(key("bitrate"))), **extra)
+
+
+def from_parameters_one(names: Sequence[str], ids: Sequence[int], get: Callable[[str], Any],
+                        *, interface: str, channel: Any, bitrate: int,
+                        **extra: Any) -> CanBackend:
     """Build an unopened CanBackend from a node's parameter values.
 
     `get(name)` returns the value of a parameter of `BUS_PARAMETERS`, of ``control_rate``,
@@ -56,11 +156,9 @@ def from_parameters(names: Sequence[str], get: Callable[[str], Any],
     `extra` are further `CanBackend` keyword arguments that no parameter sets
     (``emulator_options``, ``bus_factory``), for tools and tests.
     """
-    ids = [int(get(f"{a}.node_id")) or i + 1 for i, a in enumerate(names)]
     emulate = bool(get("can.emulate"))
     timeout = float(get("can.status_timeout")) or None
-    be = CanBackend(names, ids, interface=str(get("can.interface")),
-                    channel=get("can.channel"), bitrate=int(get("can.bitrate")),
+    be = CanBackend(names, ids, interface=interface, channel=channel, bitrate=bitrate,
                     status_timeout=timeout, reconnect_delay=float(get("can.reconnect_delay")),
                     reconnect_max_delay=float(get("can.reconnect_max_delay")),
                     emulate=emulate, locations=[str(get(f"{a}.control_location"))

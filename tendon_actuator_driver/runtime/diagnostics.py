@@ -108,3 +108,19 @@ def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: Con
             hardware_id=name,
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
     return statuses
+
+
+def bus_statuses(node_name: str, reports: List[Dict[str, str]]) -> List[DiagnosticStatus]:
+    """One status per bus of a multi-bus backend, from its `bus_diagnostics()` entries.
+
+    Each entry holds 'level' (ok, warn, error), 'message' and 'bus' (its name), then the
+    values shown: load, error counters, state.
+    """
+    out = []
+    for r in reports:
+        values = {k: v for k, v in r.items() if k not in ('level', 'message')}
+        out.append(DiagnosticStatus(
+            level=_LEVELS[r['level']], name=f"{node_name}: bus {r['bus']}",
+            message=r['message'], hardware_id=f"bus {r['bus']}",
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
+    return out

@@ -45,7 +45,7 @@ from . import entry
 from . import guards
 from . import length_store
 from .control_loop import NO_REFERENCE, ControlLoop, LoopSnapshot
-from .diagnostics import actuator_statuses
+from .diagnostics import actuator_statuses, bus_statuses
 from ..core.errors import ConfigurationError, TendonActuatorError
 from .param_checks import CheckedDeclarations, parameter_descriptor
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
@@ -586,6 +586,9 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
                 status.level, status.message = DiagnosticStatus.WARN, self._store_error
         self._log_length_status(loop)
         arr.status.extend(statuses)
+        per_bus = getattr(self._backend, 'bus_diagnostics', None)  # several CAN buses
+        if per_bus is not None:
+            arr.status.extend(bus_statuses(self.get_fully_qualified_name(), per_bus()))
         arr.status.append(guards.clock_status(self))
         pub.publish(arr)
 

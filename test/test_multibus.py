@@ -1,0 +1,273 @@
+"""Several CAN buses in one node (issue 12): configuration, fault isolation, the robot.
+
+* `from_parameters` builds one backend per bus from ``can.buses`` / ``<a>.bus``; a
+  configuration with no named bus is the single ``can.*`` bus of before; the bus budget
+  is checked per bus and its refusal names the bus; a bus or FD setting that cannot work
+  is refused with one clear error.
+* Two emulated buses behind one `MultiBusBackend`: a bus that is unplugged (its reopen
+  fails, python-can's virtual interface under the fault-injecting bus) or goes silent
+  times out only its own actuators, which get zero duty; the other bus's actuators keep
+  valid readings and their commands reach their boards; the unplugged bus comes back.
+* `config/robot_32.yaml` through the `driver` executable (emulated buses) and the `sim`:
+  state from all 32 actuators, one setpoint followed, one /diagnostics status per bus,
+  every actuator in each robot_joint_states message.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import uuid
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+import yaml
+
+from tendon_actuator_driver.canbus import protocol as p
+from tendon_actuator_driver.canbus.can_backend import CanBackend
+from tendon_actuator_driver.canbus.fault_injection import FaultInjectingBus
+from tendon_actuator_driver.canbus.multibus import MultiBusBackend
+from tendon_actuator_driver.canbus.parameters import (ACTUATOR_PARAMETERS, BUS_KEYS,
+                                                      BUS_PARAMETERS, from_parameters)
+from tendon_actuator_driver.core.errors import ConfigurationError
+from tendon_actuator_driver.runtime.backend import COMMS_TIMEOUT_BIT
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT = ROOT / 'config' / 'robot_32.yaml'
+
+
+def wait_until(predicate, timeout=5.0, what='condition'):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, f'timed out waiting for {what}'
+        time.sleep(0.01)
+
+
+def values_for(names, buses=(), on=None, **over):
+    """Parameter values as a node holds them: defaults, `on[a]` the bus of actuator a."""
+    v = {s.name: s.default for s in BUS_PARAMETERS}
+    for b in buses:
+        v.update({f'can.{b}.{s.name}': s.default for s in BUS_KEYS})
+        v[f'can.{b}.interface'] = 'virtual'
+        v[f'can.{b}.channel'] = f'{b}_{uuid.uuid4().hex}'
+    for a in names:
+        v.update({f'{a}.{s.name}': s.default for s in ACTUATOR_PARAMETERS})
+        v.update({f'{a}.max_duty': 0.8, f'{a}.control_location': 'board',
+                  f'{a}.state_rate': 500.0, f'{a}.bus': (on or {}).get(a, '')})
+    v.update({'control_rate': 1000.0, 'can.interface': 'virtual', 'can.channel': 'unused'})
+    v.update(over)
+    return v
+
+
+# ------------------------------------------------------------------ configuration
+
+
+def test_no_named_bus_is_the_single_bus_of_before():
+    names = ['a', 'b']
+    be = from_parameters(names, values_for(names).__getitem__)
+    assert isinstance(be, CanBackend) and be.node_ids == [1, 2]
+
+
+def test_named_buses_make_one_backend_each_in_node_order():
+    names = ['a', 'b', 'c', 'd', 'e']
+    on = {'a': 'arm', 'b': 'hand', 'c': 'arm', 'e': 'hand'}  # d stays on can.*
+    v = values_for(names, ['arm', 'hand'], on, **{'can.hand.bitrate': 500_000})
+    be = from_parameters(names, v.__getitem__, buses=['arm', 'hand'])
+    assert isinstance(be, MultiBusBackend)
+    assert {b: x.names for b, x in be.buses.items()} == {
+        'can': ['d'], 'arm': ['a', 'c'], 'hand': ['b', 'e']}
+    assert be.buses['hand'].bitrate == 500_000
+    assert be.buses['arm'].channel == v['can.arm.channel']
+    # Node ids default to the position in 'actuators', whatever the bus.
+    assert be.buses['arm'].node_ids == [1, 3] and be.buses['hand'].node_ids == [2, 5]
+    assert be.place == [('arm', 0), ('hand', 0), ('arm', 1), ('can', 0), ('hand', 1)]
+
+
+def test_an_actuator_on_an_unlisted_bus_is_refused():
+    v = values_for(['a'], ['arm'], {'a': 'amr'})
+    with pytest.raises(ConfigurationError, match=r"actuator 'a': bus 'amr' is not one of "
+                                                 r"can.buses \(arm\)"):
+        from_parameters(['a'], v.__getitem__, buses=['arm'])
+
+
+@pytest.mark.parametrize('bad, why', [(['arm', 'arm'], 'distinct'), (['1arm'], 'a letter'),
+                                      (['emulate'], 'is a can.'), (['a.b'], 'a letter')])
+def test_bad_bus_names_are_refused(bad, why):
+    with pytest.raises(ConfigurationError, match=why):
+        from_parameters(['a'], values_for(['a']).__getitem__, buses=bad)
+
+
+def test_fd_is_refused_until_it_is_built():
+    v = values_for(['a'], ['arm'], {'a': 'arm'}, **{'can.arm.fd': True})
+    with pytest.raises(ConfigurationError, match='CAN FD is not built yet'):
+        from_parameters(['a'], v.__getitem__, buses=['arm'])
+
+
+def test_the_bus_budget_is_checked_per_bus_and_names_the_bus():
+    robot = yaml.safe_load(ROBOT.read_text())['/**']['ros__parameters']
+    names = robot['actuators']
+    assert len(names) == 32
+    # All 32 on one classic bus: refused (500 Hz board-mode state each).
+    with pytest.raises(ConfigurationError, match='worst-case CAN bus load'):
+        from_parameters(names, values_for(names).__getitem__)
+    # Thirteen of them on bus 'arm' (106 %; twelve are 96 %): refused, naming the bus.
+    on = {a: 'arm' for a in names[:13]}
+    on.update({a: 'hand' for a in names[13:17]})
+    with pytest.raises(ConfigurationError, match=r"^bus 'arm': worst-case CAN bus load"):
+        from_parameters(names[:17], values_for(names[:17], ['arm', 'hand'], on).__getitem__,
+                        buses=['arm', 'hand'])
+    # As the robot file spreads them: every bus under its budget.
+    buses = robot['can']['buses']
+    on = {a: robot[a]['bus'] for a in names}
+    be = from_parameters(names, values_for(names, buses, on).__getitem__, buses=buses)
+    loads = {b: x.budget.load for b, x in be.buses.items()}
+    assert sorted(loads) == sorted(buses)
+    assert all(x == pytest.approx(0.64, abs=0.005) for x in loads.values())
+    assert all(len(x.names) == 8 for x in be.buses.values())
+
+
+# ------------------------------------------------------------------ fault isolation
+
+
+class Plugs:
+    """Per bus: a fault-injecting wrapper over its emulated virtual bus, and a plug."""
+
+    def __init__(self):
+        self.backends = {}
+        self.buses = {}
+        self.unplugged = set()
+
+    def factory(self, bus):
+        def make():
+            if bus in self.unplugged:
+                raise can.CanOperationError(f'{bus}: no such device (unplugged)')
+            inner = can.Bus(channel=self.backends[bus].channel, interface='virtual',
+                            ignore_config=True)
+            self.buses[bus] = FaultInjectingBus(inner)
+            return self.buses[bus]
+        return make
+
+
+@pytest.fixture
+def two_buses():
+    names = ['a1', 'h1', 'a2', 'h2']
+    on = {'a1': 'arm', 'a2': 'arm', 'h1': 'hand', 'h2': 'hand'}
+    v = values_for(names, ['arm', 'hand'], on, **{'can.emulate': True,
+                                                   'can.status_timeout': 0.2,
+                                                   'can.reconnect_delay': 0.05,
+                                                   'can.reconnect_max_delay': 0.1})
+    plugs = Plugs()
+    be = from_parameters(names, v.__getitem__, buses=['arm', 'hand'],
+                         per_bus={b: {'bus_factory': plugs.factory(b)}
+                                  for b in ('arm', 'hand')})
+    plugs.backends = be.buses
+    be.open()
+    try:
+        wait_until(lambda: all(be.read().valid) and all(
+            x.board_configured(i) for x in be.buses.values() for i in range(x.n)),
+            what='every board up and configured')
+        yield be, plugs
+    finally:
+        be.close()
+
+
+def drive(be, tension, seconds):
+    """Command `tension` (N) to every actuator for `seconds`; the last reading."""
+    n = be.n
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        be.write_commands(np.full(n, tension), np.zeros(n), np.zeros(n, dtype=bool),
+                          np.ones(n, dtype=bool))
+        time.sleep(0.002)
+    return be.read()
+
+
+@pytest.mark.parametrize('how', ['unplugged', 'silent'])
+def test_a_failing_bus_faults_only_its_own_actuators(two_buses, how):
+    be, plugs = two_buses
+    arm, hand = be.buses['arm'], be.buses['hand']
+    drive(be, 20.0, 0.3)
+    assert hand.emulator.board(2).target == pytest.approx(20.0)
+    if how == 'unplugged':  # bus-off, and reopening fails while it is unplugged
+        plugs.unplugged.add('arm')
+        plugs.buses['arm'].state = can.BusState.ERROR
+    else:  # the bus stays open but no board answers (cable cut past the host)
+        for k in arm.node_ids:
+            arm.emulator.mute(k)
+    wait_until(lambda: not drive(be, 30.0, 0.02).valid[[0, 2]].any(), timeout=3.0,
+               what="bus 'arm' timed out")
+    s = drive(be, 30.0, 0.5)
+    assert list(s.valid) == [False, True, False, True]
+    assert all(s.device_faults[[0, 2]] & COMMS_TIMEOUT_BIT)
+    assert not any(s.device_faults[[1, 3]])
+    # The other bus's boards follow the new command; the failed bus's are disabled.
+    for k in hand.node_ids:
+        b = hand.emulator.board(k)
+        assert b.target == pytest.approx(30.0) and b.commanded_enable
+    assert all(math.isfinite(x) for x in s.load_cell_v[[1, 3]])
+    report = {r['bus']: r for r in be.bus_diagnostics()}
+    assert report['hand']['level'] == 'ok'
+    assert report['arm']['level'] == 'error'
+    if how == 'unplugged':
+        assert report['arm']['state'] == 'reopening' and int(report['arm']['bus errors']) >= 1
+        assert int(report['arm']['tx dropped']) > 0  # its commands had nowhere to go
+        plugs.unplugged.discard('arm')
+    else:
+        assert report['arm']['state'] == 'open'
+        for k in arm.node_ids:
+            arm.emulator.mute(k, False)
+    # Back: the latch releases once commanded zero, then the arm follows again.
+    wait_until(lambda: drive(be, 0.0, 0.02).valid.all(), timeout=3.0, what='arm back')
+    drive(be, 25.0, 0.3)
+    assert arm.emulator.board(3).target == pytest.approx(25.0)
+    assert {r['level'] for r in be.bus_diagnostics()} == {'ok'}
+
+
+def test_closing_zeroes_every_bus(two_buses):
+    be, _ = two_buses
+    drive(be, 15.0, 0.2)
+    emulators = [x.emulator for x in be.buses.values()]
+    be.close()
+    # The emulators are closed with their backends; their boards last got zero, disabled.
+    for emu in emulators:
+        for k in emu.node_ids:
+            b = emu.board(k)
+            assert not b.commanded_enable and not b.enabled and b.commanded_duty == 0.0
+
+
+# ------------------------------------------------------------------ the robot, end to end
+
+rclpy = pytest.importorskip('rclpy')
+
+
+@pytest.mark.parametrize('exe', ['driver', 'sim'])
+def test_robot_32_runs_from_one_file(node_process, client, exe):
+    from conftest import StateWatcher, commander
+    from sensor_msgs.msg import JointState
+    robot = yaml.safe_load(ROBOT.read_text())['/**']['ros__parameters']
+    names = robot['actuators']
+    params = {'can.emulate': True} if exe == 'driver' else {}
+    node_process(exe, params=params, params_file=ROBOT)
+    joints = []
+    client.node.create_subscription(JointState, '/robot_joint_states', joints.append, 10)
+    watcher = StateWatcher(client, names, qos_depth=10)
+    watcher.wait_measured(timeout=60.0)
+    client.spin_until(lambda: joints, 10.0, 'a robot joint state')
+    assert sorted(joints[-1].name) == sorted(names)  # every bus in one message
+    target = names[20]  # on right_arm
+    send = commander(client, f'{target}', watcher)
+    send(20.0)
+    client.spin_until(lambda: watcher.settled(target, 20.0, 1.0, 0.3), 20.0,
+                      f'{target} settled at 20 N')
+    others = [watcher.last(n) for n in names if n != target]
+    assert all(m.measured for m in others)
+    if exe == 'driver':
+        for b in robot['can']['buses']:
+            st, values = watcher.wait_diag(f'bus {b}', lambda s, v: s.message.startswith(
+                'open'), 20.0, f'bus {b} status')
+            assert values['actuators'].split() == [n for n in names if robot[n]['bus'] == b]
+            assert values['worst-case load (%)'] == '64.0'
+    else:
+        assert not any(h.startswith('bus ') for h in watcher.diagnostics)
