@@ -78,6 +78,10 @@ not a bus fault, and should not latch one."""
 
 BusFactory = Callable[[], can.BusABC]
 
+HOST_ONLY_SETTINGS: Dict[str, float] = {"i_band_rel": 0.0}
+"""Controller gains the host's controller has and the board's has not (SI names), with
+their neutral value: left out of the board's settings at that value, refused otherwise."""
+
 CONTROL_REPORT_PERIOD = 0.1
 """A board-mode board sends its control terms at this period (s)."""
 CLEAR_RETRY = 0.05
@@ -455,8 +459,15 @@ class CanBackend(Backend):
 
     @staticmethod
     def _to_wire(settings: Mapping[str, float]) -> Dict[int, float]:
+        for name, neutral in HOST_ONLY_SETTINGS.items():
+            if name in settings and settings[name] != neutral:
+                raise ConfigurationError(
+                    f"{name} = {settings[name]:g}: the board's controller has no such "
+                    f"setting (protocol {p.PROTOCOL_VERSION}); set it {neutral:g} or use "
+                    "control_location 'host'")
         return {int(k): v for k, v in (p.setting_to_wire(name, value)
-                                       for name, value in settings.items())}
+                                       for name, value in settings.items()
+                                       if name not in HOST_ONLY_SETTINGS)}
 
     def _command_frames(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
                         enable: np.ndarray, now: float, force: bool = False
