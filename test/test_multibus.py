@@ -271,3 +271,11 @@ def test_robot_32_runs_from_one_file(node_process, client, exe):
             assert values['worst-case load (%)'] == '64.0'
     else:
         assert not any(h.startswith('bus ') for h in watcher.diagnostics)
+
+
+def test_a_host_only_gain_stays_off_the_board_and_is_refused_when_set():
+    be = CanBackend(['a'], [1], interface='virtual', channel='unused', locations=['board'])
+    be.configure_actuator(0, {'kp': 0.01, 'i_band_rel': 0.0})  # the default: left out
+    assert p.ConfigKey.KP in be._acts[0].settings
+    with pytest.raises(ConfigurationError, match="i_band_rel = 0.1: the board's controller"):
+        be.configure_actuator(0, {'i_band_rel': 0.1})
