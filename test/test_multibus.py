@@ -154,10 +154,9 @@ class Plugs:
 def two_buses():
     names = ['a1', 'h1', 'a2', 'h2']
     on = {'a1': 'arm', 'a2': 'arm', 'h1': 'hand', 'h2': 'hand'}
-    v = values_for(names, ['arm', 'hand'], on, **{'can.emulate': True,
-                                                   'can.status_timeout': 0.2,
-                                                   'can.reconnect_delay': 0.05,
-                                                   'can.reconnect_max_delay': 0.1})
+    v = values_for(names, ['arm', 'hand'], on, **{
+        'can.emulate': True, 'can.status_timeout': 0.2, 'can.reconnect_delay': 0.05,
+        'can.reconnect_max_delay': 0.1})
     plugs = Plugs()
     be = from_parameters(names, v.__getitem__, buses=['arm', 'hand'],
                          per_bus={b: {'bus_factory': plugs.factory(b)}
