@@ -16,6 +16,11 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+import tempfile
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -247,7 +252,8 @@ def test_robot_32_runs_from_one_file(node_process, client, exe):
     from sensor_msgs.msg import JointState
     robot = yaml.safe_load(ROBOT.read_text())['/**']['ros__parameters']
     names = robot['actuators']
-    params = {'can.emulate': True} if exe == 'driver' else {}
+    # A longer status timeout: see the unplugged-bus test below.
+    params = {'can.emulate': True, 'can.status_timeout': 2.0} if exe == 'driver' else {}
     node_process(exe, params=params, params_file=ROBOT)
     joints = []
     client.node.create_subscription(JointState, '/robot_joint_states', joints.append, 10)
@@ -278,3 +284,91 @@ def test_a_host_only_gain_stays_off_the_board_and_is_refused_when_set():
     assert p.ConfigKey.KP in be._acts[0].settings
     with pytest.raises(ConfigurationError, match="i_band_rel = 0.1: the board's controller"):
         be.configure_actuator(0, {'i_band_rel': 0.1})
+
+
+# ------------------------------------------------------------------ a bus fails in the node
+
+
+def harness() -> int:
+    """The driver as its executable runs, each bus pluggable: 'unplug <bus>' on stdin."""
+    from tendon_actuator_driver.canbus import parameters as can_parameters
+    from tendon_actuator_driver.main import CanBackendFactory
+    from tendon_actuator_driver.runtime.node import run
+    plugs = Plugs()
+
+    class Factory(CanBackendFactory):
+        def create(self, node, names):
+            be = can_parameters.from_parameters(
+                names, lambda n: node.get_parameter(n).value, buses=self.buses,
+                per_bus={b: {'bus_factory': plugs.factory(b)} for b in self.buses})
+            plugs.backends = be.buses
+            return be
+
+    def serve() -> None:
+        for line in sys.stdin:
+            op, bus = line.split()
+            if op == 'unplug':
+                plugs.unplugged.add(bus)
+                plugs.buses[bus].state = can.BusState.ERROR
+
+    threading.Thread(target=serve, name='harness', daemon=True).start()
+    return run(Factory(), sys.argv)
+
+
+def test_an_unplugged_bus_in_the_node_faults_only_its_own_actuators(client):
+    from conftest import StateWatcher, commander, stop_process
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from tendon_actuator_driver.core.safety import FAULT_COMMS_TIMEOUT
+    robot = yaml.safe_load(ROBOT.read_text())['/**']['ros__parameters']
+    names = robot['actuators']
+    log = tempfile.NamedTemporaryFile('w+', prefix='multibus-harness-', suffix='.log',
+                                      delete=False)
+    proc = subprocess.Popen(
+        [sys.executable, str(Path(__file__).resolve()), '--harness', '--ros-args',
+         '--params-file', str(ROBOT), '-p', 'can.emulate:=true', '-p', 'diagnostics_rate:=5.0',
+         # The emulated boards share the driver's process, on a shared host whose stalls
+         # (600 ms seen) would time every bus out at once: a failed bus still times out.
+         '-p', 'can.status_timeout:=2.0'],
+        stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, text=True, cwd=str(ROOT),
+        env=os.environ.copy())
+    try:
+        watcher = StateWatcher(client, names, qos_depth=10)
+        watcher.wait_measured(timeout=60.0)
+        lost = [n for n in names if robot[n]['bus'] == 'left_arm']
+        kept = [n for n in names if n not in lost]
+        proc.stdin.write('unplug left_arm\n')
+        proc.stdin.flush()
+        watcher.wait_diag('bus left_arm', lambda st, v: st.level == DiagnosticStatus.ERROR
+                          and v['state'] == 'reopening', 20.0, 'bus left_arm down')
+        for n in lost:
+            watcher.wait_diag(n, lambda st, v: st.level == DiagnosticStatus.ERROR
+                              and 'comms timeout' in st.message, 10.0, f'{n} faulted')
+        target = kept[12]  # on right_arm
+        send = commander(client, target, watcher)
+        send(20.0)
+        # Within 10 %: what this test asks is that it is controlled at all, on a host
+        # loaded enough to stall the boards' emulation (their accuracy: test_driver_node).
+        client.spin_until(lambda: watcher.settled(target, 20.0, 2.0, 0.3), 30.0,
+                          f'{target} settled at 20 N with left_arm down')
+        for b in ('left_hand', 'right_arm', 'right_hand'):
+            assert watcher.diag(f'bus {b}')[0].level == DiagnosticStatus.OK
+        for n in kept:
+            st, _ = watcher.diag(n)
+            assert watcher.last(n).measured and 'comms timeout' not in st.message, n
+        assert all(watcher.last(n).faults & FAULT_COMMS_TIMEOUT for n in lost)
+        assert not any(watcher.last(n).faults & FAULT_COMMS_TIMEOUT for n in kept)
+    except BaseException:
+        log.flush()
+        print(Path(log.name).read_text()[-3000:])
+        print('last state of the target:', watcher.last(target) if 'target' in dir() else None)
+        print('its diagnostics:', watcher.diag(target) if 'target' in dir() else None)
+        raise
+    finally:
+        stop_process(proc)
+        proc.stdin.close()
+
+
+if __name__ == '__main__':
+    if '--harness' in sys.argv:
+        sys.argv.remove('--harness')
+        raise SystemExit(harness())
