@@ -199,7 +199,8 @@ class CanBackend(Backend):
                 f"{self.budget.total_frames_per_s:.0f} frames/s ({f['status']:.0f} status, "
                 f"{f['duty'] + f['setpoint']:.0f} commands) for {self.n} actuators; lower "
                 f"their state_rate (in board mode the status follows it), move host-mode "
-                f"ones to control_location 'board', or put the actuators on two buses")
+                f"ones to control_location 'board', or put some on another bus "
+                f"(can.buses, <actuator>.bus)")
         self.node_ids = ids
         self.emulate = bool(emulate)
         self.interface = "virtual" if self.emulate else interface
