@@ -195,7 +195,8 @@ class CanBackend(Backend):
                 f"{self.budget.total_frames_per_s:.0f} frames/s ({f['status']:.0f} status, "
                 f"{f['duty'] + f['setpoint']:.0f} commands) for {self.n} actuators; lower "
                 f"their state_rate (in board mode the status follows it), move host-mode "
-                f"ones to control_location 'board', or put the actuators on two buses")
+                f"ones to control_location 'board', or put some on another bus "
+                f"(can.buses, <actuator>.bus)")
         self.node_ids = ids
         self.emulate = bool(emulate)
         self.interface = "virtual" if self.emulate else interface
@@ -587,9 +588,11 @@ class CanBackend(Backend):
 
         Overdue as the I/O thread last saw the bus: when this process was stalled (frozen,
         descheduled) the frames that came meanwhile are still in the socket, and a board
-        is not timed out for this host's silence.
+        is not timed out for this host's silence. With no bus (failed, not reopened yet)
+        no frame can be waiting: the boards time out by the clock.
         """
-        now = min(now, self._last_poll)
+        if self._bus is not None:
+            now = min(now, self._last_poll)
         for a in self._acts:
             if a.link == LINK_UP and now - a.last_rx > self.status_timeout:
                 a.link = LINK_TIMEOUT
