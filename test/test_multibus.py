@@ -284,8 +284,8 @@ def test_every_controller_gain_reaches_the_board():
     be = CanBackend(['a'], [1], interface='virtual', channel='unused', locations=['board'])
     gains = {k: float(v) for k, v in vars(ControllerGains(i_band_rel=0.1)).items()}
     be.configure_actuator(0, gains)
-    assert be._acts[0].settings[p.ConfigKey.I_BAND_REL] == 0.1
-    assert be._acts[0].settings[p.ConfigKey.KP] == gains['kp']
+    assert be._acts[0].settings[p.ConfigKey.I_BAND_REL] == pytest.approx(0.1)  # float32
+    assert be._acts[0].settings[p.ConfigKey.KP] == pytest.approx(gains['kp'])
 
 
 # ------------------------------------------------------------------ a bus fails in the node
