@@ -33,7 +33,9 @@ DISABLED, TENSION, FAULT = (ActuatorState.MODE_DISABLED, ActuatorState.MODE_TENS
 
 
 def enable(client, name, on=True):
-    return client.call(SetBool, f'/{name}/enable', SetBool.Request(data=on))
+    # Sent once: a resent `enable true` whose first copy was only slow (a loaded host)
+    # arrives after the stop this file tests, and rightly re-enables the actuator.
+    return client.call(SetBool, f'/{name}/enable', SetBool.Request(data=on), resend=0)
 
 
 def trigger(client, service):
