@@ -33,9 +33,11 @@ DISABLED, TENSION, FAULT = (ActuatorState.MODE_DISABLED, ActuatorState.MODE_TENS
 
 
 def enable(client, name, on=True):
-    # Sent once: a resent `enable true` whose first copy was only slow (a loaded host)
+    # `enable true` is sent once: a resent copy whose first was only slow (a loaded host)
     # arrives after the stop this file tests, and rightly re-enables the actuator.
-    return client.call(SetBool, f'/{name}/enable', SetBool.Request(data=on), resend=0)
+    # Disabling is safe to repeat.
+    return client.call(SetBool, f'/{name}/enable', SetBool.Request(data=on),
+                       resend=0 if on else 3.0)
 
 
 def trigger(client, service):
