@@ -357,7 +357,9 @@ def test_joint_states_and_effort_commands(node_process, client):
 def test_sim_clock_at_a_real_time_factor(node_process, client):
     """With sim.publish_clock the sim's time goes out on /clock, at its real-time factor."""
     from rosgraph_msgs.msg import Clock
-    node_process('sim', params={**TWO, 'sim.publish_clock': True, 'sim.real_time_factor': 2.0,
+    # Half real time: the factor is what is tested, not whether this 2-core host has the
+    # CPU to run two board-mode actuators at 2000 cycles a second (it has not: 1.6x).
+    node_process('sim', params={**TWO, 'sim.publish_clock': True, 'sim.real_time_factor': 0.5,
                                 'sim.clock_rate': 100.0})
     ticks = []
     client.node.create_subscription(Clock, '/clock',
@@ -369,13 +371,13 @@ def test_sim_clock_at_a_real_time_factor(node_process, client):
     client.spin_for(4.0)
     last_wall, last = ticks[-1]
     sim = (last.clock.sec - first.clock.sec) + (last.clock.nanosec - first.clock.nanosec) * 1e-9
-    assert sim / (last_wall - first_wall) == pytest.approx(2.0, rel=0.15)
+    assert sim / (last_wall - first_wall) == pytest.approx(0.5, rel=0.15)
     rate = len([t for t, _ in ticks if t >= first_wall]) / (last_wall - first_wall)
-    assert rate == pytest.approx(200.0, rel=0.2)  # 100 Hz of sim time at twice real time
+    assert rate == pytest.approx(50.0, rel=0.2)  # 100 Hz of sim time at half real time
     # State stamps are on the same clock.
     w = StateWatcher(client, ['a'])
     w.wait_measured()
     stamp = w.last('a').header.stamp
     newest = ticks[-1][1].clock
-    # 1 s of sim time is 0.5 s of wall time at this factor: room for one stall of ours.
+    # 1 s of sim time is 2 s of wall time at this factor: room for one stall of ours.
     assert abs((stamp.sec + stamp.nanosec * 1e-9) - (newest.sec + newest.nanosec * 1e-9)) < 1.0

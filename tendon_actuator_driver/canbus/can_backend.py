@@ -486,8 +486,13 @@ class CanBackend(Backend):
             else:
                 content = (tuple(t), tuple(d), tuple(dm), tuple(on))
                 since = now - self._sp_at[g]
-                due = (force or g in every_cycle or since >= p.SETPOINT_KEEPALIVE
-                       or (content != self._sp_sent.get(g) and since >= 1.0 / self.setpoint_rate))
+                sent = self._sp_sent.get(g)
+                # A stop is never rate limited: an actuator enabled in the last frame sent
+                # and disabled now goes out at once (it may be the last write of all).
+                stopping = sent is not None and any(was and not now_on for was, now_on
+                                                    in zip(sent[3], on))
+                due = (force or stopping or g in every_cycle or since >= p.SETPOINT_KEEPALIVE
+                       or (content != sent and since >= 1.0 / self.setpoint_rate))
                 if not due:
                     continue
                 self._sp_sent[g] = content

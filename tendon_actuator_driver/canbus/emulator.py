@@ -173,10 +173,9 @@ class ActuatorBoardEmulator:
             self._thread = None
         if self._bus is not None:
             with self._lock:
-                now = time.monotonic()
-                self._receive(now)
-                for b in self._boards.values():
-                    self._drive(b, now)
+                # One last step of the boards' loop, as a board takes its last command at
+                # its next step: the state then says what that command did.
+                self._tick(max(time.monotonic(), self._plant_t + self.dt))
             self._bus.shutdown()
             self._bus = None
 
