@@ -168,6 +168,20 @@ def dds_floor(count: int, spacing: float) -> dict:
 
 # ------------------------------------------------------------------ 1. loop jitter
 
+def hold_all(loop, names: List[str], tension: float, timeout: float) -> None:
+    """Wait until every emulated board reports, then enable each actuator at `tension`."""
+    deadline = time.monotonic() + timeout
+    while not (loop.last_sample is not None and loop.last_sample.valid.all()):
+        if time.monotonic() > deadline:
+            raise RuntimeError('the emulated boards did not report')
+        time.sleep(0.01)
+    for i, name in enumerate(names):
+        reason = loop.enable(i, True)
+        if reason is not None:
+            raise RuntimeError(f'{name}: {reason}')
+        loop.command(i, tension)
+
+
 def loop_jitter(n: int, seconds: float) -> dict:
     from tendon_actuator_driver.canbus.can_backend import CanBackend
     from tendon_actuator_driver.runtime.control_loop import ControlLoop
@@ -179,16 +193,7 @@ def loop_jitter(n: int, seconds: float) -> dict:
         loop = ControlLoop(be, [default_settings() for _ in names], rate=RATE)
         loop.start()
         try:
-            deadline = time.monotonic() + 10.0
-            while not (loop.last_sample is not None and loop.last_sample.valid.all()):
-                if time.monotonic() > deadline:
-                    raise RuntimeError('the emulated boards did not report')
-                time.sleep(0.01)
-            for i in range(n):
-                reason = loop.enable(i, True)
-                if reason is not None:
-                    raise RuntimeError(f'{names[i]}: {reason}')
-                loop.command(i, HOLD)
+            hold_all(loop, names, HOLD, timeout=10.0)
             time.sleep(1.0)  # warm-up: slack taken up, tension at the setpoint
             c = loop.counters
             cycles0, missed0 = c.cycles, c.deadlines_missed

@@ -55,6 +55,7 @@ def frames(be) -> Dict[str, int]:
 
 
 def run(n: int, seconds: float) -> dict:
+    from bench_driver import hold_all  # the sibling benchmark's start-up, run as a script
     from tendon_actuator_driver.canbus.parameters import from_parameters
     from tendon_actuator_driver.runtime.control_loop import ControlLoop
     from tendon_actuator_driver.runtime.params import default_settings
@@ -73,16 +74,7 @@ def run(n: int, seconds: float) -> dict:
         loop = ControlLoop(be, settings, rate=RATE)
         loop.start()
         try:
-            deadline = time.monotonic() + 20.0
-            while not (loop.last_sample is not None and loop.last_sample.valid.all()):
-                if time.monotonic() > deadline:
-                    raise RuntimeError('the emulated boards did not report')
-                time.sleep(0.01)
-            for i in range(n):
-                reason = loop.enable(i, True)
-                if reason is not None:
-                    raise RuntimeError(f'{names[i]}: {reason}')
-                loop.command(i, HOLD)
+            hold_all(loop, names, HOLD, timeout=20.0)
             time.sleep(1.0)
             c = loop.counters
             cycles0, missed0 = c.cycles, c.deadlines_missed
