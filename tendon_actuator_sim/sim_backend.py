@@ -12,6 +12,7 @@ same YAML file.
 from __future__ import annotations
 
 import dataclasses
+import threading
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
@@ -52,20 +53,26 @@ class SimBackend(Backend):
         self._valid = np.ones(self.n, dtype=bool)
         self.law = BoardLaw(self.n)
         """What the boards would run in board mode; settings come by configure_actuator."""
+        self._law_lock = threading.Lock()
+        """A board takes a CONFIG between two loop steps, never during one: settings
+        arrive on the node's parameter thread while the loop thread steps the law."""
         self._settings: List[Dict[str, float]] = [{} for _ in range(self.n)]
         self._out = np.zeros(self.n)
         self._boards = False
 
     def open(self) -> None:
         self.plant = self._make_plant()
-        self.law = BoardLaw(self.n)
-        for i, s in enumerate(self._settings):
-            self.law.configure(i, s)
+        law = BoardLaw(self.n)
+        with self._law_lock:
+            for i, s in enumerate(self._settings):
+                law.configure(i, s)
+            self.law = law
 
     def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
         known = {k: float(v) for k, v in settings.items()}
-        self._settings[index].update(known)
-        self.law.configure(index, known)
+        with self._law_lock:
+            self._settings[index].update(known)
+            self.law.configure(index, known)
         self._boards = self._boards or 'kp' in known  # the loop's board settings
 
     def close(self) -> None:
@@ -88,21 +95,21 @@ class SimBackend(Backend):
         # got (a board applies a setpoint at its next step); its duty drives the coming
         # period, and its terms go with this reading.
         one = np.ones(self.n, dtype=bool)
-        if self._boards:  # only when a board closes a loop (host mode: plain duty, cheap)
-            self._out = law.step(s.load_cell_v, s.hall_angle, np.isfinite(s.hall_angle), one,
-                                 one, self.plant.t, self.dt)
-        c = law.controller
-        board = law.tension_mode
-        terms = {'p': c.p_term, 'i': c.i_term + c.transfer, 'd': c.d_term,
-                 'damping': c.damping_term, 'ff': c.ff_term}
+        with self._law_lock:
+            if self._boards:  # only when a board closes a loop (host mode: plain duty)
+                self._out = law.step(s.load_cell_v, s.hall_angle, np.isfinite(s.hall_angle),
+                                     one, one, self.plant.t, self.dt)
+            c = law.controller
+            board = law.tension_mode
+            terms = {'p': c.p_term, 'i': c.i_term + c.transfer, 'd': c.d_term,
+                     'damping': c.damping_term, 'ff': c.ff_term}
+            terms = {k: np.where(board, v, 0.0) for k, v in terms.items()}
+            multi_turn = np.where(law.observer.initialised & self._boards,
+                                  law.multi_turn_angle, np.nan)
         return SensorSample(stamp=self.plant.t, load_cell_v=s.load_cell_v,
                             hall_angle=s.hall_angle, motor_current=s.motor_current,
-                            valid=self._valid,
-                            multi_turn_angle=np.where(law.observer.initialised
-                                                      & self._boards,
-                                                      law.multi_turn_angle, np.nan),
-                            control_terms={k: np.where(board, v, 0.0)
-                                           for k, v in terms.items()})
+                            valid=self._valid, multi_turn_angle=multi_turn,
+                            control_terms=terms)
 
     def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
         self.write_commands(np.zeros(self.n), duty, np.ones(self.n, dtype=bool), enable)
@@ -113,12 +120,13 @@ class SimBackend(Backend):
         # tension setpoint reaches the board's loop at its next step (read()).
         law = self.law
         t = self.plant.t
-        for i in range(self.n):
-            if duty_mode[i]:
-                law.command_duty(i, float(duty[i]), bool(enable[i]), t)
-            else:
-                law.command_tension(i, float(tension[i]), bool(enable[i]), t)
-        lim = law.duty_limit
+        with self._law_lock:
+            for i in range(self.n):
+                if duty_mode[i]:
+                    law.command_duty(i, float(duty[i]), bool(enable[i]), t)
+                else:
+                    law.command_tension(i, float(tension[i]), bool(enable[i]), t)
+            lim = law.duty_limit.copy()
         direct = np.where(enable, np.clip(duty, -lim, lim), 0.0)
         self._drive(np.where(duty_mode, direct, self._out))
 

@@ -154,6 +154,50 @@ def test_board_mode_matches_the_sim_step_response():
         assert got == pytest.approx(want, rel=0.02), t
 
 
+def test_the_sims_boards_take_settings_between_loop_steps_never_during_one():
+    """A gain change waits for the board's loop step in progress, as a board's CONFIG does.
+
+    Reproduction (CI, board-mode sim): `ros2 param set` runs on the node's parameter
+    thread while the loop thread steps the sim's boards; a change that landed inside a
+    step lost its bumpless transfer and the duty jumped by the feedforward's change.
+    """
+    import threading
+    sim = SimBackend(['a'], dt=1e-3, slack=[0.0], seed=4)
+    sim.open()
+    loop = ControlLoop(sim, [replace(default_settings(), control_location='board')])
+    loop.activate()
+    for _ in range(20):
+        loop.step()
+    inside, release, calling = threading.Event(), threading.Event(), threading.Event()
+    step = sim.law.step
+
+    def slow_step(*args):
+        inside.set()
+        assert release.wait(5.0)
+        return step(*args)
+
+    sim.law.step = slow_step
+    reader = threading.Thread(target=sim.read)
+    reader.start()
+    assert inside.wait(5.0)
+
+    def configure():
+        calling.set()
+        sim.configure_actuator(0, {'kff': 0.002})
+
+    writer = threading.Thread(target=configure)
+    writer.start()
+    try:
+        assert calling.wait(5.0)
+        writer.join(0.2)
+        assert writer.is_alive(), 'the settings landed inside a loop step'
+    finally:
+        release.set()
+    reader.join(5.0)
+    writer.join(5.0)
+    assert not writer.is_alive() and sim.law.controller.kff[0] == 0.002
+
+
 @pytest.mark.parametrize('action', ['ramp', 'cut'])
 def test_setpoint_watchdog_holds_then_acts(bench, action):
     emu, be = bench()

@@ -96,6 +96,9 @@ def test_guard_extrapolates_the_steeper_slope_and_the_worst_ringing():
     g.add(0.4, 200.0, 300.0)  # rang to 1.5 times its steady tension
     np.testing.assert_allclose(g.ringing(), 1.6)
     assert g.refusal(0.45) is not None
+    # The refusal says what it rests on: an operator can tell a ringing step from a slope.
+    assert 'x ringing 1.60, from the peak 300.0 N over steady 200.0 N at duty 0.4' \
+        in g.refusal(0.45)
     np.testing.assert_allclose(g.cut_level, SWEEP_CUT * 300.0)
 
 

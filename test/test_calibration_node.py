@@ -37,7 +37,15 @@ def check_default_sweep(client, w, hardware=False):
         # for ~40 s (load 10 on 2 cores here) the premise of this test does not hold.
         pytest.skip(f'host too loaded for a real-time sweep: {r.message}')
     assert r.success and r.adopted, r.message
-    assert list(r.duty_steps) == pytest.approx([0.08, 0.16, 0.24, 0.32, 0.40, 0.48])
+    paper = [0.08, 0.16, 0.24, 0.32, 0.40, 0.48]
+    if hardware and len(r.duty_steps) == 5 and 'would peak near' in r.message:
+        # Emulated boards, once in a loaded CI run: the guard predicted 315 N for the
+        # 0.48 step, so one step before it must have rung to ~1.23 times its steady
+        # tension (1.01-1.07 here, idle or at load 6), and it rightly skipped the step.
+        # The calibration still succeeded on five; the message says which step rang.
+        print('the guard skipped the last step:', r.message)
+        paper = paper[:5]
+    assert list(r.duty_steps) == pytest.approx(paper)
     steady = list(r.steady_tension)
     assert all(b > a for a, b in zip(steady, steady[1:])), steady
     assert r.r_squared >= 0.99
@@ -45,7 +53,7 @@ def check_default_sweep(client, w, hardware=False):
     assert 1.0 / r.kff == pytest.approx(465.0, rel=0.1)
     assert get_params(client, NODE, ['a.kff'])[0] == pytest.approx(r.kff)
     driven = [m for m in states if m.mode == ActuatorState.MODE_OPEN_LOOP]
-    assert len(driven) > 1000 and max(m.duty for m in driven) == pytest.approx(0.48)
+    assert len(driven) > 1000 and max(m.duty for m in driven) == pytest.approx(paper[-1])
     assert max(m.tension for m in states) < 300.0
     assert all(m.faults == 0 for m in states)
     # The answer may overtake the last state messages of the sweep.

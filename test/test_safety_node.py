@@ -114,8 +114,14 @@ def test_a_command_never_reenables_after_a_stop(sim, client):
                  'watchdog disabled a')
     for stop in ('disable', 'estop'):
         assert enable(client, 'a').success
+        # Each wait is for a state that shows the step before it taken: the service
+        # answers before the states published meanwhile reach us, and a wait passed by a
+        # stale state let the stop below overtake this enable (seen in CI: the states of
+        # those few enabled milliseconds arrived after the stop, as if re-enabled).
+        w.wait_state('a', lambda m: m.mode == TENSION, 3.0, 'a enabled')
         cmd(100.0)
-        w.wait_state('a', lambda m: m.tension > 50.0, 3.0, 'a driving')
+        w.wait_state('a', lambda m: m.mode == TENSION and m.tension > 50.0, 3.0,
+                     'a driving')
         # The watchdog trips again (0.2 s without a command) and disables a ...
         w.wait_state('a', lambda m: m.watchdog_tripped and m.mode == DISABLED, 3.0,
                      'watchdog tripped again')

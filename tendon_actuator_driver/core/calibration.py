@@ -114,8 +114,19 @@ class SweepGuard:
         peak = self.predicted_peak(duty)
         if peak > self.max_tension:
             return (f'duty {duty:g} would peak near {peak:.0f} N, above max_tension '
-                    f'{self.max_tension:g} N')
+                    f'{self.max_tension:g} N ({self._basis(duty)})')
         return None
+
+    def _basis(self, duty: float) -> str:
+        """What a prediction rests on, for the operator who reads a refusal."""
+        ring = self.ringing()
+        why = f'steady {self.predicted_steady(duty):.0f} N x ringing {ring:.2f}'
+        seen = [(p / f, d, p, f) for d, p, f in zip(self.duties, self.peaks, self.tensions)
+                if f > 1.0]
+        if seen and max(seen)[0] + 0.1 >= ring:
+            _, d, p, f = max(seen)
+            why += f', from the peak {p:.1f} N over steady {f:.1f} N at duty {d:g}'
+        return why
 
 
 #: What a fit needs before its kff may be adopted: this many steps ...
