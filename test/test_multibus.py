@@ -7,16 +7,24 @@
 * Two emulated buses behind one `MultiBusBackend`: a bus that is unplugged (its reopen
   fails, python-can's virtual interface under the fault-injecting bus) or goes silent
   times out only its own actuators, which get zero duty; the other bus's actuators keep
-  valid readings and their commands reach their boards; the unplugged bus comes back.
+  valid readings and their commands reach their boards; the unplugged bus comes back. A
+  bus unplugged before `open` faults only its own actuators (its reason names the bus and
+  the error), is retried with back-off and joins when plugged in; with every bus
+  unplugged, `open` fails with one error naming each.
 * `config/robot_32.yaml` through the `driver` executable (emulated buses) and the `sim`:
   state from all 32 actuators, one setpoint followed, one /diagnostics status per bus,
   every actuator in each robot_joint_states message.
+* The driver node with a bus unplugged mid-run, and with a bus unplugged from the start:
+  configure succeeds, that bus's actuators fault with its error in their diagnostics,
+  the others follow, and once plugged in the faulted ones clear and enable; with every
+  bus unplugged, configure fails with one line and exit code 1.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -37,7 +45,7 @@ from tendon_actuator_driver.canbus.multibus import MultiBusBackend
 from tendon_actuator_driver.canbus.parameters import (ACTUATOR_PARAMETERS, BUS_KEYS,
                                                       BUS_PARAMETERS, from_parameters)
 from tendon_actuator_driver.core.controller import ControllerGains
-from tendon_actuator_driver.core.errors import ConfigurationError
+from tendon_actuator_driver.core.errors import BusError, ConfigurationError
 from tendon_actuator_driver.runtime.backend import COMMS_TIMEOUT_BIT
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -156,23 +164,33 @@ class Plugs:
         return make
 
 
-@pytest.fixture
-def two_buses():
+def two_bus_backend(plugs, timeout=0.2):
     names = ['a1', 'h1', 'a2', 'h2']
     on = {'a1': 'arm', 'a2': 'arm', 'h1': 'hand', 'h2': 'hand'}
     v = values_for(names, ['arm', 'hand'], on, **{
-        'can.emulate': True, 'can.status_timeout': 0.2, 'can.reconnect_delay': 0.05,
+        'can.emulate': True, 'can.status_timeout': timeout, 'can.reconnect_delay': 0.05,
         'can.reconnect_max_delay': 0.1})
-    plugs = Plugs()
     be = from_parameters(names, v.__getitem__, buses=['arm', 'hand'],
                          per_bus={b: {'bus_factory': plugs.factory(b)}
                                   for b in ('arm', 'hand')})
     plugs.backends = be.buses
+    return be
+
+
+def all_up(be, buses=('arm', 'hand')):
+    """Every board of `buses` reads valid and is configured."""
+    s = be.read()
+    return all(s.valid[be.indices[b]].all() and all(
+        be.buses[b].board_configured(i) for i in range(be.buses[b].n)) for b in buses)
+
+
+@pytest.fixture
+def two_buses():
+    plugs = Plugs()
+    be = two_bus_backend(plugs)
     be.open()
     try:
-        wait_until(lambda: all(be.read().valid) and all(
-            x.board_configured(i) for x in be.buses.values() for i in range(x.n)),
-            what='every board up and configured')
+        wait_until(lambda: all_up(be), what='every board up and configured')
         yield be, plugs
     finally:
         be.close()
@@ -242,6 +260,81 @@ def test_closing_zeroes_every_bus(two_buses):
             assert not b.commanded_enable and not b.enabled and b.commanded_duty == 0.0
 
 
+def test_a_bus_that_cannot_open_faults_only_its_own_actuators_and_is_retried():
+    plugs = Plugs()
+    plugs.unplugged.add('arm')
+    be = two_bus_backend(plugs, timeout=0.5)
+    be.open()  # the hand bus opens: configure goes on
+    try:
+        hand = be.buses['hand']
+        wait_until(lambda: all_up(be, ['hand']), what="bus 'hand' up")
+        s = drive(be, 20.0, 0.3)
+        assert list(s.valid) == [False, True, False, True]
+        assert list(s.device_faults & COMMS_TIMEOUT_BIT != 0) == [True, False, True, False]
+        assert not any(math.isfinite(x) for x in s.load_cell_v[[0, 2]])
+        for k in hand.node_ids:
+            assert hand.emulator.board(k).target == pytest.approx(20.0)
+        # Its actuators' diagnostics say which bus and why; its bus status is ERROR.
+        why = "bus 'arm' not open: cannot open CAN interface 'virtual' channel"
+        diags = be.diagnostics()
+        for i in (0, 2):
+            assert diags[i]['comms fault'].startswith(why), diags[i]
+            assert 'arm: no such device (unplugged)' in diags[i]['comms fault']
+            assert diags[i]['can bus'] == 'not opened' and diags[i]['can bus name'] == 'arm'
+        assert 'comms fault' not in diags[1] and 'comms fault' not in diags[3]
+        report = {r['bus']: r for r in be.bus_diagnostics()}
+        assert report['hand']['level'] == 'ok'
+        assert report['arm']['level'] == 'error' and report['arm']['state'] == 'not opened'
+        assert report['arm']['message'].startswith('bus not opened: cannot open CAN')
+        assert be.clear_faults(0) is False  # the cause is still there
+        # Retried with back-off (0.05 s, then 0.1 s): more attempts as time goes on.
+        wait_until(lambda: int({r['bus']: r for r in be.bus_diagnostics()}['arm'][
+            'bus errors']) >= 4, timeout=3.0, what='arm retried')
+        assert list(be.unopened()) == ['arm']
+        assert be.unopened()['arm'].endswith('arm: no such device (unplugged)')
+        # Plugged in: it opens, its boards come up, are configured and follow.
+        plugs.unplugged.discard('arm')
+        wait_until(lambda: all_up(be), timeout=5.0, what="bus 'arm' opened")
+        assert be.unopened() == {}
+        assert {r['level'] for r in be.bus_diagnostics()} == {'ok'}
+        assert not any('comms fault' in d for d in be.diagnostics())
+        drive(be, 25.0, 0.3)
+        assert be.buses['arm'].emulator.board(3).target == pytest.approx(25.0)
+    finally:
+        be.close()
+    for x in be.buses.values():  # both closed: their boards last got zero, disabled
+        for k in x.node_ids:
+            assert not x.emulator.board(k).commanded_enable
+
+
+def test_when_no_bus_can_open_open_fails_with_one_error_naming_each():
+    plugs = Plugs()
+    plugs.unplugged.update({'arm', 'hand'})
+    be = two_bus_backend(plugs)
+    with pytest.raises(BusError) as e:
+        be.open()
+    text = str(e.value)
+    assert '\n' not in text
+    assert text.startswith("no CAN bus could be opened: bus 'arm': cannot open CAN interface")
+    assert "; bus 'hand': cannot open CAN interface" in text
+    assert text.count('no such device (unplugged)') == 2
+    assert plugs.buses == {} and be.unopened() == {}  # nothing open, nothing retried
+    be.close()  # safe after a failed open
+
+
+def test_closing_while_a_bus_is_retried_stops_the_retries():
+    plugs = Plugs()
+    plugs.unplugged.add('arm')
+    be = two_bus_backend(plugs)
+    be.open()
+    time.sleep(0.2)
+    be.close()
+    assert be.unopened() == {}
+    plugs.unplugged.discard('arm')
+    time.sleep(0.3)
+    assert 'arm' not in plugs.buses  # no attempt after close
+
+
 # ------------------------------------------------------------------ the robot, end to end
 
 rclpy = pytest.importorskip('rclpy')
@@ -291,12 +384,14 @@ def test_every_controller_gain_reaches_the_board():
 # ------------------------------------------------------------------ a bus fails in the node
 
 
-def harness() -> int:
-    """The driver as its executable runs, each bus pluggable: 'unplug <bus>' on stdin."""
+def harness(unplugged=()) -> int:
+    """The driver as its executable runs, each bus pluggable: 'unplug <bus>' and
+    'plug <bus>' on stdin; the buses `unplugged` are unplugged from the start."""
     from tendon_actuator_driver.canbus import parameters as can_parameters
     from tendon_actuator_driver.main import CanBackendFactory
     from tendon_actuator_driver.runtime.node import run
     plugs = Plugs()
+    plugs.unplugged.update(unplugged)
 
     class Factory(CanBackendFactory):
         def create(self, node, names):
@@ -312,9 +407,112 @@ def harness() -> int:
             if op == 'unplug':
                 plugs.unplugged.add(bus)
                 plugs.buses[bus].state = can.BusState.ERROR
+            elif op == 'plug':
+                plugs.unplugged.discard(bus)
 
     threading.Thread(target=serve, name='harness', daemon=True).start()
     return run(Factory(), sys.argv)
+
+
+def start_harness(params_file, unplugged=(), extra=()):
+    """The harness process, its log file; `unplugged`: buses unplugged from the start."""
+    log = tempfile.NamedTemporaryFile('w+', prefix='multibus-harness-', suffix='.log',
+                                      delete=False)
+    cmd = [sys.executable, str(Path(__file__).resolve()), '--harness']
+    if unplugged:
+        cmd += ['--unplugged', ','.join(unplugged)]
+    proc = subprocess.Popen(
+        cmd + ['--ros-args', '--params-file', str(params_file), '-p', 'can.emulate:=true',
+               '-p', 'diagnostics_rate:=5.0', '-p', 'can.status_timeout:=2.0', *extra],
+        stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, text=True, cwd=str(ROOT),
+        env=os.environ.copy())
+    return proc, log
+
+
+def four_on_two_buses(tmp_path) -> Path:
+    """A parameters file: a1, a2 on bus arm, h1, h2 on bus hand (board mode, 500 Hz)."""
+    params = {'actuators': ['a1', 'a2', 'h1', 'h2'],
+              'can': {'buses': ['arm', 'hand'], 'arm': {'interface': 'virtual'},
+                      'hand': {'interface': 'virtual'}}}
+    for a in params['actuators']:
+        params[a] = {'bus': 'arm' if a.startswith('a') else 'hand', 'state_rate': 100.0,
+                     'control_location': 'board'}
+    path = tmp_path / 'two_buses.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
+    return path
+
+
+def test_a_bus_unplugged_from_the_start_faults_only_its_own_actuators(client, tmp_path):
+    from conftest import StateWatcher, commander, stop_process
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from std_srvs.srv import SetBool, Trigger
+    from tendon_actuator_driver.core.safety import FAULT_COMMS_TIMEOUT
+    proc, log = start_harness(four_on_two_buses(tmp_path), unplugged=['arm'])
+    try:
+        watcher = StateWatcher(client, ['a1', 'a2', 'h1', 'h2'], qos_depth=10)
+        client.spin_until(lambda: all(watcher.last(n) and watcher.last(n).measured
+                                      for n in ('h1', 'h2')), 60.0, 'h1, h2 measured')
+        st, v = watcher.wait_diag('bus arm', lambda st, v: st.level == DiagnosticStatus.ERROR,
+                                  20.0, 'bus arm in error')
+        assert v['state'] == 'not opened'
+        assert st.message.startswith('bus not opened: cannot open CAN interface')
+        assert 'arm: no such device (unplugged)' in st.message
+        for n in ('a1', 'a2'):
+            st, v = watcher.wait_diag(n, lambda st, v: st.level == DiagnosticStatus.ERROR,
+                                      10.0, f'{n} faulted')
+            assert st.message.startswith(
+                "fault: no sensor data (comms timeout): bus 'arm' not open: cannot open CAN "
+                "interface 'virtual'"), st.message
+            assert st.message.endswith('arm: no such device (unplugged)')
+            assert watcher.last(n).faults & FAULT_COMMS_TIMEOUT
+        assert watcher.diag('bus hand')[0].level == DiagnosticStatus.OK
+        send = commander(client, 'h1', watcher)
+        send(20.0)
+        client.spin_until(lambda: watcher.settled('h1', 20.0, 2.0, 0.3), 30.0,
+                          'h1 settled at 20 N with bus arm unopened')
+        assert not watcher.last('h2').faults
+        # Plugged in: the bus opens, its boards report; the latched fault then clears and
+        # the actuator enables, as after any comms fault.
+        proc.stdin.write('plug arm\n')
+        proc.stdin.flush()
+        watcher.wait_diag('bus arm', lambda st, v: st.level == DiagnosticStatus.OK, 20.0,
+                          'bus arm open')
+        watcher.wait_state('a1', lambda m: m.measured, 20.0, 'a1 measured')
+        assert watcher.last('a1').faults & FAULT_COMMS_TIMEOUT  # latched until cleared
+        assert client.call(Trigger, '/a1/clear_fault', Trigger.Request()).success
+        reply = client.call(SetBool, '/a1/enable', SetBool.Request(data=True))
+        assert reply.success, reply.message
+        watcher.wait_state('a1', lambda m: not m.faults and m.mode == m.MODE_TENSION, 10.0,
+                           'a1 enabled without fault')
+    except BaseException:
+        log.flush()
+        print(Path(log.name).read_text()[-3000:])
+        raise
+    finally:
+        stop_process(proc)
+        proc.stdin.close()
+
+
+def test_when_no_bus_opens_configure_fails_with_one_line(tmp_path):
+    proc, log = start_harness(four_on_two_buses(tmp_path), unplugged=['arm', 'hand'])
+    try:
+        code = proc.wait(60)
+    finally:
+        proc.stdin.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    log.flush()
+    out = Path(log.name).read_text()
+    assert code == 1, out
+    lines = [x for x in out.splitlines() if 'no CAN bus could be opened' in x]
+    assert len(lines) == 1, out
+    assert re.search(r"cannot open the can backend: no CAN bus could be opened: "
+                     r"bus 'arm': cannot open CAN interface 'virtual' channel '[^']+': arm: "
+                     r"no such device \(unplugged\); bus 'hand': cannot open CAN interface "
+                     r"'virtual' channel '[^']+': hand: no such device \(unplugged\)$",
+                     lines[0]), lines[0]
+    assert 'Traceback' not in out
 
 
 def test_an_unplugged_bus_in_the_node_faults_only_its_own_actuators(client):
@@ -323,16 +521,10 @@ def test_an_unplugged_bus_in_the_node_faults_only_its_own_actuators(client):
     from tendon_actuator_driver.core.safety import FAULT_COMMS_TIMEOUT
     robot = yaml.safe_load(ROBOT.read_text())['/**']['ros__parameters']
     names = robot['actuators']
-    log = tempfile.NamedTemporaryFile('w+', prefix='multibus-harness-', suffix='.log',
-                                      delete=False)
-    proc = subprocess.Popen(
-        [sys.executable, str(Path(__file__).resolve()), '--harness', '--ros-args',
-         '--params-file', str(ROBOT), '-p', 'can.emulate:=true', '-p', 'diagnostics_rate:=5.0',
-         # The emulated boards share the driver's process, on a shared host whose stalls
-         # (600 ms seen) would time every bus out at once: a failed bus still times out.
-         '-p', 'can.status_timeout:=2.0'],
-        stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, text=True, cwd=str(ROOT),
-        env=os.environ.copy())
+    # The emulated boards share the driver's process, on a shared host whose stalls (600 ms
+    # seen) would time every bus out at once: start_harness sets a 2 s status timeout (a
+    # failed bus still times out).
+    proc, log = start_harness(ROBOT)
     try:
         watcher = StateWatcher(client, names, qos_depth=10)
         watcher.wait_measured(timeout=60.0)
@@ -373,4 +565,9 @@ def test_an_unplugged_bus_in_the_node_faults_only_its_own_actuators(client):
 if __name__ == '__main__':
     if '--harness' in sys.argv:
         sys.argv.remove('--harness')
-        raise SystemExit(harness())
+        start_unplugged = []
+        if '--unplugged' in sys.argv:
+            at = sys.argv.index('--unplugged')
+            start_unplugged = sys.argv[at + 1].split(',')
+            del sys.argv[at:at + 2]
+        raise SystemExit(harness(start_unplugged))

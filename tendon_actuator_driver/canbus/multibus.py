@@ -6,24 +6,52 @@ arrays to the bus each one is on, in the node's configuration order. A bus that 
 (unplugged, bus-off, silent) therefore times out only its own boards: their readings turn
 invalid with ``COMMS_TIMEOUT_BIT`` set and their duty is forced to zero by their own
 backend, while the other buses' actuators keep their readings and their commands.
+
+A bus that cannot be opened at all when the node configures is treated as one that failed
+later: its actuators read invalid with ``COMMS_TIMEOUT_BIT`` (the loop latches the comms
+fault), their diagnostics say which bus and why (``comms fault``), the bus's own status is
+ERROR, and it is tried again with the back-off of a failed bus (``reconnect_delay``,
+doubling up to ``reconnect_max_delay``) until it opens; the other buses run meanwhile. When
+*no* bus can be opened, `open` raises one `BusError` naming each bus and its error, so
+configure fails as it does for a single bus.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import logging
 import math
+import threading
+import time
 from typing import Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
 from ..core.errors import BusError, ConfigurationError
-from ..runtime.backend import Backend, SensorSample
+from ..runtime.backend import COMMS_TIMEOUT_BIT, Backend, SensorSample
 from .can_backend import CanBackend
 from .link import LINK_UP
 
 _LOG = logging.getLogger(__name__)
 
 _TERMS = ("p", "i", "d", "damping", "ff")
+
+
+@dataclass
+class UnopenedBus:
+    """A bus that could not be opened at configure, while it is retried."""
+
+    error: str
+    """Why its latest attempt failed (the BusError's text)."""
+    delay: float
+    """The wait before the next attempt after that one (s)."""
+    next_try: float
+    """When the next attempt is due (time.monotonic())."""
+    attempts: int = 1
+
+    def reason(self, bus: str) -> str:
+        """What its actuators' comms fault is due to: the bus and its error."""
+        return f"bus {bus!r} not open: {self.error}"
 
 
 class MultiBusBackend(Backend):
@@ -60,27 +88,103 @@ class MultiBusBackend(Backend):
         self.indices = {bus: np.array([self.names.index(a) for a in be.names], dtype=int)
                         for bus, be in self.buses.items()}
         self._opened: List[str] = []
+        self._lock = threading.Lock()
+        self._unopened: Dict[str, UnopenedBus] = {}
+        """The buses that could not open at `open`, while they are retried."""
+        self._stop = threading.Event()
+        self._retry_thread: Optional[threading.Thread] = None
 
     # ------------------------------------------------------------------ lifecycle
 
     def open(self) -> None:
-        """Open every bus; if one cannot open, close those opened and raise its BusError."""
+        """Open every bus; the ones that cannot open are retried, unless none could.
+
+        A bus whose open fails has its actuators faulted (comms timeout, see the module
+        docstring) and is tried again by a thread of this backend with the reconnect
+        back-off of its own `CanBackend`. If every bus fails, nothing stays open and one
+        BusError names each bus and its error.
+        """
+        now = time.monotonic()
+        failed: Dict[str, UnopenedBus] = {}
         for bus, be in self.buses.items():
             try:
                 be.open()
             except BusError as e:
-                self.close()
-                raise BusError(f"bus {bus!r}: {e}") from e
+                failed[bus] = UnopenedBus(str(e), min(be.reconnect_delay * 2.0,
+                                                      be.reconnect_max_delay),
+                                          now + be.reconnect_delay)
+                continue
             self._opened.append(bus)
+        if failed and not self._opened:
+            raise BusError("no CAN bus could be opened: " + "; ".join(
+                f"bus {bus!r}: {u.error}" for bus, u in failed.items()))
+        for bus, u in failed.items():
+            be = self.buses[bus]
+            _LOG.error("%s; its actuators (%s) are faulted (comms timeout), the other buses "
+                       "run; next try in %.2f s", u.reason(bus), ", ".join(be.names),
+                       be.reconnect_delay)
+        with self._lock:
+            self._unopened = failed
+        if failed:
+            self._stop.clear()
+            self._retry_thread = threading.Thread(target=self._retry, name="multibus_open",
+                                                  daemon=True)
+            self._retry_thread.start()
+
+    def _retry(self) -> None:
+        """Try the unopened buses again, each on its own back-off, until all are open."""
+        while True:
+            with self._lock:
+                if not self._unopened:
+                    return
+                due = min(u.next_try for u in self._unopened.values())
+            if self._stop.wait(max(due - time.monotonic(), 0.0)):
+                return
+            with self._lock:
+                waiting = [b for b, u in self._unopened.items()
+                           if u.next_try <= time.monotonic()]
+            for bus in waiting:
+                be = self.buses[bus]
+                try:
+                    be.open()
+                except BusError as e:
+                    with self._lock:
+                        u = self._unopened.get(bus)
+                        if u is None:  # closed meanwhile
+                            return
+                        u.error, u.attempts = str(e), u.attempts + 1
+                        u.next_try = time.monotonic() + u.delay
+                        _LOG.error("%s; next try in %.2f s", u.reason(bus), u.delay)
+                        u.delay = min(u.delay * 2.0, be.reconnect_max_delay)
+                    continue
+                with self._lock:
+                    u = self._unopened.pop(bus, None)
+                    self._opened.append(bus)
+                if u is None:  # closed meanwhile: close what this opened
+                    be.close()
+                    return
+                _LOG.info("bus %r opened after %d failed attempts; its actuators' comms fault "
+                          "stays latched until clear_fault", bus, u.attempts)
+
+    def unopened(self) -> Dict[str, str]:
+        """Bus name -> why it is not open, for each bus that has not opened since `open`."""
+        with self._lock:
+            return {bus: u.error for bus, u in self._unopened.items()}
 
     def close(self) -> None:
         """Zero duty on every bus and release them all, even if one fails to close."""
-        for bus in list(self._opened) or list(self.buses):
+        self._stop.set()
+        if self._retry_thread is not None:
+            self._retry_thread.join(timeout=5.0)
+            self._retry_thread = None
+        with self._lock:
+            opened, self._opened = list(self._opened), []
+            self._unopened = {}
+        for bus in opened:
             try:
                 self.buses[bus].close()
             except Exception as e:  # noqa: BLE001 - one bus must not keep the others powered
                 _LOG.error("closing CAN bus %r failed: %s", bus, e)
-        self._opened = []
 
     # ------------------------------------------------------------------ the seam
 
@@ -95,8 +199,13 @@ class MultiBusBackend(Backend):
                            multi_turn_angle=np.full(n, math.nan),
                            reading_time=np.full(n, -math.inf))
         terms: Optional[Dict[str, np.ndarray]] = None
+        with self._lock:
+            unopened = set(self._unopened)
         for bus, be in self.buses.items():
             idx = self.indices[bus]
+            if bus in unopened:  # never opened: nothing read, the link is lost
+                out.device_faults[idx] = COMMS_TIMEOUT_BIT
+                continue
             s = be.read()
             out.stamp = max(out.stamp, s.stamp)
             for field in ("load_cell_v", "hall_angle", "motor_current", "valid",
@@ -121,7 +230,11 @@ class MultiBusBackend(Backend):
         n = self.n
         arrays = [np.broadcast_to(np.asarray(x), (n,)) for x in
                   (tension, duty, duty_mode, enable)]
+        with self._lock:
+            unopened = set(self._unopened)
         for bus, be in self.buses.items():
+            if bus in unopened:  # nothing to send on: its actuators are faulted
+                continue
             idx = self.indices[bus]
             be.write_commands(*(x[idx] for x in arrays))
 
@@ -131,10 +244,12 @@ class MultiBusBackend(Backend):
 
     def clear_faults(self, index: Optional[int] = None, timeout: float = 0.5) -> bool:
         """Clear one actuator's faults on its bus, or every bus's (None)."""
+        unopened = self.unopened()
         if index is not None:
             bus, local = self.place[index]
-            return self.buses[bus].clear_faults(local, timeout)
-        return all([be.clear_faults(None, timeout) for be in self.buses.values()])
+            return bus not in unopened and self.buses[bus].clear_faults(local, timeout)
+        return all([be.clear_faults(None, timeout) if bus not in unopened else False
+                    for bus, be in self.buses.items()])
 
     # ------------------------------------------------------------------ reports
 
@@ -147,23 +262,45 @@ class MultiBusBackend(Backend):
         return self.buses[bus].link_state(local)
 
     def diagnostics(self) -> List[Dict[str, str]]:
-        """Per-actuator key/values, each with the name of its bus."""
+        """Per-actuator key/values, each with the name of its bus.
+
+        An actuator on a bus that has not opened also has ``comms fault``: the bus and
+        its error (the node shows it in the actuator's message).
+        """
+        with self._lock:
+            unopened = {bus: (u.reason(bus), u.error) for bus, u in self._unopened.items()}
         per_bus = {bus: be.diagnostics() for bus, be in self.buses.items()}
-        return [dict(per_bus[bus][local], **{"can bus name": bus})
-                for bus, local in self.place]
+        out = []
+        for bus, local in self.place:
+            d = dict(per_bus[bus][local], **{"can bus name": bus})
+            if bus in unopened:
+                d.update({"can bus": "not opened", "last bus error": unopened[bus][1],
+                          "comms fault": unopened[bus][0]})
+            out.append(d)
+        return out
 
     def bus_diagnostics(self) -> List[Dict[str, str]]:
         """One entry per bus: level, message, and its load, counters and state."""
-        return [bus_report(bus, be) for bus, be in self.buses.items()]
+        with self._lock:
+            unopened = {bus: UnopenedBus(**vars(u)) for bus, u in self._unopened.items()}
+        return [bus_report(bus, be, unopened.get(bus)) for bus, be in self.buses.items()]
 
 
-def bus_report(name: str, be: CanBackend) -> Dict[str, str]:
-    """One bus's /diagnostics entry: 'level' (ok, warn, error), 'message', then values."""
+def bus_report(name: str, be: CanBackend,
+               unopened: Optional[UnopenedBus] = None) -> Dict[str, str]:
+    """One bus's /diagnostics entry: 'level' (ok, warn, error), 'message', then values.
+
+    `unopened`: the bus has not opened since configure (ERROR, with its latest error).
+    """
     s = be.bus_stats()
     links = [be.link_state(i) for i in range(be.n)]
     up = sum(link == LINK_UP for link in links)
     state = be.bus_state
-    if state != "open":
+    if unopened is not None:
+        state = "not opened"
+        level, message = "error", f"bus not opened: {unopened.error}"
+        s.errors, s.last_error = unopened.attempts, unopened.error
+    elif state != "open":
         level, message = "error", f"bus {state}" + (f": {s.last_error}" if s.last_error else "")
     elif up < be.n:
         level, message = "error" if up == 0 else "warn", f"{up} of {be.n} boards up"

@@ -581,7 +581,10 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         statuses = actuator_statuses(
             self.get_fully_qualified_name(), self.names, self._factory.kind, loop, snap,
             extra, self._last_refusal, self._states_published, self._states_dropped)
-        for status in statuses:
+        for status, values in zip(statuses, extra):
+            # The backend knows why the link is lost (a bus that never opened): say it.
+            if values.get('comms fault') and 'comms timeout' in status.message:
+                status.message = f"{status.message}: {values['comms fault']}"
             if self._store_error and status.level == DiagnosticStatus.OK:
                 status.level, status.message = DiagnosticStatus.WARN, self._store_error
         self._log_length_status(loop)
