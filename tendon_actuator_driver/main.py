@@ -10,7 +10,7 @@ Several buses: ``can.buses: [arm, hand]``, ``can.<bus>.interface`` / ``.channel`
 
 from __future__ import annotations
 
-from typing import List
+from typing import List, Sequence
 
 from rcl_interfaces.msg import IntegerRange
 from rclpy.parameter import Parameter
@@ -45,23 +45,23 @@ class CanBackendFactory:
                 self._declare(node, f'{name}.{spec.name}', spec)
 
     @staticmethod
-    def parameter_names(names: List[str]) -> List[str]:
-        """Every parameter this factory declares for actuators `names`."""
-        return [s.name for s in can_parameters.BUS_PARAMETERS] + [
-            can_parameters.BUSES_PARAMETER] + [
-            f'{n}.{s.name}' for n in names for s in can_parameters.ACTUATOR_PARAMETERS]
+    def parameter_names(names: List[str], buses: Sequence[str] = ()) -> List[str]:
+        """Every parameter this factory declares for actuators `names` on named `buses`.
 
-    @staticmethod
-    def bus_namespaces(names: List[str]) -> List[str]:
-        """Where the per-bus parameters ``can.<bus>.*`` are, whatever the buses are named."""
-        return ['can.']
+        `buses`: the names ``can.buses`` lists, each with its ``can.<bus>.*`` keys.
+        """
+        return [s.name for s in can_parameters.BUS_PARAMETERS] + [
+            can_parameters.BUSES_PARAMETER] + can_parameters.bus_parameter_names(buses) + [
+            f'{n}.{s.name}' for n in names for s in can_parameters.ACTUATOR_PARAMETERS]
 
     @staticmethod
     def foreign_namespaces(names: List[str]) -> List[str]:
         """The sim's namespaces: one YAML file drives both, so the driver ignores them.
 
         By namespace, not by name: the sim builds on the driver, never the reverse, so
-        the driver does not know the sim's parameters (the sim checks its own).
+        the driver does not know the sim's parameters (the sim checks its own). The sim
+        knows the driver's by name (`parameter_names`), so there a misspelt ``can.*`` key
+        is refused as here.
         """
         return ['sim.'] + [f'{n}.sim.' for n in names]
 

@@ -232,16 +232,22 @@ class SimBackendFactory:
             f'{n}.{s.name}' for n in names for s in SIM_ACTUATOR_PARAMETERS]
 
     @staticmethod
-    def foreign_parameters(names: List[str]) -> List[str]:
-        """The driver's parameters: one YAML file drives both, so the sim ignores them."""
-        from tendon_actuator_driver.main import CanBackendFactory
-        return CanBackendFactory.parameter_names(names)
+    def foreign_parameters(names: List[str],
+                           given: Optional[Dict[str, Any]] = None) -> List[str]:
+        """The driver's parameters, by name: one YAML file drives both, so the sim ignores them.
 
-    @staticmethod
-    def foreign_namespaces(names: List[str]) -> List[str]:
-        """The driver's per-bus parameters (``can.<bus>.*``), named after its can.buses."""
+        `given`: the node's parameter overrides (name -> value). Their ``can.buses`` names
+        the driver's buses, whose ``can.<bus>.<key>`` are then the driver's too; any other
+        ``can.*`` key is refused here as the driver refuses it (``can.status_timout``).
+        A ``can.buses`` the driver would refuse is refused here with its reason.
+        """
+        from tendon_actuator_driver.canbus.parameters import BUSES_PARAMETER, check_bus_names
         from tendon_actuator_driver.main import CanBackendFactory
-        return CanBackendFactory.bus_namespaces(names)
+        buses = (given or {}).get(BUSES_PARAMETER) or []
+        if isinstance(buses, str) or not isinstance(buses, (list, tuple)):
+            raise ConfigurationError(f"parameter '{BUSES_PARAMETER}' = {buses!r} refused: "
+                                     "must be a list of bus names, e.g. [arm, hand]")
+        return CanBackendFactory.parameter_names(names, check_bus_names(list(buses)))
 
     def create(self, node, names: List[str]) -> SimBackend:
         get = lambda key: node.get_parameter(key).value  # noqa: E731

@@ -271,23 +271,66 @@ def test_refusals_name_the_parameter_the_value_and_what_is_allowed():
 @pytest.mark.parametrize('factory', ['sim', 'driver'])
 def test_each_factory_names_exactly_what_it_declares(factory):
     """The other backend accepts what parameter_names() lists: it must not drift."""
+    from types import SimpleNamespace
     from tendon_actuator_driver.main import CanBackendFactory
     from tendon_actuator_sim.sim_backend import SimBackendFactory
     cls = {'sim': SimBackendFactory, 'driver': CanBackendFactory}[factory]
+    buses = ['arm', 'hand']
 
     class Declarations:
+        """A node given can.buses [arm, hand]."""
+
         def __init__(self):
             self.names = []
 
         def declare_parameter(self, name, *args):
             self.names.append(name)
+            return SimpleNamespace(value=buses if name == 'can.buses' else None)
     node = Declarations()
     cls().declare_parameters(node, ['a', 'b'])
-    assert sorted(node.names) == sorted(cls.parameter_names(['a', 'b']))
-    # The sim knows the driver's parameters by name; the driver (which never imports the
-    # sim) knows the sim's by their namespaces.
+    # The sim knows the driver's parameters by name, can.<bus>.* of the buses given too;
+    # the driver (which never imports the sim) knows the sim's by their namespaces.
     if factory == 'driver':
-        assert SimBackendFactory.foreign_parameters(['a', 'b']) == cls.parameter_names(['a', 'b'])
+        declared = cls.parameter_names(['a', 'b'], buses)
+        assert 'can.hand.bitrate' in declared
+        assert sorted(node.names) == sorted(declared)
+        given = {'can.buses': buses, 'can.arm.channel': 'can1'}
+        assert SimBackendFactory.foreign_parameters(['a', 'b'], given) == declared
+        assert not hasattr(SimBackendFactory, 'foreign_namespaces')  # by name only
     else:
+        assert sorted(node.names) == sorted(cls.parameter_names(['a', 'b']))
         spaces = tuple(CanBackendFactory.foreign_namespaces(['a', 'b']))
         assert all(name.startswith(spaces) for name in cls.parameter_names(['a', 'b']))
+
+
+#: A driver configuration with a named bus, as the sim reads it too.
+BUSES = {**BASE, 'can': {'buses': ['can0'], 'emulate': True,
+                         'can0': {'interface': 'virtual', 'bitrate': 500000}},
+         'biceps': {'bus': 'can0'}}
+
+
+@pytest.mark.parametrize('exe', ['sim', 'driver'])
+@pytest.mark.parametrize('bad, words', [
+    ({'can': {**BUSES['can'], 'status_timout': 0.2}},
+     ["unknown parameter 'can.status_timout'", "did you mean 'can.status_timeout'?"]),
+    ({'can': {**BUSES['can'], 'can0': {'bitrat': 500000}}},
+     ["unknown parameter 'can.can0.bitrat'", "did you mean 'can.can0.bitrate'?"]),
+    ({'can': {**BUSES['can'], 'can1': {'bitrate': 500000}}},  # a bus can.buses does not list
+     ["unknown parameter 'can.can1.bitrate'"]),
+])
+def test_a_misspelt_driver_key_is_refused_by_the_sim_as_by_the_driver(tmp_path, exe, bad,
+                                                                      words):
+    code, out = start_from(tmp_path, {'/**': {**BUSES, **bad}}, exe)
+    assert code == 2, out
+    lines = [line for line in out.splitlines() if 'configuration error' in line]
+    assert len(lines) == 1, out
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_the_driver_keys_of_named_buses_are_accepted_by_the_sim(tmp_path, node_process,
+                                                                client):
+    path = write_yaml(tmp_path / 'sim.yaml', {'/**': {**BUSES, 'diagnostics_rate': 10.0}})
+    proc = node_process('sim', params_file=path)
+    StateWatcher(client, ['biceps']).wait_measured()
+    alive(proc)

@@ -22,7 +22,7 @@ import ctypes
 import functools
 import re
 import threading
-from typing import Callable, Deque, List, Optional, Protocol
+from typing import Any, Callable, Deque, List, Mapping, Optional, Protocol
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -96,8 +96,12 @@ class BackendFactory(Protocol):
     def declare_parameters(self, node: Node, names: List[str]) -> None:
         """Declare the backend's own parameters on the node (at construction)."""
 
-    def foreign_parameters(self, names: List[str]) -> List[str]:
-        """Optional: other backends' parameters, accepted and ignored (one YAML, both)."""
+    def foreign_parameters(self, names: List[str], given: Mapping[str, Any]) -> List[str]:
+        """Optional: other backends' parameters, accepted and ignored (one YAML, both).
+
+        `given`: the node's parameter overrides (name -> value), for names that depend on
+        them (the driver's ``can.<bus>.*`` on its ``can.buses``).
+        """
 
     def foreign_namespaces(self, names: List[str]) -> List[str]:
         """Optional: name prefixes another backend owns, accepted and ignored."""
@@ -179,9 +183,10 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
                 self.declare_parameter(f'{name}.{spec.name}', spec.default, parameter_descriptor(
                     spec.description, spec.low, spec.high))
         factory.declare_parameters(self, self.names)
-        foreign = getattr(factory, 'foreign_parameters', lambda names: [])
+        foreign = getattr(factory, 'foreign_parameters', lambda names, given: [])
         foreign_namespaces = getattr(factory, 'foreign_namespaces', lambda names: [])
-        self.refuse_unknown_overrides(foreign(self.names), foreign_namespaces(self.names))
+        given = {k: p.value for k, p in self._parameter_overrides.items()}
+        self.refuse_unknown_overrides(foreign(self.names, given), foreign_namespaces(self.names))
         self.add_post_set_parameters_callback(self._apply_parameters_callback)
 
         self.loop: Optional[ControlLoop] = None
