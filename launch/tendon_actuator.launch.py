@@ -1,7 +1,9 @@
 """Bring up every actuator of a YAML file on the sim or the driver, and the recorder if asked.
 
 For example `ros2 launch tendon_actuator tendon_actuator.launch.py backend:=driver
-config:=/path/to/robot.yaml record:=true`.
+config:=/path/to/robot.yaml record:=true`; `emulate:=true` runs the driver on emulated
+boards (its `can.emulate`, one emulated bus per configured bus), so
+`backend:=driver config:=config/robot_32.yaml emulate:=true` needs no hardware.
 """
 
 from launch import LaunchDescription
@@ -9,6 +11,7 @@ from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
 
 
@@ -22,10 +25,17 @@ def generate_launch_description():
             default_value=PathJoinSubstitution(
                 [FindPackageShare('tendon_actuator'), 'config', 'two_actuators.yaml'])),
         DeclareLaunchArgument(
+            'emulate', default_value='false', choices=['true', 'false'],
+            description="driver: emulate the boards on private virtual buses (can.emulate); "
+                        "the sim ignores it"),
+        DeclareLaunchArgument(
             'record', default_value='false',
             description='also record every actuator topic and /diagnostics to a bag'),
         Node(package='tendon_actuator', executable=LaunchConfiguration('backend'),
-             name='tendon_actuator', parameters=[LaunchConfiguration('config')],
+             name='tendon_actuator',
+             # After the file, so the argument decides (over a can.emulate in the file).
+             parameters=[LaunchConfiguration('config'), {'can.emulate': ParameterValue(
+                 LaunchConfiguration('emulate'), value_type=bool)}],
              output='screen', emulate_tty=True),
         Node(package='tendon_actuator', executable='recorder', name='tendon_actuator_recorder',
              condition=IfCondition(LaunchConfiguration('record')), output='screen'),
