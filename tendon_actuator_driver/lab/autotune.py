@@ -37,13 +37,11 @@ import time
 from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
@@ -54,6 +52,7 @@ from ..core.metrics import StepMetrics
 from ..core.tuning import (design_gains, fit_plant, identification_setpoints,
                            MEASURED_SMOOTHING, measure_step, Request, step_timing)
 from ..runtime.signals import ignore_signals
+from .session import close_session, interrupted, open_session
 
 #: Gains the design sets; d_filter is kept as it is.
 DESIGNED = ('kp', 'ki', 'kd', 'kff', 'kv')
@@ -429,10 +428,6 @@ def run(link: Link, options: argparse.Namespace, request: Request,
                    if options.adopt and status != 0 else ''))
 
 
-def _raise_keyboard_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the auto-tuning; `argv` as sys.argv (program name first, ROS arguments allowed)."""
     argv = list(sys.argv if argv is None else argv)
@@ -456,11 +451,7 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     # Ctrl-C must reach us as KeyboardInterrupt with the context still up, so that the
     # old gains and setpoint are restored before we leave.
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
-    node = rclpy.create_node('tendon_actuator_autotune')
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    node, executor = open_session(argv, 'tendon_actuator_autotune', [signal.SIGTERM])
     status = 1
     try:
         link = Link(node, executor, options.node, options.actuator)
@@ -475,13 +466,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'autotune: {e}', file=sys.stderr, flush=True)
         status = 1
     except KeyboardInterrupt:
-        print('autotune: interrupted', file=sys.stderr, flush=True)
-        status = 130
+        status = interrupted('autotune')
     finally:
         ignore_signals()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        close_session(node, executor)
     return status
 
 

@@ -41,11 +41,9 @@ import sys
 import time
 from typing import Callable, Dict, List, NamedTuple, Optional, Sequence
 
-import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
@@ -56,6 +54,7 @@ from .schedule import (MIN_LEAD_IN, PAPER_HOLD, PAPER_REST, PAPER_SETPOINTS,  # 
                        Phase, ramp_value, schedule_duration, step_schedule)
 from ..core.calibration import PAPER_DUTIES, sweep_step_time
 from ..runtime.signals import ignore_signals
+from .session import close_session, interrupted, open_session
 from tendon_actuator_msgs.msg import ActuatorState
 from tendon_actuator_msgs.srv import CalibrateFeedforward
 
@@ -458,10 +457,6 @@ def _print_live_table(experiment: Experiment, t0_ns: int, out: Callable[[str], N
     return True
 
 
-def _raise_keyboard_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
 def main(argv: Optional[List[str]] = None) -> int:
     argv = list(sys.argv if argv is None else argv)
     options = parse_args(remove_ros_args(argv)[1:])
@@ -480,12 +475,9 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     # Ctrl-C must reach us as KeyboardInterrupt, with the context still up, so that the
     # actuators get 0 N and the bag is closed before we leave.
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    for signum in (signal.SIGINT, signal.SIGTERM):  # also when started with SIGINT ignored
-        signal.signal(signum, _raise_keyboard_interrupt)
-    node = rclpy.create_node('tendon_actuator_experiment')
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    # SIGINT too: also when started with SIGINT ignored.
+    node, executor = open_session(argv, 'tendon_actuator_experiment',
+                                  [signal.SIGINT, signal.SIGTERM])
     experiment = Experiment(node, executor, out)
     if sim is not None:
         experiment.watch = sim.check
@@ -522,8 +514,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'experiment: {e}', file=sys.stderr, flush=True)
         status = 1
     except KeyboardInterrupt:
-        print('experiment: interrupted', file=sys.stderr, flush=True)
-        status = 130
+        status = interrupted('experiment')
     finally:
         ignore_signals()  # finish the clean-up in any case
         if experiment.actuators:
@@ -544,9 +535,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                     f'{options.record})')
         if sim is not None:
             sim.stop()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        close_session(node, executor)
     return status
 
 

@@ -24,8 +24,9 @@ class Recording:
 
     def __init__(self, bag: Path, topics: Sequence[str], use_sim_time: bool) -> None:
         self.bag = bag
+        # The recorder's own topic discovery (every 100 ms): wait_ready waits for it.
         cmd = [sys.executable, '-m', 'tendon_actuator_driver.lab.recorder', '-o', str(bag),
-               '--discovery-interval', '0.25', *topics,
+               *topics,
                '--ros-args', '-p', f'use_sim_time:={"true" if use_sim_time else "false"}']
         self.process = subprocess.Popen(cmd)
 
