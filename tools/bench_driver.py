@@ -1,10 +1,14 @@
 #!/usr/bin/env python3
 """The CAN driver's timing: control-loop jitter at 1 kHz, and setpoint-to-bus latency.
 
-1. Jitter. For 1, 4 and 8 actuators, runs the driver's `ControlLoop` over a `CanBackend`
-   with emulated boards, in this process: the same loop thread, the same CAN I/O thread
-   and the same emulated boards as `driver -p can.emulate:=true`, without the ROS
-   executor. Every actuator holds 80 N under closed-loop control. Reports the wake-up
+1. Jitter. For 1, 4 and 8 actuators, runs the driver's `ControlLoop` over the backend
+   the `driver` executable builds (`canbus.parameters.from_parameters`) with emulated
+   boards, in this process: the same loop thread, the same CAN I/O threads and the same
+   emulated boards as `driver -p can.emulate:=true`, without the ROS executor. Host mode
+   (the loop closes the tension loop, a duty frame every cycle): one classic 1 Mbit/s bus
+   holds 4 such actuators at 1 kHz (the bus budget refuses 8: 137 %), so 8 run on two
+   buses of 4 (``can.buses``), each with its own I/O thread. Every actuator holds 80 N
+   under closed-loop control. Reports the wake-up
    lateness of each cycle (its start minus its deadline: p50, p99, max), the deadlines
    missed (a cycle that starts more than one period late; the loop then skips ahead), the
    cycles run per second and the longest cycle.
@@ -41,7 +45,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import numpy as np
 
@@ -182,14 +186,58 @@ def hold_all(loop, names: List[str], tension: float, timeout: float) -> None:
         loop.command(i, tension)
 
 
+HOST_PER_BUS = 4
+"""Host-mode actuators one classic 1 Mbit/s bus holds at 1 kHz (status and duty frames)."""
+BOARD_PER_BUS = 8
+"""Board-mode actuators at 500 Hz state one such bus holds (64 % worst case)."""
+
+
+def bus_layout(n: int, per_bus: int) -> List[str]:
+    """The ``<actuator>.bus`` of `n` actuators: all '' (the ``can.*`` bus) if they fit on
+    one bus of `per_bus`, else ``bus0``, ``bus1``, ... of `per_bus` each."""
+    if n <= per_bus:
+        return [''] * n
+    return [f'bus{i // per_bus}' for i in range(n)]
+
+
+def driver_values(names: List[str], on: List[str], location: str,
+                  state_rate: float) -> Dict[str, object]:
+    """Every parameter value the driver node would hold for `names` on buses `on`, emulated.
+
+    Defaults, then: ``can.buses`` from `on`, each actuator's control location and state
+    rate (Hz), max_duty 0.9. For `canbus.parameters.from_parameters` in this process.
+    """
+    from tendon_actuator_driver.canbus.parameters import (ACTUATOR_PARAMETERS, BUS_KEYS,
+                                                          BUS_PARAMETERS)
+    v: Dict[str, object] = {s.name: s.default for s in BUS_PARAMETERS}
+    v.update({'can.emulate': True, 'control_rate': RATE})
+    for b in dict.fromkeys(x for x in on if x):
+        v.update({f'can.{b}.{s.name}': s.default for s in BUS_KEYS})
+    for a, b in zip(names, on):
+        v.update({f'{a}.{s.name}': s.default for s in ACTUATOR_PARAMETERS})
+        v.update({f'{a}.max_duty': 0.9, f'{a}.control_location': location,
+                  f'{a}.state_rate': state_rate, f'{a}.bus': b})
+    return v
+
+
+def emulated_backend(names: List[str], on: List[str], location: str, state_rate: float,
+                     **extra):
+    """The backend the driver builds for `names` on buses `on`, emulated (unopened)."""
+    from tendon_actuator_driver.canbus.parameters import from_parameters
+    v = driver_values(names, on, location, state_rate)
+    return from_parameters(names, v.__getitem__, buses=list(dict.fromkeys(x for x in on if x)),
+                           **extra)
+
+
 def loop_jitter(n: int, seconds: float) -> dict:
-    from tendon_actuator_driver.canbus.can_backend import CanBackend
     from tendon_actuator_driver.runtime.control_loop import ControlLoop
     from tendon_actuator_driver.runtime.params import default_settings
 
     names = [f'act{i}' for i in range(n)]
-    be = CanBackend(names, list(range(1, n + 1)), emulate=True, emulator_options={'seed': n})
-    with be:
+    on = bus_layout(n, HOST_PER_BUS)
+    be = emulated_backend(names, on, 'host', RATE, emulator_options={'seed': n})
+    be.open()
+    try:
         loop = ControlLoop(be, [default_settings() for _ in names], rate=RATE)
         loop.start()
         try:
@@ -208,9 +256,11 @@ def loop_jitter(n: int, seconds: float) -> dict:
             faults = int((loop.faults != 0).sum())
         finally:
             loop.stop()
-    return {'n': n, 'cycles': cycles, 'rate': cycles / wall, 'late': percentiles_ms(late),
-            'missed': missed, 'max_cycle_ms': max_cycle * 1e3, 'faults': faults,
-            'probe': probe_run.result()}
+    finally:
+        be.close()
+    return {'n': n, 'buses': len(set(on)), 'cycles': cycles, 'rate': cycles / wall,
+            'late': percentiles_ms(late), 'missed': missed, 'max_cycle_ms': max_cycle * 1e3,
+            'faults': faults, 'probe': probe_run.result()}
 
 
 # ------------------------------------------------------------------ 2. the driver (child)
@@ -226,6 +276,7 @@ def driver_child(report: str) -> int:
     class Factory(CanBackendFactory):
         def create(self, node, names):
             be = can_parameters.from_parameters(names, lambda k: node.get_parameter(k).value,
+                                                buses=self.buses,
                                                 emulator_options={'record_commands': 2_000_000})
             made['node'], made['backend'] = node, be
             return be
@@ -250,7 +301,9 @@ def driver_child(report: str) -> int:
     code = run(Factory(), [sys.argv[0]] + sys.argv[sys.argv.index('--ros-args'):])
     out: dict = {'code': code, 'arrivals': arrivals}
     if 'backend' in made:
-        log = made['backend'].emulator.command_log()
+        be = made['backend']
+        log = sorted((c for x in getattr(be, 'buses', {'': be}).values()
+                      for c in x.emulator.command_log()), key=lambda c: c.timestamp)
         out['commands'] = {'t': [c.timestamp for c in log], 'node': [c.node_id for c in log],
                            'duty': [c.duty for c in log], 'tension': [c.tension for c in log],
                            'taken': [c.taken for c in log]}
@@ -263,27 +316,50 @@ def driver_child(report: str) -> int:
     return code
 
 
-def yaml_params(n: int, path: Path, location: str = 'host') -> List[str]:
+def yaml_params(n: int, path: Path, location: str = 'host', on: Optional[List[str]] = None,
+                state_rate: float = 100.0) -> List[str]:
+    """Write the driver's parameters file for `n` emulated actuators on buses `on`."""
     import yaml
     names = [f'act{i}' for i in range(n)]
+    on = on or [''] * n
     params = {'actuators': names, 'control_rate': RATE, 'can.emulate': True,
               'diagnostics_rate': 1.0}
-    for name in names:
+    if any(on):
+        params['can.buses'] = list(dict.fromkeys(x for x in on if x))
+    for name, bus in zip(names, on):
         params[f'{name}.max_setpoint_rate'] = 1.0e6  # a step shows in one cycle's duty
-        params[f'{name}.state_rate'] = 100.0
+        params[f'{name}.state_rate'] = state_rate
         params[f'{name}.control_location'] = location
+        params[f'{name}.bus'] = bus
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
     return names
 
 
-def latency(n: int, steps: int, spacing: float, location: str = 'host') -> dict:
+def cpu_seconds(pid: int) -> float:
+    """User and system CPU time of process `pid` so far (s), from /proc; NaN if gone."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return float('nan')
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def latency(n: int, steps: int, spacing: float, location: str = 'host',
+            on: Optional[List[str]] = None, state_rate: float = 100.0) -> dict:
+    """Setpoint latency through the driver node in its own process (see the module doc).
+
+    `on`: each actuator's bus (default: all on the ``can.*`` bus); the result then has
+    the latency per bus too (``by_bus``). Also the node process's CPU over the steps
+    (``cpu``, fraction of one core).
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
     from tendon_actuator_msgs.msg import ActuatorState
 
     tmp = Path(tempfile.mkdtemp(prefix='bench_driver_'))
-    names = yaml_params(n, tmp / 'params.yaml', location)
+    on = on or [''] * n
+    names = yaml_params(n, tmp / 'params.yaml', location, on, state_rate)
     report = tmp / 'report.json'
     log = open(tmp / 'driver.log', 'w')
     proc = subprocess.Popen([sys.executable, __file__, '--driver-child', str(report),
@@ -309,8 +385,8 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host') -> dict:
                 executor.spin_once(timeout_sec=0.02)
 
         spin_until(lambda: len(seen) == n and all(
-            m.measured and m.mode == ActuatorState.MODE_TENSION for m in seen.values()), 30.0,
-            'measured state in tension mode')
+            m.measured and m.mode == ActuatorState.MODE_TENSION for m in seen.values()),
+            max(30.0, 2.0 * n), 'measured state in tension mode')
         spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs), 10.0,
                    'command subscribers')
         for i, p in enumerate(pubs):  # start from LOW, until each actuator took it
@@ -321,6 +397,7 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host') -> dict:
         time.sleep(1.0)  # let the tensions settle near LOW before the steps start
         level = [LOW] * n
         probe_run = Probe(steps * spacing + 1.0)
+        cpu0, t0 = cpu_seconds(proc.pid), time.monotonic()
         next_at = time.monotonic()
         for k in range(steps):
             i = k % n
@@ -330,6 +407,7 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host') -> dict:
             before = time.time()
             pubs[i].publish(Float64(data=level[i]))
             sent.append((before, time.time(), i + 1, level[i]))
+        cpu = (cpu_seconds(proc.pid) - cpu0) / (time.monotonic() - t0)
         time.sleep(0.2)
         probe_result = probe_run.result()
     finally:
@@ -349,7 +427,7 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host') -> dict:
     tension = np.array(data['commands']['tension'])
     taken = np.array(data['commands']['taken'])
     arrivals = np.array(data['arrivals']).reshape(-1, 3)
-    lat, to_node, clear, missing, applied = [], [], [], 0, []
+    lat, to_node, clear, missing, applied, where = [], [], [], 0, [], []
     spans = probe_result['spans']
     for before, _, k, value in sent:
         idx = np.flatnonzero(board == k)
@@ -367,6 +445,7 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host') -> dict:
             continue
         on_bus = tk[1 + hit[0]]
         lat.append(on_bus - before)
+        where.append(on[k - 1] or 'can')
         applied.append(taken[idx][1 + hit[0]] - before)
         got = arrivals[(arrivals[:, 0] > before) & (arrivals[:, 1] == k)
                        & (arrivals[:, 2] == value), 0]
@@ -377,7 +456,10 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host') -> dict:
     late = np.array(loop.get('late', []))
     lat, clear, to_node = np.array(lat), np.array(clear, dtype=bool), np.array(to_node)
     arrived = np.isfinite(to_node)
-    return {'n': n, 'steps': len(sent), 'latency': percentiles_ms(lat),
+    where = np.array(where)
+    by_bus = {b: percentiles_ms(lat[where == b]) for b in dict.fromkeys(x or 'can' for x in on)}
+    return {'n': n, 'steps': len(sent), 'latency': percentiles_ms(lat), 'by_bus': by_bus,
+            'cpu': cpu,
             'to_board': percentiles_ms(np.array(applied)), 'location': location,
             'to_node': percentiles_ms(to_node[arrived]),
             'to_bus': percentiles_ms((lat - to_node)[arrived]),
@@ -423,16 +505,18 @@ def main() -> int:
     print(f'1. Control-loop jitter at {RATE:g} Hz: ControlLoop + CanBackend + emulated boards '
           f'in one process,\n   no ROS executor; every actuator at {HOLD:g} N; '
           f'{args.seconds:g} s per run after 1 s of warm-up')
-    print(f'{"actuators":>9} {"cycles/s":>9} {"late p50":>9} {"p99":>7} {"max":>7} '
-          f'{"missed":>7} {"missed %":>8} {"max cycle":>9}  stall probe beside it')
-    print(f'{"":>9} {"":>9} {"ms":>9} {"ms":>7} {"ms":>7} {"":>7} {"":>8} {"ms":>9}')
+    print(f'   host mode; up to {HOST_PER_BUS} actuators on one bus, more on buses of '
+          f'{HOST_PER_BUS} (its budget at 1 kHz)')
+    print(f'{"actuators":>9} {"buses":>5} {"cycles/s":>9} {"late p50":>9} {"p99":>7} '
+          f'{"max":>7} {"missed":>7} {"missed %":>8} {"max cycle":>9}  stall probe beside it')
+    print(f'{"":>9} {"":>5} {"":>9} {"ms":>9} {"ms":>7} {"ms":>7} {"":>7} {"":>8} {"ms":>9}')
     jitter = {}
     for n in args.counts:
         r = jitter[n] = loop_jitter(n, args.seconds)
         j = r['late']
         faults = f', {r["faults"]} actuators faulted' if r['faults'] else ''
-        print(f'{n:9d} {r["rate"]:9.0f} {j["p50"]:9.3f} {j["p99"]:7.2f} {j["max"]:7.1f} '
-              f'{r["missed"]:7d} {100 * r["missed"] / max(r["cycles"], 1):8.2f} '
+        print(f'{n:9d} {r["buses"]:5d} {r["rate"]:9.0f} {j["p50"]:9.3f} {j["p99"]:7.2f} '
+              f'{j["max"]:7.1f} {r["missed"]:7d} {100 * r["missed"] / max(r["cycles"], 1):8.2f} '
               f'{r["max_cycle_ms"]:9.2f}  {probe_text(r["probe"])}{faults}')
     print()
     n = args.latency_actuators
