@@ -1,75 +1,75 @@
 #!/usr/bin/env python3
-"""The driver's cost from 4 to 32 actuators on their CAN buses (issue 12, item 5, in part).
+"""The driver's cost from 4 to 32 actuators on their CAN buses (issue 12, item 5).
 
-For each count, runs the driver's `ControlLoop` at 1 kHz over the backend the `driver`
-executable builds (`canbus.parameters.from_parameters`) with emulated boards: eight
-actuators per classic 1 Mbit/s bus (``can.buses``, one emulated bus and one I/O thread
-each), board mode, state at 500 Hz, every actuator holding 80 N. In this process, without
-the ROS executor (the node's publications are not counted). Reports, per count: this
-process's CPU (the emulated boards run in it too, so it is an upper bound on the driver's),
-frames per second on each bus as measured (status frames received plus command frames
-sent) beside its worst-case load from the bus budget, control deadlines missed and the
-wake-up lateness p50/p99.
+Eight board-mode actuators per classic 1 Mbit/s bus (``can.buses``, one emulated bus and
+one I/O thread each), state at 500 Hz, the control loop at 1 kHz. Each count is run twice:
 
-Not measured here: setpoint latency through the node (``tools/bench_driver.py`` measures
-it for one bus), and real buses.
+1. In this process (`bench_driver.emulated_backend`: the backend the `driver` executable
+   builds, with its emulated boards, under the driver's `ControlLoop`, no ROS executor),
+   every actuator holding 80 N: this process's CPU (the emulated boards run in it too, so
+   an upper bound on the driver's), frames per second on each bus as measured (status
+   frames the driver received plus the setpoint frames the boards counted, four boards a
+   frame) beside its worst-case load from the bus budget, and the control deadlines
+   missed (a cycle that starts more than one period late).
+2. The driver node in its own process (`bench_driver.latency`, the `driver` entry point
+   with the same buses), setpoints published by this process to one actuator after
+   another: the setpoint latency per bus, from just before `publish()` here to the
+   setpoint frame on the bus that carries the new tension (p50 / p99), the node
+   process's CPU over the steps (from /proc, emulated boards included), and the control
+   deadlines it missed over its whole run (start-up included).
+
+Then "what one host can hold": the largest count whose node run kept its deadlines
+(under 1 % of its cycles missed) with no actuator faulted, at the load average printed.
 
     tools/setup.sh python tools/bench_robot_bus.py [--counts 4 8 16 32] [--seconds 3]
+        [--steps-per-actuator 8] [--spacing 0.02]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 from typing import Dict, List
 
-import numpy as np
+from bench_driver import (BOARD_PER_BUS, HOLD, RATE, bus_layout, emulated_backend,  # siblings
+                          hold_all, latency)
 
-RATE = 1000.0
-HOLD = 80.0
-PER_BUS = 8
-
-
-def values(names: List[str], buses: List[str]) -> Dict[str, object]:
-    from tendon_actuator_driver.canbus.parameters import (ACTUATOR_PARAMETERS, BUS_KEYS,
-                                                          BUS_PARAMETERS)
-    v: Dict[str, object] = {s.name: s.default for s in BUS_PARAMETERS}
-    v.update({'can.emulate': True, 'control_rate': RATE})
-    for b in buses:
-        v.update({f'can.{b}.{s.name}': s.default for s in BUS_KEYS})
-    for i, a in enumerate(names):
-        v.update({f'{a}.{s.name}': s.default for s in ACTUATOR_PARAMETERS})
-        v.update({f'{a}.max_duty': 0.9, f'{a}.control_location': 'board',
-                  f'{a}.state_rate': 500.0, f'{a}.bus': buses[i // PER_BUS]})
-    return v
+STATE_RATE = 500.0
+KEPT = 0.01
+"""A run keeps its deadlines when fewer than this fraction of its cycles missed theirs."""
 
 
-def frames(be) -> Dict[str, int]:
-    """Status frames received plus setpoint frames sent, per bus, so far."""
+def robot_layout(n: int) -> List[str]:
+    """The bus of each of `n` actuators: bus0, bus1, ... of eight each (bus0 alone up to 8)."""
+    on = bus_layout(n, BOARD_PER_BUS)
+    return [b or 'bus0' for b in on]
+
+
+def frames(be) -> Dict[str, tuple]:
+    """(status frames received, setpoint frames sent) per bus, so far."""
     out = {}
     for b, x in be.buses.items():
         rx = sum(x.link_stats(i).status_frames for i in range(x.n))
         tx = sum(x.emulator.board(k).commands for k in x.node_ids) // 4  # 4 boards a frame
-        out[b] = rx + tx
+        out[b] = (rx, tx)
     return out
 
 
-def run(n: int, seconds: float) -> dict:
-    from bench_driver import hold_all  # the sibling benchmark's start-up, run as a script
-    from tendon_actuator_driver.canbus.parameters import from_parameters
+def in_process(n: int, seconds: float) -> dict:
+    """Run 1 of the module doc, for `n` actuators over `seconds`."""
     from tendon_actuator_driver.runtime.control_loop import ControlLoop
     from tendon_actuator_driver.runtime.params import default_settings
 
     names = [f'act{i}' for i in range(n)]
-    buses = [f'bus{k}' for k in range((n + PER_BUS - 1) // PER_BUS)]
-    v = values(names, buses)
-    be = from_parameters(names, v.__getitem__, buses=buses)
+    be = emulated_backend(names, robot_layout(n), 'board', STATE_RATE)
     be.open()
     try:
         settings = []
         for _ in names:
             s = default_settings()
-            s.state_rate = 500.0
+            s.state_rate = STATE_RATE
             settings.append(s)
         loop = ControlLoop(be, settings, rate=RATE)
         loop.start()
@@ -84,33 +84,84 @@ def run(n: int, seconds: float) -> dict:
             cpu = (time.process_time() - cpu0) / wall
             f1 = frames(be)
             cycles, missed = c.cycles - cycles0, c.deadlines_missed - missed0
-            late = c.lateness()[-cycles:] * 1e3
             faults = int((loop.faults != 0).sum())
         finally:
             loop.stop()
     finally:
         be.close()
-    return {'n': n, 'buses': len(buses), 'cpu': cpu, 'missed': missed, 'cycles': cycles,
-            'p50': float(np.percentile(late, 50)), 'p99': float(np.percentile(late, 99)),
-            'fps': {b: (f1[b] - f0[b]) / wall for b in f1},
-            'load': {b: x.budget.load for b, x in be.buses.items()}, 'faults': faults}
+    return {'cpu': cpu, 'missed': missed, 'cycles': cycles, 'faults': faults,
+            'fps': {b: (sum(f1[b]) - sum(f0[b])) / wall for b in f1},
+            'status': {b: (f1[b][0] - f0[b][0]) / wall / (STATE_RATE * be.buses[b].n)
+                       for b in f1},
+            'load': {b: x.budget.load for b, x in be.buses.items()}}
+
+
+def through_node(n: int, steps: int, spacing: float) -> dict:
+    """Run 2 of the module doc: `steps` setpoints, one every `spacing` s."""
+    r = latency(n, steps, spacing, location='board', on=robot_layout(n), state_rate=STATE_RATE)
+    loop = r['loop']
+    return {'by_bus': r['by_bus'], 'latency': r['latency'], 'cpu': r['cpu'],
+            'missing': r['missing'], 'steps': r['steps'], 'cycles': loop['cycles'],
+            'missed': loop['missed'], 'faults': loop['faults_latched'], 'log': r['log']}
+
+
+def loadavg() -> str:
+    return ' '.join(f'{x:.2f}' for x in os.getloadavg())
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--counts', type=int, nargs='+', default=[4, 8, 16, 32])
-    ap.add_argument('--seconds', type=float, default=3.0)
+    ap.add_argument('--seconds', type=float, default=3.0,
+                    help='length of each in-process run (s)')
+    ap.add_argument('--steps-per-actuator', type=int, default=8,
+                    help='setpoint steps per actuator in each node run')
+    ap.add_argument('--spacing', type=float, default=0.02,
+                    help='time between setpoint publications (s)')
     args = ap.parse_args()
-    print('| actuators | buses | CPU (% of one core) | frames/s per bus, measured | '
-          'worst-case load per bus | deadlines missed | lateness p50 / p99 (ms) | faults |')
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(101 + os.getpid() % 100))
+    sys.setswitchinterval(1e-4)  # as the driver's entry point does
+    print(f'host: {os.cpu_count()} CPUs, load average {loadavg()} (other users\' work '
+          'included)')
+    print(f'board mode, state {STATE_RATE:g} Hz, loop {RATE:g} Hz, {BOARD_PER_BUS} actuators '
+          'per 1 Mbit/s bus; in-process runs '
+          f'{args.seconds:g} s at {HOLD:g} N; node runs {args.steps_per_actuator} steps per '
+          f'actuator, one every {args.spacing * 1e3:g} ms')
+    print()
+    print('| actuators | buses | CPU, in-process / node (% of one core) | frames/s per bus, '
+          'measured (status received, % of 500 Hz) | worst-case load per bus | deadlines '
+          'missed, in-process / node | setpoint latency p50 / p99 per bus (ms) | faults, '
+          'in-process / node |')
     print('|---|---|---|---|---|---|---|---|')
+    held = []
     for n in args.counts:
-        r = run(n, args.seconds)
-        fps = ', '.join(f'{x:.0f}' for x in r['fps'].values())
-        load = ', '.join(f'{x:.0%}' for x in r['load'].values())
-        print(f"| {r['n']} | {r['buses']} | {r['cpu'] * 100:.0f} | {fps} | {load} | "
-              f"{r['missed']} of {r['cycles']} | {r['p50']:.2f} / {r['p99']:.2f} | "
-              f"{r['faults']} |", flush=True)
+        a = in_process(n, args.seconds)
+        b = through_node(n, args.steps_per_actuator * n, args.spacing)
+        fps = ', '.join(f'{x:.0f}' for x in a['fps'].values()) + ' (' + ', '.join(
+            f'{x:.0%}' for x in a['status'].values()) + ')'
+        loads = list(a['load'].values())
+        load = (f'{loads[0]:.0%} each' if len(set(round(x, 3) for x in loads)) == 1
+                and len(loads) > 1 else ', '.join(f'{x:.0%}' for x in loads))
+        lat = ', '.join(f'{x["p50"]:.1f} / {x["p99"]:.1f}' for x in b['by_bus'].values())
+        missing = f" ({b['missing']} of {b['steps']} steps not found)" if b['missing'] else ''
+        print(f"| {n} | {len(a['fps'])} | {a['cpu'] * 100:.0f} / {b['cpu'] * 100:.0f} | "
+              f"{fps} | {load} | {a['missed']} of {a['cycles']} / {b['missed']} of "
+              f"{b['cycles']} | {lat}{missing} | {a['faults']} / {b['faults']} |", flush=True)
+        if b['missed'] < KEPT * max(b['cycles'], 1) and not b['faults']:
+            held.append(n)
+    print()
+    print(f'load average at the end: {loadavg()}')
+    if held:
+        print(f'What this host held: up to {max(held)} actuators on '
+              f'{len(set(robot_layout(max(held))))} buses kept the node\'s control deadlines '
+              f'(under {KEPT:.0%} of cycles missed) with no fault; kept at: '
+              f'{", ".join(map(str, held))}.')
+    else:
+        print(f'What this host held: none of the counts run kept the node\'s control '
+              f'deadlines (under {KEPT:.0%} of cycles missed, no fault) at this load, not '
+              f'even {min(args.counts)}: the host, not the buses (each within its budget), '
+              'is the limit here.')
     return 0
 
 
