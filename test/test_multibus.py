@@ -385,8 +385,11 @@ def test_every_controller_gain_reaches_the_board():
 
 
 def harness(unplugged=()) -> int:
-    """The driver as its executable runs, each bus pluggable: 'unplug <bus>' and
-    'plug <bus>' on stdin; the buses `unplugged` are unplugged from the start."""
+    """Run the driver as its executable does, each bus pluggable.
+
+    'unplug <bus>' and 'plug <bus>' on stdin; the buses `unplugged` are unplugged from
+    the start.
+    """
     from tendon_actuator_driver.canbus import parameters as can_parameters
     from tendon_actuator_driver.main import CanBackendFactory
     from tendon_actuator_driver.runtime.node import run

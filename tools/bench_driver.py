@@ -193,8 +193,10 @@ BOARD_PER_BUS = 8
 
 
 def bus_layout(n: int, per_bus: int) -> List[str]:
-    """The ``<actuator>.bus`` of `n` actuators: all '' (the ``can.*`` bus) if they fit on
-    one bus of `per_bus`, else ``bus0``, ``bus1``, ... of `per_bus` each."""
+    """Return the ``<actuator>.bus`` of `n` actuators, `per_bus` to a bus.
+
+    All '' (the ``can.*`` bus) if they fit on one, else ``bus0``, ``bus1``, ...
+    """
     if n <= per_bus:
         return [''] * n
     return [f'bus{i // per_bus}' for i in range(n)]

@@ -28,7 +28,7 @@ def raise_keyboard_interrupt(signum, frame) -> None:
 
 def open_session(argv: Optional[List[str]], node_name: str,
                  signals: Iterable[int]) -> Tuple[Node, SingleThreadedExecutor]:
-    """rclpy initialised without its signal handlers, node `node_name` on its executor.
+    """Initialise rclpy without its signal handlers; node `node_name` on its executor.
 
     Each of `signals` raises KeyboardInterrupt (rclpy's own handler would shut the
     context down first, and the tool could then not restore what it changed).
