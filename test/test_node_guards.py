@@ -317,6 +317,8 @@ BUSES = {**BASE, 'can': {'buses': ['can0'], 'emulate': True,
      ["unknown parameter 'can.can0.bitrat'", "did you mean 'can.can0.bitrate'?"]),
     ({'can': {**BUSES['can'], 'can1': {'bitrate': 500000}}},  # a bus can.buses does not list
      ["unknown parameter 'can.can1.bitrate'"]),
+    ({'can': {'buses': ['1arm']}},
+     ["can.buses: bus name '1arm' must be a letter"]),
 ])
 def test_a_misspelt_driver_key_is_refused_by_the_sim_as_by_the_driver(tmp_path, exe, bad,
                                                                       words):
