@@ -50,7 +50,9 @@ LONG_FILES: Dict[str, str] = {
         'procedures (procedures.py) and its data (loop_types.py) are out already',
     'tendon_actuator_driver/canbus/can_backend.py':
         'the bus, its I/O thread and the backend seam over it; the link bookkeeping '
-        '(link.py) and the node parameters (parameters.py) are out already',
+        '(link.py), the command-frame schedule (command_schedule.py), the connection '
+        'check (connection.py), what board reports do to a link (board_reports.py) and '
+        'the node parameters (parameters.py) are out already',
     'tendon_actuator_driver/runtime/node.py':
         'the lifecycle node: transitions, parameters, publishers; its commands, services, '
         'diagnostics and guards are modules of their own',

@@ -47,7 +47,8 @@ import can
 import numpy as np
 
 from ..runtime.backend import Backend, SensorSample
-from . import protocol as p
+from . import board_reports, connection, protocol as p
+from .command_schedule import CommandSchedule
 from .link import (BoardLink, BusStats, LINK_DOWN, LINK_TIMEOUT, LINK_UP,  # noqa: F401
                    LINK_WAITING, LinkStats)
 from ..core.errors import BusError, ConfigurationError
@@ -226,12 +227,7 @@ class CanBackend(Backend):
                 "control_period": CONTROL_REPORT_PERIOD if locations[i] == p.BOARD else 0.0}))
             self._acts.append(BoardLink(i, k, g, slot, own, location=locations[i]))
         self._by_node = {a.node_id: a for a in self._acts}
-        self._groups = p.groups_for(ids)
-        self._cmd_counter = {g: 0 for g in self._groups}
-        self._host_groups = {g for g in self._groups
-                             if all(a.location == p.HOST for a in self._acts if a.group == g)}
-        self._sp_sent: Dict[int, tuple] = {}
-        self._sp_at: Dict[int, float] = {g: -math.inf for g in self._groups}
+        self._schedule = CommandSchedule(self._acts, self.setpoint_rate)
         self._last_poll = -math.inf
 
         self._lock = threading.Lock()
@@ -293,8 +289,8 @@ class CanBackend(Backend):
         self._closed = True
         with self._lock:
             off = np.zeros(self.n, dtype=bool)
-            frames = self._command_frames(np.zeros(self.n), np.zeros(self.n), ~off, off,
-                                          time.monotonic(), force=True)
+            frames = self._schedule.frames(np.zeros(self.n), np.zeros(self.n), ~off, off,
+                                           time.monotonic(), force=True)
         self._send(frames)
         self._stop.set()
         if self._thread is not None:
@@ -366,7 +362,7 @@ class CanBackend(Backend):
                         not enable[i] or (duty[i] == 0.0 if duty_mode[i] else tension[i] == 0.0)):
                     a.latched = False
                     _LOG.info("node %d: status back, link fault released", a.node_id)
-            frames = self._command_frames(tension, duty, duty_mode, enable, now)
+            frames = self._schedule.frames(tension, duty, duty_mode, enable, now)
         self._send(frames)
 
     def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
@@ -380,7 +376,7 @@ class CanBackend(Backend):
             changed = [k for k, v in wire.items() if a.settings.get(k) != v]
             a.settings.update(wire)
             if self._bus is not None and changed and a.identity is not None:
-                self._push_config(a, time.monotonic(), keys=changed)
+                self._outbox += connection.push_config(a, time.monotonic(), changed)
 
     def clear_faults(self, index: Optional[int] = None, timeout: float = 0.5) -> bool:
         """Ask the board(s) to clear latched device faults; wait for their answer.
@@ -459,49 +455,6 @@ class CanBackend(Backend):
         return {int(k): v for k, v in (p.setting_to_wire(name, value)
                                        for name, value in settings.items())}
 
-    def _command_frames(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
-                        enable: np.ndarray, now: float, force: bool = False
-                        ) -> List[p.CanFrame]:
-        """Command frames of every group that is due one (call with the lock held)."""
-        slots = {g: [[0.0] * 4, [0.0] * 4, [True] * 4, [False] * 4] for g in self._groups}
-        every_cycle = set(self._host_groups)
-        for a in self._acts:
-            i = a.index
-            on = a.link == LINK_UP and not a.latched and not a.refused and bool(enable[i])
-            dm = bool(duty_mode[i])
-            d = float(duty[i]) if on and dm else 0.0
-            t = float(tension[i]) if on and not dm else 0.0
-            if not (math.isfinite(d) and math.isfinite(t)):
-                d, t, on = 0.0, 0.0, False
-            a.duty, a.enable = d, on
-            row = slots[a.group]
-            row[0][a.slot], row[1][a.slot], row[2][a.slot], row[3][a.slot] = t, d, dm, on
-            if a.location == p.HOST and on:
-                every_cycle.add(a.group)
-        frames = []
-        for g in self._groups:
-            t, d, dm, on = slots[g]
-            if g in self._host_groups and all(dm):  # v1 duty frame: nothing closes on board
-                frame = p.make_duty_command(g, d, on, self._cmd_counter[g])
-            else:
-                content = (tuple(t), tuple(d), tuple(dm), tuple(on))
-                since = now - self._sp_at[g]
-                sent = self._sp_sent.get(g)
-                # A stop is never rate limited: an actuator enabled in the last frame sent
-                # and disabled now goes out at once (it may be the last write of all).
-                stopping = sent is not None and any(was and not now_on for was, now_on
-                                                    in zip(sent[3], on))
-                due = (force or stopping or g in every_cycle or since >= p.SETPOINT_KEEPALIVE
-                       or (content != sent and since >= 1.0 / self.setpoint_rate))
-                if not due:
-                    continue
-                self._sp_sent[g] = content
-                self._sp_at[g] = now
-                frame = p.make_setpoint_command(g, t, d, dm, on, self._cmd_counter[g])
-            frames.append(frame)
-            self._cmd_counter[g] = (self._cmd_counter[g] + 1) & 0xFF
-        return frames
-
     def _send(self, frames: Sequence[p.CanFrame]) -> None:
         """Send frames; on a bus error, count it and have the I/O thread reopen the bus."""
         if not frames:
@@ -537,56 +490,7 @@ class CanBackend(Backend):
             if a.link == LINK_DOWN:
                 a.link = LINK_WAITING
             a.configured = False
-            self._identify(a, now)
-
-    def _identify(self, a: BoardLink, now: float) -> None:
-        """Ask board `a` who it is; its configuration follows a matching identity."""
-        a.identity = None
-        a.refused = ""
-        a.identity_sent_at = now
-        self._outbox.append(p.make_config(a.node_id, p.ConfigKey.IDENTIFY, 0.0))
-
-    def _refuse(self, a: BoardLink, why: str) -> None:
-        if not a.refused:
-            _LOG.error("node %d refused: %s", a.node_id, why)
-        a.refused = why
-        a.config_error = why
-        self._changed.notify_all()
-
-    def _on_identity(self, a: BoardLink, ident: p.Identity, now: float) -> None:
-        if a.identity is not None and a.identity == ident:
-            return  # a repeat (it also sends one at boot)
-        if ident.protocol != p.PROTOCOL_VERSION:
-            self._refuse(a, f"identity: board speaks protocol {ident.protocol}, the driver "
-                            f"{p.PROTOCOL_VERSION}; update its firmware or the driver")
-            return
-        if ident.conventions != p.REQUIRED_CONVENTIONS:
-            missing = p.Convention(p.REQUIRED_CONVENTIONS & ~ident.conventions)
-            self._refuse(a, f"sign conventions 0x{ident.conventions:02X} differ from the "
-                            f"protocol's 0x{p.REQUIRED_CONVENTIONS:02X} (not: {missing!r}); "
-                            "fix the board's wiring or firmware signs")
-            return
-        a.identity = ident
-        self._push_config(a, now)
-
-    def _push_config(self, a: BoardLink, now: float,
-                     keys: Optional[Sequence[int]] = None) -> None:
-        """Queue settings `keys` (default: all), then a COMMIT counting them (lock held).
-
-        Nothing is sent to a board whose identity is not known yet (it follows) or that
-        the driver refuses.
-        """
-        if a.identity is None or a.refused:
-            return
-        full = keys is None
-        keys = sorted(set(a.settings if keys is None else keys))
-        for k in keys:
-            self._outbox.append(p.make_config(a.node_id, k, a.settings[k]))
-        self._outbox.append(p.make_config(a.node_id, p.ConfigKey.COMMIT, float(len(keys))))
-        a.awaiting |= set(keys) | {int(p.ConfigKey.COMMIT)}
-        a.batch_full = a.batch_full or full
-        a.config_sent_at = now
-        a.stats.config_pushes += 1
+            self._outbox += connection.identify(a, now)
 
     def _expire(self, now: float) -> None:
         """Latch the link of every board whose status is overdue (lock held).
@@ -676,24 +580,13 @@ class CanBackend(Backend):
                         raise can.CanOperationError("controller reports bus-off")
                 with self._lock:
                     self._expire(now)
-                    self._retry_config(now)
+                    self._outbox += connection.retry(self._acts, now, self.config_retry)
                     frames, self._outbox = self._outbox, []
                 self._send(frames)
                 if self._failure is not None:
                     raise can.CanOperationError(self._failure)
             except can.CanError as e:
                 self._drop_bus(str(e), time.monotonic())
-
-    def _retry_config(self, now: float) -> None:
-        for a in self._acts:
-            if a.link != LINK_UP or a.refused:
-                continue
-            if a.identity is None:
-                if now - a.identity_sent_at > self.config_retry:
-                    self._identify(a, now)
-            elif (a.awaiting or a.reading) and now - a.config_sent_at > self.config_retry:
-                a.reading = set()
-                self._push_config(a, now)
 
     def _handle(self, msg: can.Message) -> bool:
         """Consume one received frame; True if it reports bus-off."""
@@ -714,147 +607,24 @@ class CanBackend(Backend):
                 a.stats.malformed += 1
                 return False
             if isinstance(frame, p.Status):
-                self._on_status(a, frame, now)
+                self._outbox += board_reports.on_status(a, frame, now)
+                i = a.index
+                self._load_cell_v[i] = frame.load_cell_v
+                self._hall_angle[i] = frame.hall_angle
+                self._current[i] = frame.motor_current
             elif isinstance(frame, p.Fault):
-                self._on_fault(a, frame)
+                board_reports.on_fault(a, frame)
+                self._changed.notify_all()
             elif isinstance(frame, p.Heartbeat):
-                self._on_heartbeat(a, frame, now)
+                self._outbox += board_reports.on_heartbeat(a, frame, now)
             elif isinstance(frame, p.ConfigAck):
-                self._on_config_ack(a, frame, now)
+                self._outbox += connection.on_config_ack(a, frame, now)
+                self._changed.notify_all()
             elif isinstance(frame, p.ControlTerms):
                 a.terms = frame
                 a.stats.control_frames += 1
             elif isinstance(frame, p.Identity):
-                self._on_identity(a, frame, now)
+                self._outbox += connection.on_identity(a, frame, now)
+                self._changed.notify_all()
             self._delay = self.reconnect_delay  # a board talks: the bus works
             return False
-
-    def _on_status(self, a: BoardLink, st: p.Status, now: float) -> None:
-        lost_config = not (st.flags & p.StatusFlag.CONFIGURED)
-        was = a.status
-        if lost_config and was is not None and was.flags & p.StatusFlag.CONFIGURED:
-            _LOG.warning("node %d lost its configuration (reset); sending it again",
-                         a.node_id)
-            self._board_reset(a, now)
-            a.reset_seen = True
-        m = p.STATUS_COUNTER_MODULO
-        if a.counter is not None and a.link == LINK_UP:
-            gap = (st.counter - a.counter - 1) % m
-            if gap < m // 2:  # a larger one is a restart or a repeat, not frames lost
-                a.stats.status_lost += gap
-        # The board's turn count wraps at 256: a step is the nearest of its aliases.
-        if st.hall_error:
-            pass
-        elif a.turns_wire is None and math.isfinite(a.multi_turn):
-            # The board's count restarted (a reset): carry on from the angle we had, as a
-            # single-turn observer would, by the nearest alias of the new reading.
-            prev = a.multi_turn / p.HALL_RAD_PER_COUNT
-            a.turns = int(round((prev - st.hall_counts) / p.HALL_COUNTS))
-        elif a.turns_wire is None:
-            a.turns = st.turns - 256 if st.turns >= 128 else st.turns
-        else:
-            a.turns += (st.turns - a.turns_wire + 128) % 256 - 128
-        a.turns_wire = None if st.hall_error else st.turns
-        a.multi_turn = (math.nan if st.hall_error else
-                        (a.turns * p.HALL_COUNTS + st.hall_counts) * p.HALL_RAD_PER_COUNT)
-        a.counter = st.counter
-        a.stats.status_frames += 1
-        a.last_rx = now
-        a.status = st
-        i = a.index
-        self._load_cell_v[i] = st.load_cell_v
-        self._hall_angle[i] = st.hall_angle
-        self._current[i] = st.motor_current
-        if a.link != LINK_UP:
-            if a.link == LINK_TIMEOUT:
-                _LOG.info("node %d: status frames back", a.node_id)
-            a.link = LINK_UP
-            if not a.awaiting and a.identity is not None:
-                self._push_config(a, now)  # it may have reset while we did not hear it
-        if lost_config:
-            if not a.awaiting:
-                self._push_config(a, now)
-        elif not a.awaiting and not a.reading and a.identity is not None and not a.refused:
-            a.configured = True
-
-    def _on_fault(self, a: BoardLink, f: p.Fault) -> None:
-        a.stats.fault_frames += 1
-        if f.active and f.active != a.faults:
-            _LOG.error("node %d reports device fault 0x%08X %s", a.node_id, f.active,
-                       p.fault_names(f.active))
-        a.faults = f.active
-        if f.active:
-            a.stats.last_fault = f.active
-        self._changed.notify_all()
-
-    def _on_heartbeat(self, a: BoardLink, hb: p.Heartbeat, now: float) -> None:
-        prev = a.heartbeat
-        a.stats.heartbeats += 1
-        if prev is not None:
-            if hb.uptime_ms < prev.uptime_ms:  # rebooted: its counters restarted
-                a.stats.commands_lost_at_board += hb.cmd_lost
-                if a.reset_seen:  # the status flags told first: the same reset
-                    a.reset_seen = False
-                else:  # not seen in the status flags (a board that restores its settings)
-                    _LOG.warning("node %d rebooted (heartbeat uptime went back)", a.node_id)
-                    self._board_reset(a, now)
-                    a.status = None  # its flags from before the reset tell nothing now
-            else:
-                a.stats.commands_lost_at_board += (hb.cmd_lost - prev.cmd_lost) & 0xFFFF
-        a.heartbeat = hb
-
-    def _board_reset(self, a: BoardLink, now: float) -> None:
-        """Board `a` rebooted: count it once, identify and configure it again."""
-        a.stats.board_resets += 1
-        a.configured = False
-        a.counter = None  # its counters restarted: no gap to count
-        a.turns_wire = None
-        a.awaiting = set()
-        a.reading = set()
-        self._identify(a, now)
-
-    def _on_config_ack(self, a: BoardLink, ack: p.ConfigAck, now: float) -> None:
-        key = ack.key
-        if key == p.ConfigKey.CLEAR_FAULTS:
-            a.clear_acked = True
-            a.clear_left = int(ack.value) if math.isfinite(ack.value) else -1
-        elif key == p.ConfigKey.IDENTIFY:  # a v1 board: it does not know the key
-            self._refuse(a, "identity: the board does not answer IDENTIFY "
-                            f"({ack.result.name}); it does not speak protocol 2")
-        elif key & p.READ_FLAG:
-            k = key & ~p.READ_FLAG
-            want = a.settings.get(k)
-            if want is not None and not (ack.result == p.ConfigResult.OK
-                                         and p.to_float32(want) == ack.value):
-                self._refuse(a, f"read-back of {_key_name(k)}: the board holds {ack.value:g}, "
-                                f"the driver sent {want:g}")
-            a.reading.discard(k)
-        elif key == p.ConfigKey.COMMIT:
-            if ack.result == p.ConfigResult.OK:
-                a.awaiting.discard(key)
-                if a.batch_full and not a.awaiting:
-                    # Read every setting back: what is in effect is what was sent.
-                    a.batch_full = False
-                    a.reading = set(a.settings)
-                    for k in a.reading:
-                        self._outbox.append(p.make_config(a.node_id, k | p.READ_FLAG, 0.0))
-            else:  # a write of the batch was lost: the board changed nothing; send again
-                a.stats.commits_refused += 1
-                a.config_sent_at = -math.inf
-        else:
-            if ack.result != p.ConfigResult.OK:
-                a.stats.config_rejected += 1
-                self._refuse(a, f"the board refused {_key_name(key)} = "
-                                f"{a.settings.get(key, math.nan):g}: {ack.result.name}")
-            a.awaiting.discard(key)
-        if (not a.awaiting and not a.reading and a.status is not None and a.link == LINK_UP
-                and not a.refused and a.status.flags & p.StatusFlag.CONFIGURED):
-            a.configured = True
-        self._changed.notify_all()
-
-
-def _key_name(key: int) -> str:
-    try:
-        return p.ConfigKey(key).name
-    except ValueError:
-        return f"key 0x{key:02X}"

@@ -1,0 +1,83 @@
+"""Which command frames go out in a cycle: the duty and setpoint frames of each group.
+
+A group of host-mode actuators gets a v1 duty frame every cycle. A group with a board-mode
+actuator gets a setpoint frame when its content changed (at most ``setpoint_rate`` per
+second), at least every ``SETPOINT_KEEPALIVE``, every cycle while one of its actuators is
+host-mode and enabled, and at once when it stops an actuator (a stop is never rate
+limited: it may be the last write of all). Pure bookkeeping, no I/O: the backend sends
+what `CommandSchedule.frames` returns.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Dict, List, Sequence
+
+import numpy as np
+
+from . import protocol as p
+from .link import BoardLink, LINK_UP
+
+
+class CommandSchedule:
+    """The command frames of the groups of `acts`: per group its counter and last setpoint.
+
+    :param acts: the backend's board links (their ``group``, ``slot``, ``location``).
+    :param setpoint_rate: most setpoint frames per second of a board-mode group (Hz).
+    """
+
+    def __init__(self, acts: Sequence[BoardLink], setpoint_rate: float) -> None:
+        self.acts = list(acts)
+        self.setpoint_rate = float(setpoint_rate)
+        self.groups = p.groups_for(a.node_id for a in self.acts)
+        self.counter = {g: 0 for g in self.groups}
+        self.host_groups = {g for g in self.groups
+                            if all(a.location == p.HOST for a in self.acts if a.group == g)}
+        self._sent: Dict[int, tuple] = {}
+        self._sent_at: Dict[int, float] = {g: -math.inf for g in self.groups}
+
+    def frames(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
+               enable: np.ndarray, now: float, force: bool = False) -> List[p.CanFrame]:
+        """Command frames of every group that is due one; `force`: of every group.
+
+        Sets each link's ``duty`` and ``enable`` to what is sent: an actuator whose link
+        is not up, latched or refused is sent zero, disabled, as is a non-finite command.
+        """
+        slots = {g: [[0.0] * 4, [0.0] * 4, [True] * 4, [False] * 4] for g in self.groups}
+        every_cycle = set(self.host_groups)
+        for a in self.acts:
+            i = a.index
+            on = a.link == LINK_UP and not a.latched and not a.refused and bool(enable[i])
+            dm = bool(duty_mode[i])
+            d = float(duty[i]) if on and dm else 0.0
+            t = float(tension[i]) if on and not dm else 0.0
+            if not (math.isfinite(d) and math.isfinite(t)):
+                d, t, on = 0.0, 0.0, False
+            a.duty, a.enable = d, on
+            row = slots[a.group]
+            row[0][a.slot], row[1][a.slot], row[2][a.slot], row[3][a.slot] = t, d, dm, on
+            if a.location == p.HOST and on:
+                every_cycle.add(a.group)
+        frames = []
+        for g in self.groups:
+            t, d, dm, on = slots[g]
+            if g in self.host_groups and all(dm):  # v1 duty frame: nothing closes on board
+                frame = p.make_duty_command(g, d, on, self.counter[g])
+            else:
+                content = (tuple(t), tuple(d), tuple(dm), tuple(on))
+                since = now - self._sent_at[g]
+                sent = self._sent.get(g)
+                # A stop is never rate limited: an actuator enabled in the last frame sent
+                # and disabled now goes out at once (it may be the last write of all).
+                stopping = sent is not None and any(was and not now_on for was, now_on
+                                                    in zip(sent[3], on))
+                due = (force or stopping or g in every_cycle or since >= p.SETPOINT_KEEPALIVE
+                       or (content != sent and since >= 1.0 / self.setpoint_rate))
+                if not due:
+                    continue
+                self._sent[g] = content
+                self._sent_at[g] = now
+                frame = p.make_setpoint_command(g, t, d, dm, on, self.counter[g])
+            frames.append(frame)
+            self.counter[g] = (self.counter[g] + 1) & 0xFF
+        return frames
