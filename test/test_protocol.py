@@ -158,7 +158,7 @@ def test_remote_frame_on_our_id_is_malformed():
 
 
 @pytest.mark.parametrize("arbitration_id, extended", [
-    (0x000, False), (0x7FF, False), (0x180, False), (0x1C0, False), (0x120, False),
+    (0x000, False), (0x7FF, False), (0x180, False), (0x1D0, False), (0x124, False),
     (0x700, False), (0x740, False), (0x280, False), (0x181, True), (0x12345678, True)])
 def test_unknown_identifiers(arbitration_id, extended):
     assert extended or p.classify(arbitration_id) is None
@@ -250,7 +250,8 @@ def test_dbc_lists_every_message(db):
         m = names[f"DUTY_CMD_G{g}"]
         assert m.frame_id == 0x100 + g and m.cycle_time == 1
         assert names[f"SETPOINT_CMD_G{g}"].frame_id == 0x110 + g
-    assert len(db.messages) == 7 * len(DBC_NODES) + 2 * len(DBC_GROUPS)
+    # With the FD frames (test_can_fd.py): SETPOINT_FD_G0 and STATUS_GROUP_G0, _G1.
+    assert len(db.messages) == 7 * len(DBC_NODES) + 2 * len(DBC_GROUPS) + 3
 
 
 def test_duty_command_matches_dbc(db):

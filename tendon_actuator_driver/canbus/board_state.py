@@ -182,6 +182,30 @@ def settings_of(config: Mapping[int, float]) -> Dict[str, float]:
     return out
 
 
+def status_on_wire(b: EmulatedBoard, frame: p.CanFrame) -> Tuple[p.CanFrame, bool, bool]:
+    """Board `b`'s STATUS `frame` as it goes out: in its FRAME_FORMAT, garbled if asked.
+
+    Returns ``(frame, grouped, garbled)``: with FRAME_FORMAT FD_GROUP the frame is the
+    slot of its group's STATUS_GROUP (`grouped`), and a garbled one spoils that whole
+    group frame (sent 24 bytes short); else it is sent as it is, classic or FD.
+    """
+    fmt = b.config.get(p.ConfigKey.FRAME_FORMAT, 0.0)
+    garbled = b.garble > 0
+    if garbled:
+        b.garble -= 1
+    if fmt == p.FrameFormat.FD_GROUP:
+        return frame, True, garbled
+    if fmt == p.FrameFormat.FD:
+        frame = p.fd_status(frame)
+    if garbled and b.garble_how == "short":
+        frame = p.CanFrame(frame.arbitration_id, frame.data[:5], frame.fd)
+    elif garbled:
+        data = bytearray(frame.data)
+        data[3] |= 0x80  # reserved bit 31
+        frame = p.CanFrame(frame.arbitration_id, bytes(data), frame.fd)
+    return frame, False, garbled
+
+
 def answer_config(b: EmulatedBoard, w: p.ConfigWrite, now: float,
                   ranges: Mapping[int, Tuple[float, float, float]]
                   ) -> Tuple[List[p.CanFrame], Optional[Dict[int, float]]]:

@@ -79,6 +79,10 @@ not a bus fault, and should not latch one."""
 
 BusFactory = Callable[[], can.BusABC]
 
+_FROM_BOARDS = (p.FrameKind.STATUS, p.FrameKind.FAULT, p.FrameKind.HEARTBEAT,
+                p.FrameKind.CONFIG_ACK, p.FrameKind.CONTROL, p.FrameKind.IDENTITY)
+"""The frames a board sends that address it by its node id."""
+
 CONTROL_REPORT_PERIOD = 0.1
 """A board-mode board sends its control terms at this period (s)."""
 CLEAR_RETRY = 0.05
@@ -103,7 +107,13 @@ class CanBackend(Backend):
     :param send_timeout: timeout of one frame's send (s).
     :param settings: board settings (SI units, see `DEFAULT_SETTINGS`) for every actuator;
         when emulating, the watchdog defaults to `EMULATED_TIMEOUT`.
-    :param bus_kwargs: extra keyword arguments for ``can.Bus`` (``fd``, ``serial``, ...).
+    :param fd: a CAN FD bus (``doc/can_protocol.md``, "CAN FD"): python-can opens it with
+        ``fd=True``; commands go in SETPOINT_FD frames, the boards are told to send their
+        status as FD frames (CONFIG FRAME_FORMAT), and the budget counts FD frames.
+    :param data_bitrate: the FD data-phase bit rate (bit/s; default 5 Mbit/s).
+    :param group_status: on an FD bus, the boards report four actuators per STATUS_GROUP
+        frame (boards that drive a group of four) instead of one STATUS frame each.
+    :param bus_kwargs: extra keyword arguments for ``can.Bus`` (``serial``, ...).
     :param bus_factory: builds the bus instead of ``can.Bus`` (tests, wrappers).
     :param emulate: run an :class:`~tendon_actuator_driver.canbus.emulator.ActuatorBoardEmulator`
         for the boards on a private virtual bus, opened and closed with this backend.
@@ -142,6 +152,9 @@ class CanBackend(Backend):
         state_rates: Optional[Sequence[float]] = None,
         control_rate: float = 1000.0,
         setpoint_rate: float = p.SETPOINT_RATE,
+        fd: bool = False,
+        data_bitrate: Optional[int] = None,
+        group_status: bool = False,
     ) -> None:
         super().__init__(list(names))
         if status_timeout is None:
@@ -178,6 +191,14 @@ class CanBackend(Backend):
                                          f"{', '.join(p.CONTROL_LOCATIONS)}, got {loc!r}")
         if not (control_rate > 0 and setpoint_rate > 0):
             raise ConfigurationError("control_rate and setpoint_rate must be positive")
+        self.fd = bool(fd)
+        self.data_bitrate = int(data_bitrate or p.FD_DATA_BITRATE) if self.fd else None
+        if group_status and not self.fd:
+            raise ConfigurationError("group_status needs an FD bus (fd true)")
+        if self.fd and not self.data_bitrate >= (bitrate or p.BITRATE):
+            raise ConfigurationError(f"data_bitrate {self.data_bitrate} bit/s is below the "
+                                     f"bus's bitrate {bitrate or p.BITRATE} bit/s")
+        self.group_status = bool(group_status)
         self.control_rate = float(control_rate)
         self.setpoint_rate = float(setpoint_rate)
         self.locations = locations
@@ -187,12 +208,15 @@ class CanBackend(Backend):
             [p.ActuatorTraffic(k, loc, r) for k, loc, r in
              zip(ids, locations, self.status_rates)], control_rate,
             control_report_hz=1.0 / CONTROL_REPORT_PERIOD, setpoint_rate_hz=setpoint_rate,
-            bitrate=float(bitrate or p.BITRATE))
+            bitrate=float(bitrate or p.BITRATE), fd=self.fd,
+            data_bitrate=float(self.data_bitrate or p.FD_DATA_BITRATE),
+            group_status=self.group_status)
         if self.budget.load > 1.0:
             f = self.budget.frames_per_s
+            rates = f"{(bitrate or p.BITRATE) / 1e6:g} Mbit/s" + (
+                f" FD ({(self.data_bitrate or 0) / 1e6:g} Mbit/s data)" if self.fd else "")
             raise ConfigurationError(
-                f"worst-case CAN bus load {self.budget.load:.0%} of "
-                f"{(bitrate or p.BITRATE) / 1e6:g} Mbit/s is above 100 %: "
+                f"worst-case CAN bus load {self.budget.load:.0%} of {rates} is above 100 %: "
                 f"{self.budget.total_frames_per_s:.0f} frames/s ({f['status']:.0f} status, "
                 f"{f['duty'] + f['setpoint']:.0f} commands) for {self.n} actuators; lower "
                 f"their state_rate (in board mode the status follows it), move host-mode "
@@ -217,6 +241,9 @@ class CanBackend(Backend):
         if self.emulate:
             base["watchdog_timeout"] = EMULATED_TIMEOUT
         base.update(settings or {})
+        if self.fd:
+            base["frame_format"] = float(p.FrameFormat.FD_GROUP if self.group_status
+                                         else p.FrameFormat.FD)
         wire = self._to_wire(base)
         self._acts = []
         for i, k in enumerate(ids):
@@ -227,7 +254,10 @@ class CanBackend(Backend):
                 "control_period": CONTROL_REPORT_PERIOD if locations[i] == p.BOARD else 0.0}))
             self._acts.append(BoardLink(i, k, g, slot, own, location=locations[i]))
         self._by_node = {a.node_id: a for a in self._acts}
-        self._schedule = CommandSchedule(self._acts, self.setpoint_rate)
+        self._by_group: Dict[int, List[BoardLink]] = {}
+        for a in self._acts:
+            self._by_group.setdefault(a.group, []).append(a)
+        self._schedule = CommandSchedule(self._acts, self.setpoint_rate, fd=self.fd)
         self._last_poll = -math.inf
 
         self._lock = threading.Lock()
@@ -256,6 +286,10 @@ class CanBackend(Backend):
         kwargs = dict(self._bus_kwargs)
         if self.bitrate is not None:
             kwargs.setdefault("bitrate", int(self.bitrate))
+        if self.fd:
+            kwargs.update(fd=True, data_bitrate=self.data_bitrate)
+            if self.interface == "virtual":  # it says what it carries; frames pass anyway
+                kwargs.setdefault("protocol", can.CanProtocol.CAN_FD)
         return can.Bus(channel=self.channel, interface=self.interface, ignore_config=True,
                        **kwargs)
 
@@ -266,7 +300,7 @@ class CanBackend(Backend):
         if self.emulate:
             from .emulator import ActuatorBoardEmulator  # the plant only when emulating
             self.emulator = ActuatorBoardEmulator(self.node_ids, channel=self.channel,
-                                                  **self._emulator_options)
+                                                  fd=self.fd, **self._emulator_options)
             self.emulator.start()
         try:
             bus = self._bus_factory()
@@ -467,7 +501,8 @@ class CanBackend(Backend):
             try:
                 for f in frames:
                     bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data,
-                                         is_extended_id=False), timeout=self.send_timeout)
+                                         is_extended_id=False, is_fd=f.fd,
+                                         bitrate_switch=f.fd), timeout=self.send_timeout)
             except can.CanError as e:
                 self._bus_stats.tx_errors += 1
                 if self._failure is None:
@@ -510,6 +545,13 @@ class CanBackend(Backend):
                 a.stats.timeouts += 1
                 _LOG.warning("node %d: no status for %.0f ms, duty forced to zero",
                              a.node_id, (now - a.last_rx) * 1e3)
+
+    def _take_status(self, a: BoardLink, st: p.Status, now: float) -> None:
+        self._outbox += board_reports.on_status(a, st, now)
+        i = a.index
+        self._load_cell_v[i] = st.load_cell_v
+        self._hall_angle[i] = st.hall_angle
+        self._current[i] = st.motor_current
 
     def _drop_bus(self, reason: str, now: float) -> None:
         """Shut the failed bus down and schedule its reopening with back-off."""
@@ -596,22 +638,34 @@ class CanBackend(Backend):
                 self._bus_stats.error_frames += 1
                 return bool(msg.arbitration_id & CAN_ERR_BUSOFF)
             found = None if msg.is_extended_id else p.classify(msg.arbitration_id)
-            a = self._by_node.get(found[1]) if found is not None else None
-            if a is None or found[0] in (p.FrameKind.DUTY, p.FrameKind.CONFIG):
+            kind = found[0] if found is not None else None
+            if kind == p.FrameKind.STATUS_GROUP:
+                targets = self._by_group.get(found[1], [])
+            elif kind in _FROM_BOARDS and found[1] in self._by_node:
+                targets = [self._by_node[found[1]]]
+            else:  # not ours, or a driver's frame (commands, CONFIG)
+                targets = []
+            if not targets:
                 self._bus_stats.unknown += 1
                 return False
             try:
+                if msg.is_fd and not self.fd:
+                    raise p.MalformedFrameError("an FD frame on a classic bus")
                 frame = p.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id,
                                  msg.is_remote_frame)
             except p.MalformedFrameError:
-                a.stats.malformed += 1
+                for a in targets:
+                    a.stats.malformed += 1
                 return False
-            if isinstance(frame, p.Status):
-                self._outbox += board_reports.on_status(a, frame, now)
-                i = a.index
-                self._load_cell_v[i] = frame.load_cell_v
-                self._hall_angle[i] = frame.hall_angle
-                self._current[i] = frame.motor_current
+            a = targets[0]
+            if isinstance(frame, p.StatusGroup):
+                for st in frame.statuses:
+                    if st is not None and st.node_id in self._by_node:
+                        self._take_status(self._by_node[st.node_id], st, now)
+            elif isinstance(frame, p.Status):
+                if self.fd and not msg.is_fd and a.configured:
+                    a.stats.classic_status += 1  # it should send FD: the budget is off
+                self._take_status(a, frame, now)
             elif isinstance(frame, p.Fault):
                 board_reports.on_fault(a, frame)
                 self._changed.notify_all()

@@ -4,8 +4,9 @@ A group of host-mode actuators gets a v1 duty frame every cycle. A group with a 
 actuator gets a setpoint frame when its content changed (at most ``setpoint_rate`` per
 second), at least every ``SETPOINT_KEEPALIVE``, every cycle while one of its actuators is
 host-mode and enabled, and at once when it stops an actuator (a stop is never rate
-limited: it may be the last write of all). Pure bookkeeping, no I/O: the backend sends
-what `CommandSchedule.frames` returns.
+limited: it may be the last write of all). On an FD bus the same holds per FD group of
+sixteen, each in one SETPOINT_FD frame (no duty frames: a host-mode slot carries its duty).
+Pure bookkeeping, no I/O: the backend sends what `CommandSchedule.frames` returns.
 """
 
 from __future__ import annotations
@@ -24,15 +25,22 @@ class CommandSchedule:
 
     :param acts: the backend's board links (their ``group``, ``slot``, ``location``).
     :param setpoint_rate: most setpoint frames per second of a board-mode group (Hz).
+    :param fd: an FD bus: SETPOINT_FD frames, one per FD group of sixteen.
     """
 
-    def __init__(self, acts: Sequence[BoardLink], setpoint_rate: float) -> None:
+    def __init__(self, acts: Sequence[BoardLink], setpoint_rate: float,
+                 fd: bool = False) -> None:
         self.acts = list(acts)
         self.setpoint_rate = float(setpoint_rate)
-        self.groups = p.groups_for(a.node_id for a in self.acts)
+        self.fd = bool(fd)
+        of = p.fd_group_of if self.fd else p.group_of
+        self._place = [of(a.node_id) for a in self.acts]
+        self._slots = p.FD_SLOTS_PER_GROUP if self.fd else p.SLOTS_PER_GROUP
+        self.groups = sorted({g for g, _ in self._place})
         self.counter = {g: 0 for g in self.groups}
         self.host_groups = {g for g in self.groups
-                            if all(a.location == p.HOST for a in self.acts if a.group == g)}
+                            if all(a.location == p.HOST for a, (ga, _) in
+                                   zip(self.acts, self._place) if ga == g)}
         self._sent: Dict[int, tuple] = {}
         self._sent_at: Dict[int, float] = {g: -math.inf for g in self.groups}
 
@@ -43,9 +51,10 @@ class CommandSchedule:
         Sets each link's ``duty`` and ``enable`` to what is sent: an actuator whose link
         is not up, latched or refused is sent zero, disabled, as is a non-finite command.
         """
-        slots = {g: [[0.0] * 4, [0.0] * 4, [True] * 4, [False] * 4] for g in self.groups}
+        n = self._slots
+        slots = {g: [[0.0] * n, [0.0] * n, [True] * n, [False] * n] for g in self.groups}
         every_cycle = set(self.host_groups)
-        for a in self.acts:
+        for a, (group, slot) in zip(self.acts, self._place):
             i = a.index
             on = a.link == LINK_UP and not a.latched and not a.refused and bool(enable[i])
             dm = bool(duty_mode[i])
@@ -54,14 +63,14 @@ class CommandSchedule:
             if not (math.isfinite(d) and math.isfinite(t)):
                 d, t, on = 0.0, 0.0, False
             a.duty, a.enable = d, on
-            row = slots[a.group]
-            row[0][a.slot], row[1][a.slot], row[2][a.slot], row[3][a.slot] = t, d, dm, on
+            row = slots[group]
+            row[0][slot], row[1][slot], row[2][slot], row[3][slot] = t, d, dm, on
             if a.location == p.HOST and on:
-                every_cycle.add(a.group)
+                every_cycle.add(group)
         frames = []
         for g in self.groups:
             t, d, dm, on = slots[g]
-            if g in self.host_groups and all(dm):  # v1 duty frame: nothing closes on board
+            if g in self.host_groups and all(dm) and not self.fd:  # v1: nothing on board
                 frame = p.make_duty_command(g, d, on, self.counter[g])
             else:
                 content = (tuple(t), tuple(d), tuple(dm), tuple(on))
@@ -77,7 +86,8 @@ class CommandSchedule:
                     continue
                 self._sent[g] = content
                 self._sent_at[g] = now
-                frame = p.make_setpoint_command(g, t, d, dm, on, self.counter[g])
+                make = p.make_setpoint_fd if self.fd else p.make_setpoint_command
+                frame = make(g, t, d, dm, on, self.counter[g])
             frames.append(frame)
             self.counter[g] = (self.counter[g] + 1) & 0xFF
         return frames

@@ -40,7 +40,7 @@ import numpy as np
 
 from . import protocol as p
 from .board_state import (answer_config, BoardSnapshot, CommandChange,  # noqa: F401
-                          EmulatedBoard, FAULT_REPEAT, settings_of)
+                          EmulatedBoard, FAULT_REPEAT, settings_of, status_on_wire)
 from ..core.plant import Plant, PlantParams
 from ..runtime.board_law import BoardLaw
 
@@ -67,6 +67,10 @@ class ActuatorBoardEmulator:
     :param serial_base: board `k` reports serial number ``serial_base + k``.
     :param config_ranges: accepted ranges per ConfigKey replacing the document's (a
         board whose firmware refuses what the driver sends).
+    :param fd: the bus is CAN FD: the emulator's bus is opened with ``fd=True``, the boards
+        obey SETPOINT_FD and send their status as CONFIG FRAME_FORMAT says (FD STATUS, or
+        STATUS_GROUP for the four boards of a group). On a classic bus an FD frame is
+        not taken (counted in `fd_frames_ignored`; a classic controller flags it).
     """
 
     def __init__(
@@ -89,6 +93,7 @@ class ActuatorBoardEmulator:
         conventions: int = p.REQUIRED_CONVENTIONS,
         serial_base: int = 0x5A000000,
         config_ranges: Optional[Mapping[int, Tuple[float, float, float]]] = None,
+        fd: bool = False,
     ) -> None:
         ids = [p.check_node_id(int(k)) for k in node_ids]
         if not ids or len(set(ids)) != len(ids):
@@ -114,7 +119,12 @@ class ActuatorBoardEmulator:
         self.plant = plant
         self.law = BoardLaw(len(ids))
         """The boards' control law (one batch for all boards, each its own row)."""
+        self.fd = bool(fd)
         self._bus_kwargs = dict(bus_kwargs or {})
+        if self.fd:
+            self._bus_kwargs.setdefault("fd", True)
+            if interface == "virtual":
+                self._bus_kwargs.setdefault("protocol", can.CanProtocol.CAN_FD)
         self._bus = bus
         now = time.monotonic()
         self._boards = {}
@@ -124,8 +134,13 @@ class ActuatorBoardEmulator:
             b.power_on(now)
             self._boards[k] = b
         self._by_group: Dict[int, List[EmulatedBoard]] = {}
+        self._by_fd_group: Dict[int, List[Tuple[EmulatedBoard, int]]] = {}
         for b in self._boards.values():
             self._by_group.setdefault(b.group, []).append(b)
+            fg, fs = p.fd_group_of(b.node_id)
+            self._by_fd_group.setdefault(fg, []).append((b, fs))
+        self._group_status: Dict[int, Dict[int, p.CanFrame]] = {}
+        self._group_garbled: set = set()
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
@@ -133,6 +148,7 @@ class ActuatorBoardEmulator:
         self._plant_t = now
         self._sensors = plant.sensors()
         self.unknown_frames = 0
+        self.fd_frames_ignored = 0
         self.tx_errors = 0
         self.ticks = 0
         self._commands: Optional[Deque[CommandChange]] = (
@@ -240,11 +256,12 @@ class ActuatorBoardEmulator:
             self._boards[node_id].persistent &= ~int(bits)
 
     def send_raw(self, arbitration_id: int, data: bytes = b"", is_extended_id: bool = False,
-                 is_remote_frame: bool = False) -> None:
-        """Put any frame on the bus (unknown identifiers, foreign traffic)."""
+                 is_remote_frame: bool = False, is_fd: bool = False) -> None:
+        """Put any frame on the bus (unknown identifiers, foreign traffic, FD or not)."""
         self._transmit(can.Message(arbitration_id=arbitration_id, data=data,
                                    is_extended_id=is_extended_id,
-                                   is_remote_frame=is_remote_frame))
+                                   is_remote_frame=is_remote_frame, is_fd=is_fd,
+                                   bitrate_switch=is_fd))
 
     # ------------------------------------------------------------------ inspection
 
@@ -398,6 +415,17 @@ class ActuatorBoardEmulator:
                     self._send(p.make_heartbeat(b.node_id, b.state(now), self.fw_version,
                                                 b.commands_lost,
                                                 int((now - b.boot_at) * 1e3)))
+        self._send_group_status()
+
+    def _send_group_status(self) -> None:
+        """Send the STATUS_GROUP frames whose slots the boards filled this tick."""
+        for g, slots in sorted(self._group_status.items()):
+            frame = p.make_status_group(g, [slots.get(s) for s in range(p.SLOTS_PER_GROUP)])
+            if g in self._group_garbled:
+                frame = p.CanFrame(frame.arbitration_id, frame.data[:24], fd=True)
+            self._send(frame)
+        self._group_status.clear()
+        self._group_garbled.clear()
 
     def _drive(self, b: EmulatedBoard, now: float) -> None:
         """The duty-mode command watchdog (WATCHDOG_TIMEOUT_MS)."""
@@ -435,15 +463,13 @@ class ActuatorBoardEmulator:
             b.node_id, p.volts_to_load_cell_counts(float(s.load_cell_v[i])), hall_counts,
             p.amps_to_current_counts(current), int(flags), counter,
             hall_error=not math.isfinite(hall), turns=turns)
-        if b.garble > 0:
-            b.garble -= 1
-            if b.garble_how == "short":
-                frame = p.CanFrame(frame.arbitration_id, frame.data[:5])
-            else:
-                data = bytearray(frame.data)
-                data[3] |= 0x80  # reserved bit 31
-                frame = p.CanFrame(frame.arbitration_id, bytes(data))
-        self._send(frame)
+        frame, grouped, garbled = status_on_wire(b, frame)
+        if grouped:  # the group's STATUS_GROUP goes out once every board had its turn
+            self._group_status.setdefault(b.group, {})[b.slot] = frame
+            if garbled:
+                self._group_garbled.add(b.group)
+        else:
+            self._send(frame)
 
     def _latch(self, b: EmulatedBoard, bits: int) -> None:
         if b.latch(int(bits)):
@@ -452,6 +478,9 @@ class ActuatorBoardEmulator:
     def _on_frame(self, msg: can.Message, now: float) -> None:
         if msg.is_error_frame:
             return
+        if msg.is_fd and not self.fd:
+            self.fd_frames_ignored += 1
+            return
         found = None if msg.is_extended_id else p.classify(msg.arbitration_id)
         if found is None:
             self.unknown_frames += 1
@@ -459,12 +488,15 @@ class ActuatorBoardEmulator:
         kind, addr = found
         if kind in (p.FrameKind.DUTY, p.FrameKind.SETPOINT):
             for b in self._by_group.get(addr, ()):
-                self._on_command(b, kind, msg, now)
+                self._on_command(b, kind, msg, now, b.slot)
+        elif kind == p.FrameKind.SETPOINT_FD:
+            for b, slot in self._by_fd_group.get(addr, ()):
+                self._on_command(b, kind, msg, now, slot)
         elif kind == p.FrameKind.CONFIG and addr in self._boards:
             self._on_config(self._boards[addr], msg, now)
 
     def _on_command(self, b: EmulatedBoard, kind: p.FrameKind, msg: can.Message,
-                    now: float) -> None:
+                    now: float, slot: int) -> None:
         if now < b.offline_until:
             return
         try:
@@ -472,16 +504,18 @@ class ActuatorBoardEmulator:
                 raise p.MalformedFrameError("remote command frame")
             if kind == p.FrameKind.DUTY:
                 cmd = p.parse_duty_command(b.group, bytes(msg.data))
-                duty_mode, duty, tension = True, cmd.duty[b.slot], math.nan
+                duty_mode, duty, tension = True, cmd.duty[slot], math.nan
             else:
-                cmd = p.parse_setpoint_command(b.group, bytes(msg.data))
-                duty_mode = cmd.duty_mode[b.slot]
-                duty, tension = cmd.duty(b.slot), cmd.tension(b.slot)
+                parse = (p.parse_setpoint_fd if kind == p.FrameKind.SETPOINT_FD
+                         else p.parse_setpoint_command)
+                cmd = parse(b.group, bytes(msg.data))
+                duty_mode = cmd.duty_mode[slot]
+                duty, tension = cmd.duty(slot), cmd.tension(slot)
         except p.MalformedFrameError:
             b.malformed_commands += 1
             return
         b.count_gap(msg.arbitration_id, cmd.counter)
-        enable = cmd.enable[b.slot]
+        enable = cmd.enable[slot]
         changed = (enable != b.cmd_enable or b.commands == 0
                    or (duty_mode and duty != b.cmd_duty)
                    or (not duty_mode and tension != b.cmd_tension))
@@ -520,7 +554,8 @@ class ActuatorBoardEmulator:
 
     def _send(self, frame: p.CanFrame) -> None:
         self._transmit(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
-                                   is_extended_id=False))
+                                   is_extended_id=False, is_fd=frame.fd,
+                                   bitrate_switch=frame.fd))
 
     def _transmit(self, msg: can.Message) -> None:
         bus = self._bus
@@ -541,11 +576,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--nodes", type=int, nargs="+", default=[1, 2, 3, 4])
     ap.add_argument("--bitrate", type=int, default=None)
     ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--fd", action="store_true", help="a CAN FD bus")
+    ap.add_argument("--data-bitrate", type=int, default=None, help="FD data bit rate (bit/s)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
     kwargs = {"bitrate": args.bitrate} if args.bitrate else {}
+    if args.fd and args.data_bitrate:
+        kwargs["data_bitrate"] = args.data_bitrate
     with ActuatorBoardEmulator(args.nodes, args.channel, interface=args.interface,
-                               bus_kwargs=kwargs, seed=args.seed) as emu:
+                               bus_kwargs=kwargs, seed=args.seed, fd=args.fd) as emu:
         print(f"emulating boards {args.nodes} on {args.interface} {args.channel}; "
               "Ctrl-C to stop")
         try:

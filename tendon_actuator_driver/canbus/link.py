@@ -40,6 +40,9 @@ class LinkStats:
     clears_sent: int = 0
     """CLEAR_FAULTS writes sent, repeats included."""
     control_frames: int = 0
+    classic_status: int = 0
+    """Classic-format STATUS frames on an FD bus (a board not yet told FRAME_FORMAT, or
+    one that ignores it: they cost the bus more than the budget counts)."""
 
 
 @dataclass
@@ -124,6 +127,7 @@ class BoardLink:
             "status frames": str(s.status_frames),
             "status frames lost": str(s.status_lost),
             "malformed frames": str(s.malformed),
+            "classic status frames on FD bus": str(s.classic_status),
             "unknown frames (bus)": str(b.unknown),
             "bus reconnects": str(b.reconnects),
             "bus errors": str(b.errors),

@@ -4,7 +4,8 @@ Declared by the `driver` executable; plain data and a builder, no rclpy.
 
 One bus (today's default): ``can.interface``, ``can.channel``, ``can.bitrate``. Several:
 list them once in ``can.buses`` (``[arm, hand]``), give each ``can.<bus>.interface``,
-``.channel``, ``.bitrate`` (`BUS_KEYS`), and put each actuator on one with
+``.channel``, ``.bitrate`` and, for a CAN FD bus, ``.fd``, ``.data_bitrate`` and
+``.fd_status`` (`BUS_KEYS`; the ``can.*`` bus is classic), and put each actuator on one with
 ``<actuator>.bus``; an actuator whose ``bus`` is empty is on the ``can.*`` bus. The other
 ``can.*`` parameters (emulate, timeouts, back-off) apply to every bus.
 """
@@ -59,13 +60,22 @@ the node's ``<actuator>.max_duty`` as its duty limit."""
 BUSES_PARAMETER = "can.buses"
 """The node's named buses (a list of strings; unset or empty: only the ``can.*`` bus)."""
 BUSES_DESCRIPTION = ("names of the node's CAN buses, each set by can.<bus>.interface, "
-                     ".channel, .bitrate; an actuator picks one with <actuator>.bus")
+                     ".channel, .bitrate (.fd, .data_bitrate, .fd_status for CAN FD); an "
+                     "actuator picks one with <actuator>.bus")
+
+FD_STATUS = ("board", "group")
+"""Values of ``can.<bus>.fd_status``."""
 
 BUS_KEYS = (
     ParamSpec("interface", "socketcan", "python-can interface of this bus"),
     ParamSpec("channel", "can0", "interface channel of this bus"),
     ParamSpec("bitrate", p.BITRATE, "bit rate of this bus (bit/s)", 10_000, 1_000_000),
-    ParamSpec("fd", False, "CAN FD on this bus (not built yet: must be false)"),
+    ParamSpec("fd", False, "CAN FD on this bus: every board on it FD-capable "
+              "(doc/can_protocol.md, CAN FD)"),
+    ParamSpec("data_bitrate", p.FD_DATA_BITRATE, "data-phase bit rate of this FD bus (bit/s); "
+              "ignored on a classic bus", 1_000_000, 8_000_000),
+    ParamSpec("fd_status", FD_STATUS[0], "how the boards of this FD bus report: 'board' (a "
+              "STATUS frame each) or 'group' (one STATUS_GROUP per four: boards driving four)"),
 )
 """Per-bus parameters, declared as ``can.<bus>.<name>`` for each of ``can.buses``."""
 
@@ -136,12 +146,17 @@ def _one_bus(names: List[str], ids: List[int], get: Callable[[str], Any],
              bus: Optional[str], **extra: Any) -> CanBackend:
     """One bus's backend: ``can.<bus>.*`` (``can.*`` when `bus` is None) for its link."""
     key = (lambda k: f"can.{k}") if bus is None else (lambda k: f"can.{bus}.{k}")
+    fd = {}
     if bus is not None and bool(get(key("fd"))):
-        raise ConfigurationError(f"{key('fd')}: CAN FD is not built yet (issue 12 item 2); "
-                                 "set it false and use a classic bus")
+        how = str(get(key("fd_status")))
+        if how not in FD_STATUS:
+            raise ConfigurationError(f"{key('fd_status')} must be one of "
+                                     f"{', '.join(FD_STATUS)}, got {how!r}")
+        fd = dict(fd=True, data_bitrate=int(get(key("data_bitrate"))),
+                  group_status=how == "group")
     return from_parameters_one(names, ids, get, interface=str(get(key("interface"))),
                                channel=get(key("channel")),
-                               bitrate=int(get(key("bitrate"))), **extra)
+                               bitrate=int(get(key("bitrate"))), **fd, **extra)
 
 
 def from_parameters_one(names: Sequence[str], ids: Sequence[int], get: Callable[[str], Any],

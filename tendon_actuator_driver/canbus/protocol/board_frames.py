@@ -1,6 +1,5 @@
 """The frames protocol v2 adds for board-side control: setpoint, control terms, identity.
 
-And `decode`, which classifies any received frame of the protocol by its identifier.
 Pure, no I/O.
 """
 
@@ -8,20 +7,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Sequence, Tuple, Union
+from typing import Sequence, Tuple
 
-from .frames import (_field, _put, _put_signed, _signed, _to_bytes, _word, ConfigAck,
-                     ConfigWrite, DutyCommand, Fault, Heartbeat, parse_config, parse_config_ack,
-                     parse_duty_command, parse_fault, parse_heartbeat, parse_status, Status)
-from .wire import (CanFrame, check_node_id, classify, CONTROL_BASE, counts_to_duty,
-                   DUTY_SCALE, duty_to_counts, FrameKind, IDENTITY_BASE, MalformedFrameError,
-                   MAX_GROUP, SETPOINT_BASE, SLOTS_PER_GROUP, TENSION_N_PER_COUNT,
-                   tension_to_counts, UnknownFrameError)
+from .frames import _field, _put, _put_signed, _signed, _to_bytes, _word
+from .wire import (CanFrame, check_node_id, CONTROL_BASE, counts_to_duty, DUTY_SCALE,
+                   duty_to_counts, IDENTITY_BASE, MalformedFrameError, MAX_GROUP,
+                   SETPOINT_BASE, SLOTS_PER_GROUP, TENSION_N_PER_COUNT, tension_to_counts)
 
 __all__ = [
     'ControlTerms',
-    'decode',
-    'Decoded',
     'Identity',
     'make_control_terms',
     'make_identity',
@@ -168,36 +162,3 @@ def parse_identity(node_id: int, data: bytes) -> Identity:
     word = _word(data, "identity")
     return Identity(node_id, _field(word, 0, 8), _field(word, 8, 8), _field(word, 16, 8),
                     _field(word, 24, 8), _field(word, 32, 32))
-
-
-Decoded = Union[DutyCommand, SetpointCommand, Status, ControlTerms, Fault, Heartbeat,
-                Identity, ConfigWrite, ConfigAck]
-
-_PARSERS = {
-    FrameKind.DUTY: parse_duty_command,
-    FrameKind.SETPOINT: parse_setpoint_command,
-    FrameKind.STATUS: parse_status,
-    FrameKind.CONTROL: parse_control_terms,
-    FrameKind.FAULT: parse_fault,
-    FrameKind.HEARTBEAT: parse_heartbeat,
-    FrameKind.IDENTITY: parse_identity,
-    FrameKind.CONFIG: parse_config,
-    FrameKind.CONFIG_ACK: parse_config_ack,
-}
-
-
-def decode(arbitration_id: int, data: bytes, is_extended_id: bool = False,
-           is_remote_frame: bool = False) -> Decoded:
-    """Decode any frame of the protocol.
-
-    Raises UnknownFrameError for identifiers outside the protocol (extended identifiers
-    included) and MalformedFrameError for our identifiers with an invalid payload (remote
-    frames included).
-    """
-    found = None if is_extended_id else classify(arbitration_id)
-    if found is None:
-        raise UnknownFrameError(f"identifier 0x{arbitration_id:X} is not part of the protocol")
-    kind, address = found
-    if is_remote_frame:
-        raise MalformedFrameError(f"remote frame on 0x{arbitration_id:X}")
-    return _PARSERS[kind](address, data)

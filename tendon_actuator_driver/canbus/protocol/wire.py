@@ -15,6 +15,13 @@ from ...core.errors import ConfigurationError, TendonActuatorError
 
 __all__ = [
     'Convention',
+    'FD_DLC',
+    'FrameFormat',
+    'FD_MAX_GROUP',
+    'FD_SLOTS_PER_GROUP',
+    'fd_group_of',
+    'SETPOINT_FD_BASE',
+    'STATUS_GROUP_BASE',
     'CONTROL_BASE',
     'current_counts_to_amps',
     'CURRENT_BITS',
@@ -113,6 +120,14 @@ CONTROL_BASE = 0x280
 """Board -> driver (v2), the board's control terms: ``0x280 + node``."""
 IDENTITY_BASE = 0x740
 """Board -> driver (v2), identity and version: ``0x740 + node``; lowest priority."""
+SETPOINT_FD_BASE = 0x120
+"""Driver -> boards (FD bus), setpoint command of an FD group of sixteen: ``0x120 + g``."""
+STATUS_GROUP_BASE = 0x1C0
+"""Board -> driver (FD bus), status of the four boards of a group: ``0x1C0 + group``."""
+FD_SLOTS_PER_GROUP = 16
+FD_MAX_GROUP = (MAX_NODE_ID - 1) // FD_SLOTS_PER_GROUP  # 3
+FD_DLC = 32
+"""Data bytes of the FD frames SETPOINT_FD and STATUS_GROUP."""
 
 PROTOCOL_VERSION = 2
 """The protocol version this package speaks; a board reporting another is refused."""
@@ -130,6 +145,8 @@ class FrameKind(enum.Enum):
     SETPOINT = "setpoint"
     CONTROL = "control"
     IDENTITY = "identity"
+    SETPOINT_FD = "setpoint_fd"
+    STATUS_GROUP = "status_group"
 
 
 _NODE_BASES = (
@@ -144,11 +161,19 @@ _NODE_BASES = (
 
 
 def classify(arbitration_id: int) -> Optional[Tuple[FrameKind, int]]:
-    """Return ``(kind, node id)`` (``(DUTY|SETPOINT, group)`` for commands), or None."""
+    """Return ``(kind, node id)``, or None.
+
+    ``(kind, group)`` for the group frames DUTY, SETPOINT, STATUS_GROUP (groups of four)
+    and SETPOINT_FD (FD groups of sixteen).
+    """
     if DUTY_BASE <= arbitration_id <= DUTY_BASE + MAX_GROUP:
         return FrameKind.DUTY, arbitration_id - DUTY_BASE
     if SETPOINT_BASE <= arbitration_id <= SETPOINT_BASE + MAX_GROUP:
         return FrameKind.SETPOINT, arbitration_id - SETPOINT_BASE
+    if SETPOINT_FD_BASE <= arbitration_id <= SETPOINT_FD_BASE + FD_MAX_GROUP:
+        return FrameKind.SETPOINT_FD, arbitration_id - SETPOINT_FD_BASE
+    if STATUS_GROUP_BASE <= arbitration_id <= STATUS_GROUP_BASE + MAX_GROUP:
+        return FrameKind.STATUS_GROUP, arbitration_id - STATUS_GROUP_BASE
     for base, kind in _NODE_BASES:
         node = arbitration_id - base
         if MIN_NODE_ID <= node <= MAX_NODE_ID:
@@ -171,6 +196,12 @@ def group_of(node_id: int) -> Tuple[int, int]:
     return divmod(node_id - 1, SLOTS_PER_GROUP)
 
 
+def fd_group_of(node_id: int) -> Tuple[int, int]:
+    """Return ``(FD group, slot)`` of the SETPOINT_FD command that addresses `node_id`."""
+    check_node_id(node_id)
+    return divmod(node_id - 1, FD_SLOTS_PER_GROUP)
+
+
 def node_of(group: int, slot: int) -> int:
     """Return the node id at `slot` (0..3) of duty group `group` (0..15)."""
     if not (0 <= group <= MAX_GROUP and 0 <= slot < SLOTS_PER_GROUP):
@@ -180,10 +211,12 @@ def node_of(group: int, slot: int) -> int:
 
 @dataclass(frozen=True)
 class CanFrame:
-    """One classic CAN data frame with a standard identifier."""
+    """One CAN data frame with a standard identifier: classic, or FD with `fd` set."""
 
     arbitration_id: int
     data: bytes
+    fd: bool = False
+    """An FD frame (FDF 1, BRS 1: its data phase at the data bit rate)."""
 
 
 class MalformedFrameError(TendonActuatorError, ValueError):
@@ -373,6 +406,18 @@ class SetpointAction(enum.IntEnum):
     """Ramp the setpoint to 0 N at SP_RAMP_N_S, then disable the motor."""
 
 
+class FrameFormat(enum.IntEnum):
+    """Value of CONFIG FRAME_FORMAT: the frame a board sends its status in."""
+
+    CLASSIC = 0
+    """STATUS as a classic frame (power-on value; a classic bus)."""
+    FD = 1
+    """STATUS as an FD frame with BRS (an FD bus, one actuator per board)."""
+    FD_GROUP = 2
+    """STATUS_GROUP: one FD frame for the four actuators of a group (a board driving
+    all four; a one-actuator board answers OUT_OF_RANGE)."""
+
+
 class ConfigKey(enum.IntEnum):
     """Keys of the configuration write; values are float32 in the units named."""
 
@@ -383,6 +428,8 @@ class ConfigKey(enum.IntEnum):
     HEARTBEAT_PERIOD_MS = 0x05
     CONTROL_PERIOD_MS = 0x06
     """Period of the CONTROL frame (ms); 0: not sent."""
+    FRAME_FORMAT = 0x07
+    """How the board sends its status (:class:`FrameFormat`); sent only on an FD bus."""
     KP = 0x10
     KI = 0x11
     KD = 0x12
@@ -445,6 +492,7 @@ CONFIG_RANGES: Dict[ConfigKey, Tuple[float, float, float]] = {
     ConfigKey.STATUS_PERIOD_US: (250.0, 100_000.0, 1000.0),
     ConfigKey.HEARTBEAT_PERIOD_MS: (10.0, 10_000.0, 100.0),
     ConfigKey.CONTROL_PERIOD_MS: (0.0, 10_000.0, 0.0),
+    ConfigKey.FRAME_FORMAT: (0.0, 2.0, 0.0),
     ConfigKey.KP: (0.0, 1.0, 0.0),
     ConfigKey.KI: (0.0, 100.0, 0.0),
     ConfigKey.KD: (0.0, 1.0, 0.0),
@@ -479,6 +527,8 @@ def check_config_value(key: int, value: float) -> ConfigResult:
         return ConfigResult.OUT_OF_RANGE
     if key == ConfigKey.SP_ACTION and value not in (0.0, 1.0):
         return ConfigResult.OUT_OF_RANGE
+    if key == ConfigKey.FRAME_FORMAT and value not in (0.0, 1.0, 2.0):
+        return ConfigResult.OUT_OF_RANGE
     return ConfigResult.OK
 
 
@@ -490,6 +540,7 @@ SETTINGS: Dict[str, Tuple[ConfigKey, float]] = {
     "status_period": (ConfigKey.STATUS_PERIOD_US, 1e6),
     "heartbeat_period": (ConfigKey.HEARTBEAT_PERIOD_MS, 1e3),
     "control_period": (ConfigKey.CONTROL_PERIOD_MS, 1e3),
+    "frame_format": (ConfigKey.FRAME_FORMAT, 1.0),
     "kp": (ConfigKey.KP, 1.0),
     "ki": (ConfigKey.KI, 1.0),
     "kd": (ConfigKey.KD, 1.0),
