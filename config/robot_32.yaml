@@ -1,10 +1,13 @@
-# A 32-actuator robot (two arms, two hands) on four classic 1 Mbit/s CAN buses, one
-# node, one file for the hardware, the emulated buses and the sim:
+# A 32-actuator robot (two arms, two hands) on four 1 Mbit/s CAN buses, the left side's
+# classic, the right side's CAN FD (5 Mbit/s data); one node, one file for the hardware,
+# the emulated buses and the sim:
 #   ros2 run tendon_actuator driver --ros-args --params-file robot_32.yaml
 #   ros2 run tendon_actuator driver --ros-args --params-file robot_32.yaml -p can.emulate:=true
 #   ros2 run tendon_actuator sim --ros-args --params-file robot_32.yaml
-# Board mode (the board closes the tension loop), state at 500 Hz: eight boards per
-# classic bus (the bus budget of doc/can_protocol.md; each bus's load is in /diagnostics).
+# Board mode (the board closes the tension loop), state at 500 Hz: eight boards per bus,
+# worst-case load 64 % on a classic bus, 28.5 % on an FD one with one FD STATUS per board
+# (the bus budget of doc/can_protocol.md; each bus's load is in /diagnostics). An FD bus
+# on socketcan: ip link set can2 type can bitrate 1000000 dbitrate 5000000 fd on.
 # The sim ignores the bus keys (can.*, <actuator>.bus).
 /**:
   ros__parameters:
@@ -47,8 +50,12 @@
       buses: [left_arm, left_hand, right_arm, right_hand]
       left_arm: {interface: socketcan, channel: can0, bitrate: 1000000}
       left_hand: {interface: socketcan, channel: can1, bitrate: 1000000}
-      right_arm: {interface: socketcan, channel: can2, bitrate: 1000000}
-      right_hand: {interface: socketcan, channel: can3, bitrate: 1000000}
+      right_arm:
+        {interface: socketcan, channel: can2, bitrate: 1000000, fd: true, data_bitrate: 5000000,
+         fd_status: board}
+      right_hand:
+        {interface: socketcan, channel: can3, bitrate: 1000000, fd: true, data_bitrate: 5000000,
+         fd_status: board}
     l_shoulder_flexor: {bus: left_arm, state_rate: 500.0, control_location: board}
     l_shoulder_extensor: {bus: left_arm, state_rate: 500.0, control_location: board}
     l_shoulder_abductor: {bus: left_arm, state_rate: 500.0, control_location: board}

@@ -296,6 +296,22 @@ def test_sixteen_emulated_actuators_report_state_on_one_fd_bus(fd_backend):
         assert b.malformed_commands == 0 and b.commanded_enable
         assert b.target == pytest.approx(5.0, abs=0.05)  # what its slot of SETPOINT_FD said
     assert be.budget.fd and be.budget.load == pytest.approx(0.5136)
+    # On the wire: STATUS_GROUP frames only (no per-board STATUS), each one FD with all
+    # four slots of its group sampled at once (one frame per group per period).
+    sniff = can.Bus(interface="virtual", channel=be.channel, ignore_config=True)
+    try:
+        seen = []
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            m = sniff.recv(0.05)
+            if m is not None and p.classify(m.arbitration_id)[0] in (
+                    p.FrameKind.STATUS, p.FrameKind.STATUS_GROUP):
+                seen.append(m)
+    finally:
+        sniff.shutdown()
+    assert seen and all(m.arbitration_id in range(0x1C0, 0x1C4) for m in seen)
+    assert all(m.is_fd and m.bitrate_switch and len(m.data) == 32 for m in seen)
+    assert all(None not in p.decode(m.arbitration_id, m.data).statuses for m in seen)
 
 
 def test_one_status_frame_per_board_on_an_fd_bus(fd_backend):

@@ -67,10 +67,9 @@ class ActuatorBoardEmulator:
     :param serial_base: board `k` reports serial number ``serial_base + k``.
     :param config_ranges: accepted ranges per ConfigKey replacing the document's (a
         board whose firmware refuses what the driver sends).
-    :param fd: the bus is CAN FD: the emulator's bus is opened with ``fd=True``, the boards
-        obey SETPOINT_FD and send their status as CONFIG FRAME_FORMAT says (FD STATUS, or
-        STATUS_GROUP for the four boards of a group). On a classic bus an FD frame is
-        not taken (counted in `fd_frames_ignored`; a classic controller flags it).
+    :param fd: a CAN FD bus, opened with ``fd=True``: the boards obey SETPOINT_FD and send
+        status as FRAME_FORMAT says. On a classic bus FD frames are not taken (counted in
+        `fd_frames_ignored`).
     """
 
     def __init__(
@@ -375,6 +374,8 @@ class ActuatorBoardEmulator:
             b.enabled = on
             b.limited = bool(law.limited[i])
 
+        grouped = {b.group for b in boards if now >= max(b.next_status, b.offline_until)
+                   and b.config[p.ConfigKey.FRAME_FORMAT] == p.FrameFormat.FD_GROUP}
         for b in boards:
             i = b.index
             if now < b.offline_until:
@@ -396,9 +397,9 @@ class ActuatorBoardEmulator:
                 b.next_fault = now + FAULT_REPEAT
                 if not b.muted:
                     self._send(p.make_fault(b.node_id, b.faults, b.fault_count))
-            if now >= b.next_status:
+            if now >= b.next_status or b.group in grouped:  # a group board samples all four
                 b.next_status += b.config[p.ConfigKey.STATUS_PERIOD_US] * 1e-6
-                if b.next_status < now:
+                if b.next_status < now or b.group in grouped:
                     b.next_status = now + b.config[p.ConfigKey.STATUS_PERIOD_US] * 1e-6
                 self._send_status(b, s, current)
             period = b.config[p.ConfigKey.CONTROL_PERIOD_MS] * 1e-3
