@@ -49,10 +49,10 @@ LONG_FILES: Dict[str, str] = {
         'one cycle under one lock: read, faults, observer, controller, limit, write; its '
         'procedures (procedures.py) and its data (loop_types.py) are out already',
     'tendon_actuator_driver/canbus/can_backend.py':
-        'the bus, its I/O thread and the backend seam over it; the link bookkeeping '
-        '(link.py), the command-frame schedule (command_schedule.py), the connection '
-        'check (connection.py), what board reports do to a link (board_reports.py) and '
-        'the node parameters (parameters.py) are out already',
+        'the bus (classic or FD), its I/O thread and the backend seam over it; the link '
+        'bookkeeping (link.py), the command-frame schedule (command_schedule.py), the '
+        'connection check (connection.py), what board reports do to a link '
+        '(board_reports.py) and the node parameters (parameters.py) are out already',
     'tendon_actuator_driver/runtime/node.py':
         'the lifecycle node: transitions, parameters, publishers; its commands, services, '
         'diagnostics and guards are modules of their own',

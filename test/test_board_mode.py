@@ -116,8 +116,9 @@ def test_reset_seen_only_in_the_heartbeat_counts(bench):
     assert be.link_stats(0).board_resets == 1
 
 
-def test_board_mode_matches_the_sim_step_response():
-    """Driver (board mode) + CAN + emulator and the sim: same 150 N step within 2 %."""
+@pytest.mark.parametrize('fd', [False, True], ids=['classic', 'fd'])
+def test_board_mode_matches_the_sim_step_response(fd):
+    """Driver (board mode) + CAN (classic or FD) + emulator and the sim: same 150 N step."""
     settings = [replace(default_settings(), control_location='board')]
     sim = SimBackend(['a'], dt=1e-3, slack=[0.0], seed=4)
     sim.open()
@@ -131,7 +132,7 @@ def test_board_mode_matches_the_sim_step_response():
         loop.step()
         sim_t.append(sim.plant.tension[0])
     be = CanBackend(['a'], [1], emulate=True, locations=['board'], state_rates=[500.0],
-                    emulator_options={'seed': 4, 'slack': [0.0]})
+                    emulator_options={'seed': 4, 'slack': [0.0]}, fd=fd)
     with be:
         loop = ControlLoop(be, settings)
         loop.start()
@@ -146,6 +147,9 @@ def test_board_mode_matches_the_sim_step_response():
                 time.sleep(0.01)
         finally:
             loop.stop()
+        # On an FD bus the commands went as SETPOINT_FD, the status as FD STATUS.
+        assert be.emulator.board(1).config['FRAME_FORMAT'] == (1.0 if fd else 0.0)
+        assert be.link_stats(0).classic_status == 0
     can_t = np.array(can_t)
     sim_t = np.array(sim_t)
     for t in (1.0, 2.0, 2.9):

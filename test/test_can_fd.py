@@ -2,11 +2,11 @@
 
 The end-to-end tests run the backend against the emulated boards on python-can's virtual
 bus opened with ``fd=True`` (FD frames of 8 and 32 bytes pass through it as on a real FD
-bus); the bus load is computed, never timed.
+bus); the bus load is computed, never timed. A board-mode step on an FD bus, against the
+sim, is test_board_mode.py's step test with ``fd=True``.
 """
 
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -19,9 +19,6 @@ from tendon_actuator_driver.canbus.can_backend import CanBackend
 from tendon_actuator_driver.canbus.parameters import (ACTUATOR_PARAMETERS, BUS_KEYS,
                                                       BUS_PARAMETERS, from_parameters)
 from tendon_actuator_driver.core.errors import ConfigurationError
-from tendon_actuator_driver.runtime.control_loop import ControlLoop
-from tendon_actuator_driver.runtime.params import default_settings
-from tendon_actuator_sim.sim_backend import SimBackend
 
 DBC = Path(__file__).resolve().parents[1] / "tendon_actuator_driver" / "data" / \
     "tendon_actuator.dbc"
@@ -369,45 +366,6 @@ def test_an_fd_frame_on_a_classic_bus_is_malformed_and_not_taken():
         finally:
             raw.shutdown()
         assert be.emulator.board(1).setpoint == 0.0
-
-
-def test_board_mode_step_on_an_fd_bus_matches_the_sim():
-    """The same 150 N step as test_board_mode's classic one: FD carries the same loop."""
-    settings = [replace(default_settings(), control_location="board")]
-    sim = SimBackend(["a"], dt=1e-3, slack=[0.0], seed=4)
-    sim.open()
-    loop = ControlLoop(sim, settings)
-    loop.activate()
-    for _ in range(100):
-        loop.step()
-    assert loop.enable(0, True) is None and loop.command(0, 150.0) is None
-    sim_t = []
-    for _ in range(2000):
-        loop.step()
-        sim_t.append(sim.plant.tension[0])
-    be = CanBackend(["a"], [1], emulate=True, fd=True, locations=["board"],
-                    state_rates=[1000.0], emulator_options={"seed": 4, "slack": [0.0]})
-    with be:
-        loop = ControlLoop(be, settings)
-        loop.start()
-        try:
-            wait_until(lambda: be.board_configured(0), what="configured")
-            time.sleep(0.1)
-            assert loop.enable(0, True) is None and loop.command(0, 150.0) is None
-            t0 = time.monotonic()
-            can_t = []
-            while time.monotonic() - t0 < 2.0:
-                can_t.append((time.monotonic() - t0, be.emulator.plant.tension[0]))
-                time.sleep(0.01)
-        finally:
-            loop.stop()
-        assert be.emulator.board(1).config["FRAME_FORMAT"] == 1.0
-        assert be.link_stats(0).classic_status == 0
-    can_t = np.array(can_t)
-    for t in (1.0, 1.9):
-        want = sim_t[int(t * 1000)]
-        got = can_t[np.argmin(np.abs(can_t[:, 0] - t)), 1]
-        assert got == pytest.approx(want, rel=0.02), t
 
 
 # ------------------------------------------------------------------ parameters

@@ -3,7 +3,9 @@
 One `can.BusABC` is built from parameters with ``can.Bus(channel=..., interface=...,
 ignore_config=True)``, so any interface python-can supports (socketcan, pcan, slcan,
 gs_usb, virtual, ...) is a matter of configuration. The protocol is in
-:mod:`tendon_actuator_driver.canbus.protocol` and ``doc/can_protocol.md``.
+:mod:`tendon_actuator_driver.canbus.protocol` and ``doc/can_protocol.md``. A bus is classic
+or CAN FD (``fd=True``, opened with python-can's ``fd=True``): on an FD bus sixteen boards
+share one SETPOINT_FD frame and the boards send FD status (``doc/can_protocol.md``, "CAN FD").
 
 Threads: the control loop calls :meth:`CanBackend.read` and :meth:`CanBackend.write` from
 its own thread. ``read()`` never touches the bus: it copies the latest status of every
@@ -24,7 +26,8 @@ Faults and how this backend answers them:
   or the interface reporting ``BusState.ERROR``: the bus is shut down and reopened after
   ``reconnect_delay``, doubling up to ``reconnect_max_delay`` while it keeps failing;
 - frames with foreign identifiers are counted as unknown, frames with our identifiers but
-  invalid payloads as malformed, and both are otherwise ignored;
+  invalid payloads (or FD frames on a classic bus) as malformed, and both are otherwise
+  ignored;
 - device faults (the board's fault frame) are reported in ``device_faults`` and in
   :meth:`CanBackend.diagnostics`; :meth:`CanBackend.clear_faults` asks the board to clear
   them;
