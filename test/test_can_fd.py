@@ -397,3 +397,14 @@ def test_an_fd_bus_from_parameters():
     v["can.hand.fd"] = False  # the same sixteen on a classic bus: refused, over budget
     with pytest.raises(ConfigurationError, match="worst-case CAN bus load"):
         from_parameters(names, v.__getitem__, buses=["hand"])
+
+
+def test_a_one_actuator_board_refuses_group_status_and_the_driver_says_why():
+    be = CanBackend(["a"], [1], emulate=True, fd=True, group_status=True, locations=["board"],
+                    emulator_options={"config_ranges": {p.ConfigKey.FRAME_FORMAT:
+                                                        (0.0, 1.0, 0.0)}})
+    with be:
+        wait_until(lambda: be.diagnostics()[0]["board refused"], what="the refusal")
+        why = be.diagnostics()[0]["board refused"]
+        assert "FRAME_FORMAT = 2: OUT_OF_RANGE" in why
+        assert be.read().device_faults[0] & p.DeviceFault.CONFIG_REFUSED
