@@ -100,6 +100,15 @@ def test_setpoint_fd_round_trip_and_saturation():
         p.make_setpoint_fd(0, [0.0] * 17, [0.0] * 17, [False] * 17, [False] * 17, 0)
 
 
+def test_fd_identifiers_and_groups():
+    assert [p.classify(0x120 + g) for g in range(4)] == [
+        (p.FrameKind.SETPOINT_FD, g) for g in range(4)]
+    assert [p.classify(0x1C0 + g) for g in range(16)] == [
+        (p.FrameKind.STATUS_GROUP, g) for g in range(16)]
+    assert p.classify(0x124) is None and p.classify(0x1D0) is None
+    assert [p.fd_group_of(k) for k in (1, 16, 17, 63)] == [(0, 0), (0, 15), (1, 0), (3, 14)]
+
+
 # ------------------------------------------------------------------ against the DBC
 
 def _raw(db, frame):
@@ -223,6 +232,10 @@ def test_sixteen_actuators_at_1khz_on_one_fd_bus():
     assert per_board.load == pytest.approx(250 * 105.6e-6 + 16000 * 56.6e-6 + 480 * 135e-6)
     assert per_board.load > 0.9
     assert _budget(16, 500.0, p.BOARD, fd=True).load == pytest.approx(0.544)
+    # The rest of the document's table.
+    assert _budget(32, 500.0, p.BOARD, fd=True, group_status=True).load == pytest.approx(
+        0.6048)
+    assert _budget(8, 1000.0, p.BOARD, fd=True).load == pytest.approx(0.5116)
     # The classic bus holds four of these at 1 kHz, and not five.
     assert _budget(4, 1000.0, p.BOARD).load < 0.7 < _budget(5, 1000.0, p.BOARD).load
 
