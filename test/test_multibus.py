@@ -113,12 +113,6 @@ def test_bad_bus_names_are_refused(bad, why):
         from_parameters(['a'], values_for(['a']).__getitem__, buses=bad)
 
 
-def test_fd_is_refused_until_it_is_built():
-    v = values_for(['a'], ['arm'], {'a': 'arm'}, **{'can.arm.fd': True})
-    with pytest.raises(ConfigurationError, match='CAN FD is not built yet'):
-        from_parameters(['a'], v.__getitem__, buses=['arm'])
-
-
 def test_the_bus_budget_is_checked_per_bus_and_names_the_bus():
     robot = yaml.safe_load(ROBOT.read_text())['/**']['ros__parameters']
     names = robot['actuators']
@@ -367,7 +361,10 @@ def test_robot_32_runs_from_one_file(node_process, client, exe):
             st, values = watcher.wait_diag(f'bus {b}', lambda s, v: s.message.startswith(
                 'open'), 20.0, f'bus {b} status')
             assert values['actuators'].split() == [n for n in names if robot[n]['bus'] == b]
-            assert values['worst-case load (%)'] == '64.0'
+            fd = robot['can'][b].get('fd', False)
+            assert values['worst-case load (%)'] == ('28.5' if fd else '64.0')
+            assert values['frame format'] == ('CAN FD, data 5000000 bit/s' if fd
+                                              else 'classic CAN')
     else:
         assert not any(h.startswith('bus ') for h in watcher.diagnostics)
 

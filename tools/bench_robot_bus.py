@@ -109,6 +109,22 @@ def loadavg() -> str:
     return ' '.join(f'{x:.2f}' for x in os.getloadavg())
 
 
+def print_fd_budget() -> None:
+    """Issue 12's FD goal, computed by the bus budget the driver checks at configure."""
+    from tendon_actuator_driver.canbus.protocol.budget import (ActuatorTraffic, BOARD,
+                                                               bus_budget)
+    print('CAN FD, 1 Mbit/s arbitration, 5 Mbit/s data, 16 board-mode actuators on one bus '
+          '(worst case, computed; goal <= 70 % at 1 kHz state):')
+    for rate in (1000.0, 500.0):
+        cells = []
+        for status in ('group', 'board'):
+            b = bus_budget([ActuatorTraffic(k, BOARD, rate) for k in range(1, 17)], RATE,
+                           fd=True, data_bitrate=5e6, group_status=status == 'group')
+            per = 'per group of four' if status == 'group' else 'per board'
+            cells.append(f'{b.load:.1%} with one STATUS {per}')
+        print(f'  state {rate:g} Hz: ' + '; '.join(cells))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--counts', type=int, nargs='+', default=[4, 8, 16, 32])
@@ -128,6 +144,8 @@ def main() -> int:
           'per 1 Mbit/s bus; in-process runs '
           f'{args.seconds:g} s at {HOLD:g} N; node runs {args.steps_per_actuator} steps per '
           f'actuator, one every {args.spacing * 1e3:g} ms')
+    print()
+    print_fd_budget()
     print()
     print('| actuators | buses | CPU, in-process / node (% of one core) | frames/s per bus, '
           'measured (status received, % of 500 Hz) | worst-case load per bus | deadlines '

@@ -312,6 +312,8 @@ def bus_report(name: str, be: CanBackend,
         "bus": name,
         "can interface": f"{be.interface} {be.channel}",
         "bit rate (bit/s)": str(be.bitrate or ""),
+        "frame format": (f"CAN FD, data {be.data_bitrate} bit/s" if be.fd
+                         else "classic CAN"),
         "state": state,
         "actuators": " ".join(be.names),
         "boards up": str(up),
