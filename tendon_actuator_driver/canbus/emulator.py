@@ -361,16 +361,16 @@ class ActuatorBoardEmulator:
                             self._plant_t + steps * self.dt, steps * self.dt)
             for _ in range(steps):
                 self.plant.step(duty)
-        self._plant_t += steps * self.dt
-        if steps:
             self._sensors = self.plant.sensors()
+        self._plant_t += steps * self.dt
         s = self._sensors
         for b in boards:
             i = b.index
-            b.applied = float(law.output[i])
             on = bool(allowed[i] and law.enable[i]
                       and (law.tension_mode[i] and not law.sp_state[i] == 2
                            or not law.tension_mode[i] and alive[i]))
+            # An early tick (no law step) keeps the law's old output: an off board applies 0.
+            b.applied = float(law.output[i]) if on else 0.0
             b.enabled = on
             b.limited = bool(law.limited[i])
 
