@@ -3,9 +3,14 @@
 What a user waits for after `ros2 run`: a subscriber already up and waiting on
 `/<actuator>/state` receives the first message. Each run starts the installed executable
 as `ros2 run` would, with the package's two-actuator file, and prints the time to that
-first message and to the node's "configured" log line. Run it on an idle machine:
+first message and to the node's "configured" log line, and their difference, the time
+DDS discovery took. Run it on an idle machine:
 
-    tools/setup.sh python tools/bench_startup.py [--runs 5] [--backend sim driver]
+    tools/setup.sh python tools/bench_startup.py [--runs 5] [--backend sim driver] [--compare]
+
+`--compare` alternates each start with one where the node's process loads Fast DDS'
+defaults instead of the package's discovery profile (README: Start-up), which is what a
+user's own FASTRTPS_DEFAULT_PROFILES_FILE does too.
 """
 
 from __future__ import annotations
@@ -38,7 +43,17 @@ def config() -> str:
                / 'two_actuators.yaml')
 
 
-def one_run(node, executor, backend: str, store: Path) -> dict:
+#: A profile that changes nothing: Fast DDS' defaults, and the user's choice wins over ours.
+DEFAULTS_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <participant profile_name="defaults" is_default_profile="true"><rtps/></participant>
+  </profiles>
+</dds>
+"""
+
+
+def one_run(node, executor, backend: str, store: Path, env: dict) -> dict:
     """Start the node, wait for its first state; seconds to each milestone."""
     got = threading.Event()
     first = {}
@@ -55,7 +70,8 @@ def one_run(node, executor, backend: str, store: Path) -> dict:
         cmd += ['-p', 'can.emulate:=true']
     lines = []
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)
 
     def read():
         for line in proc.stdout:
@@ -76,8 +92,10 @@ def one_run(node, executor, backend: str, store: Path) -> dict:
         reader.join(2)
         node.destroy_subscription(sub)
     configured = next((t for t, line in lines if 'configured' in line), None)
-    return {'first state': first['t'] - t0 if 't' in first else float('nan'),
-            'configured': configured - t0 if configured else float('nan')}
+    result = {'first state': first['t'] - t0 if 't' in first else float('nan'),
+              'configured': configured - t0 if configured else float('nan')}
+    result['discovery'] = result['first state'] - result['configured']
+    return result
 
 
 def main() -> int:
@@ -85,24 +103,41 @@ def main() -> int:
     parser.add_argument('--runs', type=int, default=5, help='starts per backend (default 5)')
     parser.add_argument('--backend', nargs='+', default=['sim', 'driver'],
                         choices=('sim', 'driver'), help='which executables (default both)')
+    parser.add_argument('--compare', action='store_true',
+                        help="alternate with starts on Fast DDS' defaults (no package profile)")
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    print(f"load average {open('/proc/loadavg').read().split()[0]} at the start; "
+          f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
+          f"ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
     rclpy.init()
     node = rclpy.create_node('startup_bench')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     store = Path(os.environ.get('TMPDIR', '/tmp')) / f'bench_startup_{os.getpid()}.json'
+    defaults = store.with_suffix('.xml')
+    defaults.write_text(DEFAULTS_PROFILE)
+    variants = {'profile': dict(os.environ)}
+    if args.compare:
+        variants['defaults'] = dict(os.environ, FASTRTPS_DEFAULT_PROFILES_FILE=str(defaults))
     try:
         for backend in args.backend:
-            runs = [one_run(node, executor, backend, store) for _ in range(args.runs)]
-            for key in ('configured', 'first state'):
-                values = [r[key] for r in runs]
-                print(f'{backend:6s} {key:12s} median {statistics.median(values):.2f} s, '
-                      f'min {min(values):.2f}, max {max(values):.2f} '
-                      f"({', '.join(f'{v:.2f}' for v in values)})")
+            runs = {name: [] for name in variants}
+            for _ in range(args.runs):
+                for name, env in variants.items():
+                    runs[name].append(one_run(node, executor, backend, store, env))
+            for name, results in runs.items():
+                label = f'{backend} ({name})' if args.compare else backend
+                for key in ('configured', 'first state', 'discovery'):
+                    values = [r[key] for r in results]
+                    print(f'{label:18s} {key:12s} median {statistics.median(values):.2f} s, '
+                          f'min {min(values):.2f}, max {max(values):.2f} '
+                          f"({', '.join(f'{v:.2f}' for v in values)})")
+        print(f"load average {open('/proc/loadavg').read().split()[0]} at the end")
     finally:
-        if store.exists():
-            store.unlink()
+        for path in (store, defaults):
+            if path.exists():
+                path.unlink()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

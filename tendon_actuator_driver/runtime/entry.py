@@ -224,6 +224,7 @@ def run(factory, args: Optional[List[str]] = None) -> int:
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
     from ..core.errors import ConfigurationError
+    from .discovery import use_discovery_profile
     from .node import ActuatorNode
     from .signals import ignore_signals, stop_on_signal
     # The control loop thread must get the interpreter promptly after each sleep, even
@@ -240,6 +241,7 @@ def run(factory, args: Optional[List[str]] = None) -> int:
         return 0
     problem = next(filter(None, map(check_params_file, params_files(args))), None)
     if problem is None:
+        use_discovery_profile()  # before the process's participant exists (README: Start-up)
         try:
             rclpy.init(args=args)
         except _rclpy.RCLError as e:  # a -p value or a file rcl's own parser refuses
