@@ -10,7 +10,8 @@ both in a Fast DDS XML profile its process loads, make this rarer and shorter:
 * with `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`, where announcements go to the 32
   well-known ports of the domain on 127.0.0.1, the node lists those ports itself, highest
   participant id first: the participants already running hold the low ids, so they hear
-  the first announcement last, and their answers usually arrive after the node listens;
+  the first announcement last, and their answers more often arrive after the node
+  listens (a narrower window, not a closed one);
 * the node announces itself every second instead of every 3 s, so that a subscriber
   started after it, whose own first answer was dropped, sees it within a second.
 
@@ -29,8 +30,9 @@ from typing import Mapping, MutableMapping, Optional
 
 #: How often the node's participant announces itself (Fast DDS' default: 3 s).
 ANNOUNCEMENT_PERIOD = 1.0
-#: How many participant ids of the domain get the announcement on localhost (as Jazzy's
-#: rmw_fastrtps_cpp does for LOCALHOST).
+#: How many participant ids of the domain get the announcement on localhost: as many as
+#: Jazzy's Fast DDS probes there itself under LOCALHOST (32, seen in packet captures); its
+#: own list, expanded after ours, adds only the ports ours lacks.
 LOCALHOST_PARTICIPANTS = 32
 #: The environment variables by which a user gives Fast DDS their own profile file.
 USER_PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
