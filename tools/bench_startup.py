@@ -110,6 +110,11 @@ def main() -> int:
     print(f"load average {open('/proc/loadavg').read().split()[0]} at the start; "
           f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, "
           f"ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
+    own = [n for n in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+           if os.environ.get(n)]
+    if own:
+        print(f"note: {own[0]} is set: the node uses it instead of the package's profile, "
+              'and so does this subscriber')
     rclpy.init()
     node = rclpy.create_node('startup_bench')
     executor = SingleThreadedExecutor()
