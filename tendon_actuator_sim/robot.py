@@ -39,6 +39,13 @@ MODELS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'models')
 PULL_PREFIX = 'tendon_actuator_pull_'
 
 
+def _as_slice(ids: np.ndarray) -> Union[slice, np.ndarray]:
+    """`ids` as a slice when they are consecutive and ascending, else as they are."""
+    if len(ids) and (np.diff(ids) == 1).all():
+        return slice(int(ids[0]), int(ids[-1]) + 1)
+    return ids
+
+
 class RobotModelError(ConfigurationError):
     """A model that cannot be loaded, or that lacks a tendon an actuator names."""
 
@@ -126,6 +133,13 @@ class RobotTwin:
             self.data.qpos[:] = qpos
         mujoco.mj_forward(m, self.data)   # includes mj_step1's kinematics
         self.path_length0 = self.data.ten_length[self._ten].copy()
+        # What step() reads and writes, looked up once: mjData's arrays are fixed for its
+        # lifetime, and tendons and actuators that are consecutive ids (the usual case:
+        # the pulling actuators are appended in order) are read as a slice, a view.
+        self._ten_length, self._ten_velocity = self.data.ten_length, self.data.ten_velocity
+        self._ctrl = self.data.ctrl
+        self._ten_at = _as_slice(self._ten)
+        self._act_at = _as_slice(self._act)
         self.plant = Plant(len(self.tendons), params, dt=self.dt / self.substeps, seed=seed,
                            slack=slack, far_end=True)
         # The robot's 1-dof joints (hinge, slide), for joint states.
@@ -148,13 +162,15 @@ class RobotTwin:
 
     def step(self, duty: np.ndarray) -> None:
         """Hold `duty` (signed fraction per actuator) for one `dt`: plant and model together."""
-        m, d, ten, act, plant = self.model, self.data, self._ten, self._act, self.plant
+        m, d, plant = self.model, self.data, self.plant
+        ten, length0, ctrl, act = self._ten_at, self.path_length0, self._ctrl, self._act_at
         for _ in range(self.substeps):
             # mj_step split in two: step1 (kinematics, tendon lengths and velocities) was
             # done at the end of the previous step, so the plant sees the path as it is
-            # now; step2 applies the tension and integrates.
-            plant.step(duty, d.ten_length[ten] - self.path_length0, d.ten_velocity[ten])
-            d.ctrl[act] = plant.tension
+            # now; step2 applies the tension and integrates. (The plant copies what it is
+            # given, so the velocity may be a view.)
+            plant.step(duty, self._ten_length[ten] - length0, self._ten_velocity[ten])
+            ctrl[act] = plant.tension
             mujoco.mj_step2(m, d)
             mujoco.mj_step1(m, d)
 

@@ -59,6 +59,7 @@ class SimBackend(Backend):
         self._settings: List[Dict[str, float]] = [{} for _ in range(self.n)]
         self._out = np.zeros(self.n)
         self._boards = False
+        self._all = np.ones(self.n, dtype=bool)
 
     def open(self) -> None:
         self.plant = self._make_plant()
@@ -94,7 +95,7 @@ class SimBackend(Backend):
         # The board's loop step, on what the sensors read now and the last command it
         # got (a board applies a setpoint at its next step); its duty drives the coming
         # period, and its terms go with this reading.
-        one = np.ones(self.n, dtype=bool)
+        one = self._all
         with self._law_lock:
             if self._boards:  # only when a board closes a loop (host mode: plain duty)
                 self._out = law.step(s.load_cell_v, s.hall_angle, np.isfinite(s.hall_angle),
@@ -103,9 +104,18 @@ class SimBackend(Backend):
             board = law.tension_mode
             terms = {'p': c.p_term, 'i': c.i_term + c.transfer, 'd': c.d_term,
                      'damping': c.damping_term, 'ff': c.ff_term}
-            terms = {k: np.where(board, v, 0.0) for k, v in terms.items()}
-            multi_turn = np.where(law.observer.initialised & self._boards,
-                                  law.multi_turn_angle, np.nan)
+            # Copies (a parameter change alters the controller's arrays in place), and
+            # np.where only where some actuators are boards and some not.
+            boards = np.count_nonzero(board)
+            if boards == self.n:
+                terms = {k: v.copy() for k, v in terms.items()}
+            elif boards == 0:
+                terms = {k: np.zeros(self.n) for k in terms}
+            else:
+                terms = {k: np.where(board, v, 0.0) for k, v in terms.items()}
+            counting = law.observer.initialised & self._boards
+            multi_turn = law.multi_turn_angle if np.count_nonzero(counting) == self.n \
+                else np.where(counting, law.multi_turn_angle, np.nan)
         return SensorSample(stamp=self.plant.t, load_cell_v=s.load_cell_v,
                             hall_angle=s.hall_angle, motor_current=s.motor_current,
                             valid=self._valid, multi_turn_angle=multi_turn,
@@ -119,15 +129,14 @@ class SimBackend(Backend):
         # Duty goes to the motor at once (host mode, procedures), as a board drives it; a
         # tension setpoint reaches the board's loop at its next step (read()).
         law = self.law
-        t = self.plant.t
         with self._law_lock:
-            for i in range(self.n):
-                if duty_mode[i]:
-                    law.command_duty(i, float(duty[i]), bool(enable[i]), t)
-                else:
-                    law.command_tension(i, float(tension[i]), bool(enable[i]), t)
+            law.command_all(tension, duty, duty_mode, enable, self.plant.t)
             lim = law.duty_limit.copy()
-        direct = np.where(enable, np.clip(duty, -lim, lim), 0.0)
+        if not np.count_nonzero(duty_mode):  # all setpoints: the boards' duty drives
+            self._drive(self._out)
+            return
+        # np.minimum/np.maximum: np.clip, at a quarter of its cost.
+        direct = np.where(enable, np.minimum(np.maximum(duty, -lim), lim), 0.0)
         self._drive(np.where(duty_mode, direct, self._out))
 
     def diagnostics(self) -> List[Dict[str, str]]:

@@ -131,6 +131,23 @@ class TensionController:
         self._last_e = z.copy()
         self._last_r = z.copy()
         self._last_v = z.copy()
+        self._dt = None
+        self._derive()
+
+    def _derive(self) -> None:
+        """Arrays derived from the gains, computed when they change, not every step."""
+        self._neg_kv = -self.kv
+        self._neg_duty_limit = -self.duty_limit
+        self._neg_i_limit = -self.i_limit
+        # The separation band's setpoint part, skipped when no actuator has one.
+        self._band_rel = bool(np.any(self.i_band_rel != 0.0))
+        self._dt = None  # and those that depend on dt too, at the next update
+
+    def _derive_dt(self, dt: float) -> None:
+        self._dt = dt
+        self._tau_dt = self.d_filter + dt
+        self._ki_dt = self.ki * dt
+        self._transfer_keep = math.exp(-dt / TRANSFER_TAU)
 
     def gains(self, index: int) -> ControllerGains:
         """Return the gains of actuator `index`."""
@@ -154,6 +171,7 @@ class TensionController:
                   - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
         for name, value in changes.items():
             getattr(self, name)[j] = float(value)
+        self._derive()
         after = (self.kp[j] * self._last_e[j] + self.kff[j] * self._last_r[j]
                  - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
         if self._enabled[j]:
@@ -183,42 +201,59 @@ class TensionController:
         y = np.asarray(measured, dtype=float)
         v = np.asarray(velocity, dtype=float)
         en = np.asarray(enabled, dtype=bool)
-        rising = en & ~self._enabled
-        if rising.any():
+        if dt != self._dt:
+            self._derive_dt(dt)
+        # At a few actuators numpy's cost is per call, not per element: the law below is
+        # as few calls as it allows, with what depends only on gains and dt derived when
+        # they change (_derive), count_nonzero for any() (a quarter of its cost), and no
+        # operation reordered (the results are the same to the last bit).
+        rising = en > self._enabled   # enabled now, not before
+        any_rising = np.count_nonzero(rising) > 0
+        if any_rising:
             self._y_prev[rising] = y[rising]
             self._deriv[rising] = 0.0
             self.i_term[rising] = 0.0
             self.transfer[rising] = 0.0
         e = r - y
         # Filtered derivative of -y (backward Euler of Kd s / (1 + tau s)): no kick.
-        tau = self.d_filter
-        self._deriv = (tau * self._deriv - (y - self._y_prev)) / (tau + dt)
+        deriv = self.d_filter * self._deriv
+        deriv -= y - self._y_prev
+        deriv /= self._tau_dt
+        self._deriv = deriv
         self._y_prev = y.copy()
         self.p_term = self.kp * e
         self.ff_term = self.kff * r
-        self.d_term = self.kd * self._deriv
-        self.damping_term = -self.kv * v
-        rest = self.p_term + self.ff_term + self.d_term + self.damping_term
+        self.d_term = self.kd * deriv
+        self.damping_term = self._neg_kv * v
+        rest = self.p_term + self.ff_term
+        rest += self.d_term
+        rest += self.damping_term
         lim = self.duty_limit
-        if rising.any():
+        if any_rising:
             if track is not None:
                 want = np.asarray(track, dtype=float) - rest
                 self.i_term[rising] = want[rising]
-        # Anti-windup: integrate unless the output saturates in the error's direction.
-        self.transfer = self.transfer * math.exp(-dt / TRANSFER_TAU)
-        rest = rest + self.transfer
+        # Anti-windup: integrate unless the output saturates in the error's direction,
+        # u >= lim with e > 0 or u <= -lim with e < 0, that is sign(e) * u >= lim (lim > 0).
+        self.transfer = self.transfer * self._transfer_keep
+        rest += self.transfer
         i_old = self.i_term
-        u_old = rest + i_old
-        windup = ((u_old >= lim) & (e > 0.0)) | ((u_old <= -lim) & (e < 0.0))
+        windup = np.sign(e) * (rest + i_old) >= lim
         # Soft integral separation: the rate falls off as (i_band / e)^2 for large errors.
-        q = e / (self.i_band + self.i_band_rel * np.abs(r))
-        grow = np.where(windup, 0.0, self.ki * dt * e / (1.0 + q * q))
-        ilim = self.i_limit
-        self.i_term = np.minimum(np.maximum(i_old + grow, -ilim), ilim)
+        band = self.i_band + self.i_band_rel * np.abs(r) if self._band_rel else self.i_band
+        q = e / band
+        q *= q
+        q += 1.0
+        grow = self._ki_dt * e
+        grow /= q
+        grow[windup] = 0.0
+        grow += i_old
+        self.i_term = np.minimum(np.maximum(grow, self._neg_i_limit, out=grow), self.i_limit,
+                                 out=grow)
         self._raw = rest + self.i_term
-        u = np.minimum(np.maximum(self._raw, -lim), lim)
-        off = ~en
-        if off.any():
+        u = np.minimum(np.maximum(self._raw, self._neg_duty_limit), lim)
+        if np.count_nonzero(en) < self.n:
+            off = ~en
             u[off] = 0.0
             for arr in (self.i_term, self.transfer, self._raw, self._deriv, self.p_term,
                         self.ff_term, self.d_term, self.damping_term):

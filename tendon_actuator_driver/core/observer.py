@@ -109,23 +109,39 @@ class LengthObserver:
         a = np.asarray(hall_angle, dtype=float)
         ok = np.asarray(valid, dtype=bool)
         self._elapsed += dt
-        first = ok & ~self.initialised
-        run = ok & self.initialised
+        # Every actuator valid and initialised (the usual step): the masks below select
+        # everything, and their np.where (each costs as much as the arithmetic at a few
+        # actuators) are skipped; the results are the same.
+        steady = np.count_nonzero(ok & self.initialised) == self.n
+        if steady:
+            first = run = None
+        else:
+            first = ok > self.initialised    # valid now, not initialised before
+            run = ok & self.initialised
         elapsed = self._elapsed
         raw = a - self._prev
         step = raw - TWO_PI * np.rint((raw - self.angular_velocity * elapsed) / TWO_PI)
         if counted is not None and multi_turn is not None:
             exact = np.asarray(counted, dtype=bool) & ok
-            m = np.where(exact, np.asarray(multi_turn, dtype=float), 0.0)
-            step = np.where(exact & run, m - self._prev_multi, step)
-            self._prev_multi = np.where(exact, m, self._prev_multi)
-        step = np.where(run, step, 0.0)
+            if np.count_nonzero(exact):
+                m = np.where(exact, np.asarray(multi_turn, dtype=float), 0.0)
+                step = np.where(exact & run if run is not None else exact,
+                                m - self._prev_multi, step)
+                self._prev_multi = np.where(exact, m, self._prev_multi)
+        if run is not None:
+            step = np.where(run, step, 0.0)
         self.cumulative_angle += step
         # Backward-Euler low-pass of the rate over the time since the last reading.
         tau = self.velocity_filter
         rate = step / np.maximum(elapsed, 1e-12)
         w = self.angular_velocity
-        self.angular_velocity = np.where(run, w + elapsed / (tau + elapsed) * (rate - w), w)
+        new_w = w + elapsed / (tau + elapsed) * (rate - w)
+        if run is None:
+            self.angular_velocity = new_w
+            self._prev = a.copy()
+            self._elapsed = np.zeros(self.n)
+            return
+        self.angular_velocity = np.where(run, new_w, w)
         self._prev = np.where(ok, a, self._prev)
         self._elapsed = np.where(ok, 0.0, elapsed)
         if first.any():

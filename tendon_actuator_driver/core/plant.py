@@ -254,10 +254,13 @@ class Plant:
         damp = 1.0 + dt * col['viscous_friction'] / inertia
         self._w_gain = dt / inertia / damp          # rad/s per N m of net torque
         self._w_keep = 1.0 / damp                   # implicit viscous decay per step
+        self._w_stop = self._w_gain * self._w_keep  # rad/s one step of friction takes off
         self._kt = col['kt']
         self._ki = col['current_gain']
         self._max_duty = col['max_duty']
+        self._neg_max_duty = -self._max_duty
         self._v_over_r = col['supply_voltage'] / col['winding_resistance']
+        self._neg_v_over_r = -self._v_over_r
         self._emf_over_r = col['kt'] / col['winding_resistance']
         tau = col['current_lag']
         self._i_decay = np.exp(-dt / tau)
@@ -270,6 +273,7 @@ class Plant:
         self._r0 = col['spool_radius']
         self._a = col['radius_growth']
         self._half_a = 0.5 * col['radius_growth']
+        self._radius_slopes = np.stack([self._a, self._half_a])
         self._r_min = 0.5 * col['spool_radius']
         self.far_end = bool(far_end)
         self._k_series = 1.0 / (1.0 / col['spring_stiffness'] + 1.0 / col['tendon_stiffness'])
@@ -288,25 +292,38 @@ class Plant:
         self._i_noise = col['current_noise']
         self._lag_steps = np.rint(col['latency'] / dt).astype(np.intp)
         self._depth = int(self._lag_steps.max()) + 1
+        # One latency for all (the usual case): the delayed reading is one row of the delay
+        # line, a view; else each actuator's column is gathered from its own row.
+        self._lag = int(self._lag_steps[0]) if (self._lag_steps == self._lag_steps[0]).all() \
+            else None
         self._cols = np.arange(self.n)
+        # The sensors as one (3, n) block, rows load cell, Hall, current: reading =
+        # sensed / _sense_div + _sense_offset + noise (each row's form, with 1 and 0
+        # where a row has no gain or offset).
+        self._sense_div = np.stack([self._lc_gain, np.ones(self.n), np.ones(self.n)])
+        self._noise_scale = np.stack([self._lc_noise, self._hall_noise, self._i_noise])
+        self._zero = np.zeros(self.n)
 
-        # State.
+        # State. The delay line holds the sensed quantities (tension, spool angle,
+        # current) of the last `_depth` steps, row k % _depth being step k's; the present
+        # state is that row (views `_tension`, `_phi`, `_i`), so a step writes its
+        # results straight into the line and nothing is copied.
         z = np.zeros(self.n)
-        self._i = z.copy()
+        self._buf = np.zeros((self._depth, 3, self.n))
+        self._rows = [tuple(self._buf[r]) for r in range(self._depth)]
+        self._tension, self._phi, self._i = self._rows[0]
         self._omega = z.copy()
-        self._phi = z.copy()
         self._creep = z.copy()
         self._slack = z.copy()
-        self._tension = z.copy()
         self._r_eff = self._r0.copy()
         self._lc_offset = col['load_cell_offset'].copy()
         drawn = self._rng.random(self.n) * TWO_PI
         self._hall_zero = np.array([drawn[j] if p.hall_zero is None else p.hall_zero % TWO_PI
                                     for j, p in enumerate(plist)])
-        self._buf_tension = np.zeros((self._depth, self.n))
-        self._buf_phi = np.zeros((self._depth, self.n))
-        self._buf_i = np.zeros((self._depth, self.n))
+        self._sense_offset = np.stack([self._lc_offset, self._hall_zero, z])
         self._noise = np.zeros((_NOISE_BLOCK, 3, self.n))
+        # Work arrays of one step.
+        self._u, self._lo, self._hi = z.copy(), z.copy(), z.copy()
         self._k = 0
         self.t = 0.0
         self.reset(slack=slack)
@@ -331,6 +348,7 @@ class Plant:
             new_slack = np.broadcast_to(np.asarray(slack, dtype=float), (self.n,))[sel]
         for arr in (self._i, self._omega, self._phi, self._creep):
             arr[sel] = 0.0
+        self._creeping = bool(np.any(self._creep != 0.0))
         self._slack[sel] = new_slack
         self._r_eff[sel] = self._r0[sel]
         # A negative slack is a pre-tension: the tendon starts stretched.
@@ -338,16 +356,20 @@ class Plant:
         self._lc_offset[sel] = (self._col['load_cell_offset'][sel]
                                 + self._col['load_cell_offset_sigma'][sel]
                                 * self._rng.standard_normal(m))
-        self._buf_tension[:, sel] = self._tension[sel]
-        self._buf_phi[:, sel] = 0.0
-        self._buf_i[:, sel] = 0.0
+        self._sense_offset[0] = self._lc_offset
+        # The whole delay line: the sensors report the rest state until it has passed.
+        self._buf[:, 0, sel] = self._tension[sel]
+        self._buf[:, 1:, sel] = 0.0
         if mask is None:
             self.t = 0.0
             self._k = 0
+            self._tension, self._phi, self._i = self._rows[0]
             self._refill_noise()
 
     def _refill_noise(self) -> None:
+        # Drawn as unit normals, then scaled by each sensor's RMS noise once per block.
         self._rng.standard_normal(out=self._noise)
+        self._noise *= self._noise_scale
 
     # ------------------------------------------------------------------ dynamics
     def step(self, duty: np.ndarray, far_end_length: Optional[np.ndarray] = None,
@@ -363,69 +385,95 @@ class Plant:
             if far_end_length is None or far_end_velocity is None:
                 raise ValueError('a far-end plant needs far_end_length and far_end_velocity')
             # asarray, not broadcast_to: this runs every step, and broadcast_to costs 15 us.
-            self._far_x = np.asarray(far_end_length, dtype=float)
-            self._far_v = np.asarray(far_end_velocity, dtype=float)
-            if self._far_x.shape != (self.n,) or self._far_v.shape != (self.n,):
+            far_x = np.asarray(far_end_length, dtype=float)
+            far_v = np.asarray(far_end_velocity, dtype=float)
+            if far_x.shape != (self.n,) or far_v.shape != (self.n,):
                 raise ValueError(f'far_end_length and far_end_velocity need shape ({self.n},), '
-                                 f'got {self._far_x.shape} and {self._far_v.shape}')
+                                 f'got {far_x.shape} and {far_v.shape}')
+            # Copied: the caller may hand views of arrays it changes later (MuJoCo's data).
+            self._far_x[:] = far_x
+            self._far_v[:] = far_v
         elif far_end_length is not None or far_end_velocity is not None:
             raise ValueError('far_end_length/far_end_velocity need a plant built with '
                              'far_end=True')
-        u = np.asarray(duty, dtype=float)
-        u = np.minimum(np.maximum(u, -self._max_duty), self._max_duty)
+        # Numpy's cost at a few actuators is per call, not per element: each line below is
+        # as few ufunc calls as the equation allows, into preallocated arrays where the
+        # result is a work array, with per-actuator constants (negated limits too) derived
+        # once in __init__. Changing the order of an operation would change the last bit
+        # of the results, so none is reordered.
+        u = np.maximum(np.asarray(duty, dtype=float), self._neg_max_duty, out=self._u)
+        np.minimum(u, self._max_duty, out=u)
         omega = self._omega
+        tension0, phi0, i0 = self._tension, self._phi, self._i  # the state at step k
+        self._k += 1
+        tension, phi, current = self._rows[self._k % self._depth]  # step k + 1's row
         # Eq. 1 with the driver's voltage limit: R i + Kt w must stay within +-V.
         emf = self._emf_over_r * omega
-        i_target = np.minimum(np.maximum(self._ki * u, -self._v_over_r - emf),
-                              self._v_over_r - emf)
-        di = self._i - i_target
+        lo = np.subtract(self._neg_v_over_r, emf, out=self._lo)
+        hi = np.subtract(self._v_over_r, emf, out=self._hi)
+        i_target = np.minimum(np.maximum(self._ki * u, lo, out=lo), hi, out=hi)
+        di = i0 - i_target
         i_mean = i_target + di * self._i_avg
-        self._i = i_target + di * self._i_decay
+        np.add(i_target, np.multiply(di, self._i_decay, out=di), out=current)
         # Eqs. 2-5: torque balance at the motor shaft, load from the tendon's tension.
-        load = self._tension * self._r_eff * self._load_per_n
+        load = tension0 * self._r_eff * self._load_per_n
         coulomb = self._tc0 + self._mu * load
         w_free = (omega + self._w_gain * (self._kt * i_mean - load)) * self._w_keep
         # Coulomb friction, implicit: stick when it can stop the motor within this step.
-        stop = np.abs(w_free) - self._w_gain * self._w_keep * coulomb
-        omega = np.copysign(np.maximum(stop, 0.0), w_free)
-        self._omega = omega
-        self._phi += omega * self._dt_over_ig
-        phi = self._phi
-        # Creep: first-order towards its equilibrium elongation, solved exactly.
-        creep_eq = self._creep_c * np.maximum(self._tension - self._creep_f0, 0.0)
-        self._creep = creep_eq + (self._creep - creep_eq) * self._creep_keep
-        # Eq. 6 with slack, series compliance, winding radius and structural damping.
-        self._r_eff = np.maximum(self._r0 + self._a * phi, self._r_min)
-        stretch = phi * (self._r0 + self._half_a * phi) - self._slack - self._creep
-        rate = self._r_eff * omega * self._inv_ig
+        stop = np.abs(w_free) - self._w_stop * coulomb
+        np.copysign(np.maximum(stop, self._zero, out=stop), w_free, out=omega)
+        np.add(phi0, omega * self._dt_over_ig, out=phi)
+        # Creep: first-order towards its equilibrium elongation, solved exactly. Until a
+        # tension first exceeds the threshold the creep is exactly 0 and stays so: skipped.
+        creep = self._creep
+        excess = tension0 - self._creep_f0
+        if self._creeping or np.count_nonzero(excess <= self._zero) < self.n:
+            self._creeping = True
+            creep_eq = self._creep_c * np.maximum(excess, self._zero, out=excess)
+            np.add(creep_eq, np.multiply(np.subtract(creep, creep_eq, out=creep),
+                                         self._creep_keep, out=creep), out=creep)
+        # Eq. 6 with slack, series compliance, winding radius and structural damping; the
+        # two radii r0 + a phi (the effective one) and r0 + a/2 phi (L / phi) in one block.
+        radii = self._radius_slopes * phi
+        radii += self._r0
+        r_eff = np.maximum(radii[0], self._r_min, out=self._r_eff)
+        stretch = phi * radii[1]
+        stretch -= self._slack
+        stretch -= creep
+        rate = r_eff * omega
+        rate *= self._inv_ig
         if self.far_end:
-            stretch = stretch + self._far_x
-            rate = rate + self._far_v
-        tension = self._k_series * stretch + self._c_tendon * rate
-        self._tension = np.where(stretch > 0.0, np.maximum(tension, 0.0), 0.0)
+            stretch += self._far_x
+            rate += self._far_v
+        force = self._k_series * stretch
+        force += self._c_tendon * rate
+        # Taut: the force, never pushing; slack: none (NaN stays the slack case's 0 too).
+        np.maximum(force, self._zero, out=tension)
+        tension[~(stretch > self._zero)] = 0.0
+        self._tension, self._phi, self._i = tension, phi, current
 
-        self._k += 1
         self.t = self._k * self.dt
-        row = self._k % self._depth
-        self._buf_tension[row] = self._tension
-        self._buf_phi[row] = phi
-        self._buf_i[row] = self._i
         if self._k % _NOISE_BLOCK == 0:
             self._refill_noise()
 
     def sensors(self) -> PlantSensors:
         """Return what the sensors report now: delayed by `latency`, with noise and offsets."""
-        rows = (self._k - self._lag_steps) % self._depth
-        noise = self._noise[self._k % _NOISE_BLOCK]
-        tension = self._buf_tension[rows, self._cols]
-        phi = self._buf_phi[rows, self._cols]
-        current = self._buf_i[rows, self._cols]
-        volts = self._lc_offset + tension / self._lc_gain + self._lc_noise * noise[0]
-        counts = np.floor((self._hall_zero + phi + self._hall_noise * noise[1])
-                          * self._hall_scale)
-        hall = np.mod(counts, self._hall_levels) / self._hall_scale
-        return PlantSensors(load_cell_v=volts, hall_angle=hall,
-                            motor_current=current + self._i_noise * noise[2])
+        if self._lag is not None:
+            sensed = self._buf[(self._k - self._lag) % self._depth]
+        else:
+            rows = (self._k - self._lag_steps) % self._depth
+            sensed = self._buf[rows, :, self._cols].T
+        # Rows load cell (V), Hall (rad, before quantisation) and current (A), computed as
+        # one block: offset + value / gain + noise, as each reads.
+        out = sensed / self._sense_div
+        out += self._sense_offset
+        out += self._noise[self._k % _NOISE_BLOCK]
+        hall = out[1]
+        np.multiply(hall, self._hall_scale, out=hall)
+        np.floor(hall, out=hall)
+        np.mod(hall, self._hall_levels, out=hall)
+        np.divide(hall, self._hall_scale, out=hall)
+        return PlantSensors(load_cell_v=out[0], hall_angle=hall, motor_current=out[2])
 
     # ------------------------------------------------------------------ true state
     @property

@@ -102,6 +102,22 @@ class BoardLaw:
         self.last_command[index] = now
         self.sp_state[index] = SP_FRESH
 
+    def command_all(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
+                    enable: np.ndarray, now: float) -> None:
+        """Every actuator's command at once (arrays of n), arrived at `now` (s).
+
+        Actuator i gets `command_duty(i, duty[i], enable[i], now)` where `duty_mode[i]`,
+        else `command_tension(i, tension[i], enable[i], now)`; one call instead of n.
+        """
+        dm = np.asarray(duty_mode, dtype=bool)
+        self.tension_mode = ~dm
+        self.target = np.where(dm, self.target, np.maximum(np.asarray(tension, dtype=float),
+                                                           0.0))
+        self.duty_command = np.where(dm, np.asarray(duty, dtype=float), self.duty_command)
+        self.enable = np.array(enable, dtype=bool)
+        self.last_command[:] = now
+        self.sp_state[:] = SP_FRESH
+
     def reset(self, index: int) -> None:
         """Power-on state of one actuator: no command, no turns counted."""
         mask = np.zeros(self.n, dtype=bool)
@@ -138,54 +154,78 @@ class BoardLaw:
         command arrived within WATCHDOG_TIMEOUT_MS (it gates duty mode only; tension mode
         has the setpoint watchdog).
         """
+        # At a few actuators numpy's cost is per call: a mask that selects all or none
+        # skips its np.where (the result is the same), and `count_nonzero` stands for any().
+        n = self.n
         ok = np.asarray(valid, dtype=bool)
-        first = ok & ~self.observer.initialised
+        all_ok = np.count_nonzero(ok) == n
+        first = ok > self.observer.initialised   # valid now, not initialised before
         self.observer.update(hall_angle, ok, dt)
-        if first.any():
+        if np.count_nonzero(first):
             self._origin[first] = np.asarray(hall_angle, dtype=float)[first]
         y = self.load_cell_gain * (np.asarray(load_cell_v, dtype=float) - self.load_cell_offset)
-        self.tension = np.where(ok, y, self.tension)
-        if not self.enable.any() and not self._was_closing.any() and not self._was_closed:
+        self.tension = y if all_ok else np.where(ok, y, self.tension)
+        if not (np.count_nonzero(self.enable) or np.count_nonzero(self._was_closing)
+                or self._was_closed):
             # Nothing drives, nor did: only the turns are counted (the rest is at rest).
             self.setpoint[:] = 0.0
             self.limited[:] = False
-            self.output = np.zeros(self.n)
+            self.output = np.zeros(n)
             return self.output.copy()
 
         # Setpoint watchdog (tension mode): hold, then ramp to zero or cut.
         tm = self.tension_mode & self.enable
         late = tm & (now - self.last_command > self.hold) & (self.sp_state == SP_FRESH)
-        self.sp_state = np.where(late, np.where(self.ramp_on_timeout, SP_RAMPING, SP_CUT),
-                                 self.sp_state)
+        if np.count_nonzero(late):
+            self.sp_state = np.where(late, np.where(self.ramp_on_timeout, SP_RAMPING, SP_CUT),
+                                     self.sp_state)
         ramping = tm & (self.sp_state == SP_RAMPING)
-        done = ramping & (self.setpoint <= 0.0)
-        self.sp_state = np.where(done, SP_CUT, self.sp_state)
-        on = allowed & self.enable & np.where(self.tension_mode, self.sp_state != SP_CUT,
-                                              duty_alive)
+        any_ramping = np.count_nonzero(ramping) > 0
+        if any_ramping:
+            done = ramping & (self.setpoint <= 0.0)
+            self.sp_state = np.where(done, SP_CUT, self.sp_state)
+        all_tension = np.count_nonzero(self.tension_mode) == n
+        alive = self.sp_state != SP_CUT
+        if not all_tension:
+            alive = np.where(self.tension_mode, alive, duty_alive)
+        on = allowed & self.enable & alive
         closing = on & self.tension_mode
         # Entering tension control is bumpless: the setpoint starts at the tension.
-        entering = closing & ~self._was_closing
-        start = np.where(np.isfinite(self.tension), self.tension, 0.0).clip(0.0, None)
-        self.setpoint = np.where(entering, start, self.setpoint)
-        target = np.where(ramping, 0.0, self.target)
-        rate = np.where(ramping, np.minimum(self.timeout_ramp, self.rate_limit),
-                        self.rate_limit) * dt
-        self.setpoint = np.where(closing, self.setpoint + np.clip(target - self.setpoint,
-                                                                  -rate, rate), 0.0)
+        entering = closing > self._was_closing
+        if np.count_nonzero(entering):
+            start = np.where(np.isfinite(self.tension), self.tension, 0.0).clip(0.0, None)
+            self.setpoint = np.where(entering, start, self.setpoint)
+        if any_ramping:
+            target = np.where(ramping, 0.0, self.target)
+            rate = np.where(ramping, np.minimum(self.timeout_ramp, self.rate_limit),
+                            self.rate_limit) * dt
+        else:
+            target, rate = self.target, self.rate_limit * dt
+        # The rate-limited setpoint: np.minimum/np.maximum, which np.clip is (at a
+        # quarter of np.clip's cost).
+        moved = self.setpoint + np.minimum(np.maximum(target - self.setpoint, -rate), rate)
+        self.setpoint = moved if np.count_nonzero(closing) == n else \
+            np.where(closing, moved, 0.0)
         # A zero setpoint means relax: no duty, no integral against a slack tendon.
-        closed = closing & ok & (self.setpoint > 0.0)
-        measured = np.where(ok, self.tension, self.setpoint)
-        if closed.any() or self._was_closed:
+        closed = closing & (self.setpoint > 0.0)
+        if not all_ok:
+            closed &= ok
+        measured = self.tension if all_ok else np.where(ok, self.tension, self.setpoint)
+        any_closed = np.count_nonzero(closed) > 0
+        if any_closed or self._was_closed:
             duty = self.controller.update(self.setpoint, measured, self.observer.velocity,
                                           closed, dt)
         else:  # nothing closes, nor did: its state is clear already (it costs ~0.1 ms)
-            duty = np.zeros(self.n)
-        self._was_closed = bool(closed.any())
-        duty = np.where(self.tension_mode, duty, self.duty_command)
+            duty = np.zeros(n)
+        self._was_closed = any_closed
+        if not all_tension:
+            duty = np.where(self.tension_mode, duty, self.duty_command)
         lim = self.duty_limit
         self.limited = on & (np.abs(duty) > lim)
-        duty = np.where(on, np.clip(duty, -lim, lim), 0.0)
-        self._was_closing = closing.copy()
+        duty = np.minimum(np.maximum(duty, -lim), lim)
+        if np.count_nonzero(on) < n:
+            duty = np.where(on, duty, 0.0)
+        self._was_closing = closing
         self.output = duty
         return duty.copy()
 
