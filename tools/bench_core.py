@@ -2,9 +2,11 @@
 """Time the pure core at the sim node's load: n actuators stepped at the control rate.
 
 Prints the cost per call of Plant.step, Plant.sensors, LengthObserver.update and
-TensionController.update, and of one whole control cycle, in microseconds.
+TensionController.update, and of one whole control cycle, in microseconds, for each
+batch size asked for. Each figure is the best of 7 runs of `--steps` calls: on a shared
+host the best run is the nearest to the code's own cost (the host's load is printed).
 
-    python3 tools/bench_core.py [--n 64] [--steps 5000]
+    python3 tools/bench_core.py [--n 2 16 64] [--steps 1000]
 """
 
 from __future__ import annotations
@@ -24,9 +26,9 @@ from tendon_actuator_driver.core.plant import Plant, PlantParams  # noqa: E402
 
 
 def _per_call(fn, steps: int) -> float:
-    """Best of three runs of `steps` calls, in microseconds per call."""
+    """Best of seven runs of `steps` calls, in microseconds per call."""
     best = float('inf')
-    for _ in range(3):
+    for _ in range(7):
         t0 = time.perf_counter()
         for _ in range(steps):
             fn()
@@ -36,10 +38,19 @@ def _per_call(fn, steps: int) -> float:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--n', type=int, default=64, help='actuators (default 64)')
-    parser.add_argument('--steps', type=int, default=5000, help='calls per timing')
+    parser.add_argument('--n', type=int, nargs='+', default=[2, 16, 64],
+                        help='actuators, one table per count (default 2 16 64)')
+    parser.add_argument('--steps', type=int, default=1000, help='calls per timing run')
     args = parser.parse_args(argv)
-    n, dt = args.n, 1e-3
+    load = os.getloadavg()
+    print(f'numpy {np.__version__}, {os.cpu_count()} cores, load average {load[0]:.1f} '
+          f'{load[1]:.1f} {load[2]:.1f}')
+    for n in args.n:
+        _table(n, args.steps)
+    return 0
+
+
+def _table(n: int, steps: int, dt: float = 1e-3) -> None:
     params = PlantParams()
     plant = Plant(n, params, dt=dt, seed=0)
     observer = LengthObserver(n)
@@ -59,21 +70,20 @@ def main(argv=None) -> int:
 
     cycle()
     rows = [
-        ('Plant.step', _per_call(lambda: plant.step(duty), args.steps)),
-        ('Plant.sensors', _per_call(plant.sensors, args.steps)),
+        ('Plant.step', _per_call(lambda: plant.step(duty), steps)),
+        ('Plant.sensors', _per_call(plant.sensors, steps)),
         ('LengthObserver.update', _per_call(
-            lambda: observer.update(s.hall_angle, enabled, dt), args.steps)),
+            lambda: observer.update(s.hall_angle, enabled, dt), steps)),
         ('TensionController.update', _per_call(
             lambda: controller.update(setpoint, tension, observer.velocity, enabled, dt),
-            args.steps)),
-        ('whole cycle', _per_call(cycle, args.steps)),
+            steps)),
+        ('whole cycle', _per_call(cycle, steps)),
     ]
-    print(f'n = {n} actuators, dt = {dt * 1e3:g} ms, numpy {np.__version__}')
+    print(f'n = {n} actuators, dt = {dt * 1e3:g} ms')
     for name, us in rows:
         print(f'  {name:<26} {us:8.1f} us/call')
     obs_ctl = rows[2][1] + rows[3][1]
     print(f'  {"observer + controller":<26} {obs_ctl:8.1f} us/call')
-    return 0
 
 
 if __name__ == '__main__':

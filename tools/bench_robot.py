@@ -3,8 +3,9 @@
 
 1. Without ROS: the elbow (2 actuators) and the 16-tendon hand, each actuator under the
    node's tension controller, stepped at 1 kHz as fast as one core goes; printed as
-   simulated seconds per wall-clock second, beside the bench-only plant (fixed springs)
-   at the same actuator count.
+   simulated seconds per wall-clock second (over the whole run, per CPU second, and in
+   the run's fastest 0.1 s), beside the bench-only plant (fixed springs) at the same
+   actuator count; then the elbow's step taken apart, in microseconds per piece.
 2. The sim node pinned to one core, 1 kHz control, state at 200 Hz per actuator, every
    actuator under closed-loop control at 30 N: with the hand model (16 actuators, joint
    states at 100 Hz) and the bench-only sim with 16 actuators. From /diagnostics: control
@@ -16,6 +17,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import subprocess
@@ -52,16 +54,70 @@ def core_loop_rate(model, tendons, seconds: float, control: bool) -> tuple:
     on = np.ones(n, dtype=bool)
     setpoint = np.full(n, 30.0)
     duty = np.full(n, 30.0 * TUNED.kff)     # open loop: the feedforward's duty for 30 N
-    steps = int(seconds * 1000)
+    windows = max(1, int(seconds * 10))    # of 100 steps, 0.1 s simulated
+    fastest = math.inf
     t0, c0 = time.perf_counter(), time.process_time()
-    for _ in range(steps):
-        sensors = plant.sensors()
-        if control:
-            duty = controller.update(setpoint, sensors.load_cell_v * 100.0 - 50.0,
-                                     plant.spool_velocity * 0.004, on, 1e-3)
-        step(duty)
-    simulated = steps * 1e-3
-    return simulated / (time.perf_counter() - t0), simulated / (time.process_time() - c0)
+    for _ in range(windows):
+        w0 = time.perf_counter()
+        for _ in range(100):
+            sensors = plant.sensors()
+            if control:
+                duty = controller.update(setpoint, sensors.load_cell_v * 100.0 - 50.0,
+                                         plant.spool_velocity * 0.004, on, 1e-3)
+            step(duty)
+        fastest = min(fastest, time.perf_counter() - w0)
+    simulated = windows * 0.1
+    return (simulated / (time.perf_counter() - t0), simulated / (time.process_time() - c0),
+            0.1 / fastest)
+
+
+def elbow_pieces(calls: int = 1000) -> list:
+    """Take the elbow's loop apart: (piece, microseconds per call) for each piece.
+
+    Each is the best of 7 runs of `calls` calls in CPU time, from a state the controlled
+    loop reached.
+    """
+    import mujoco
+    from tendon_actuator_driver.core.controller import TensionController, TUNED
+    from tendon_actuator_sim.robot import RobotTwin
+    twin = RobotTwin('elbow', ['biceps', 'triceps'], seed=1, slack=0.002)
+    plant, m, d = twin.plant, twin.model, twin.data
+    controller = TensionController(2, TUNED)
+    on, setpoint = np.ones(2, dtype=bool), np.full(2, 30.0)
+
+    def loop():
+        s = plant.sensors()
+        twin.step(controller.update(setpoint, s.load_cell_v * 100.0 - 50.0,
+                                    plant.spool_velocity * 0.004, on, 1e-3))
+    for _ in range(1000):
+        loop()
+    s = plant.sensors()
+    y, v = s.load_cell_v * 100.0 - 50.0, plant.spool_velocity * 0.004
+    duty = controller.update(setpoint, y, v, on, 1e-3)
+    length = d.ten_length[0:2] - twin.path_length0
+    velocity = d.ten_velocity[0:2].copy()
+
+    def best(fn):
+        runs = []
+        for _ in range(7):
+            c0 = time.process_time()
+            for _ in range(calls):
+                fn()
+            runs.append(time.process_time() - c0)
+        return min(runs) / calls * 1e6
+    # MuJoCo is timed on a copy of the robot's state, so it does not move the twin on.
+    pieces = [('Plant.sensors', best(plant.sensors)),
+              ('TensionController.update', best(
+                  lambda: controller.update(setpoint, y, v, on, 1e-3))),
+              ('Plant.step (far end)', best(lambda: plant.step(duty, length, velocity)))]
+    d2 = mujoco.MjData(m)
+    d2.qpos[:], d2.qvel[:], d2.ctrl[:] = d.qpos, d.qvel, d.ctrl
+    mujoco.mj_forward(m, d2)
+    pieces.append(('MuJoCo mj_step2 + mj_step1', best(
+        lambda: (mujoco.mj_step2(m, d2), mujoco.mj_step1(m, d2)))))
+    pieces.append(('RobotTwin.step', best(lambda: twin.step(duty))))
+    pieces.append(('whole loop, with controller', best(loop)))
+    return pieces
 
 
 # ----------------------------------------------------------------------- 2. the node
@@ -142,18 +198,22 @@ def main() -> int:
           f'{load[2]:.1f} (other work on the host slows every figure below)')
     print('\n1. core stepping loop without ROS, 1 kHz: the step (plant, model, sensors),')
     print('   then with the tension controller on every actuator as well; simulated seconds')
-    print('   per wall-clock second, and per CPU second of this process (what a free core')
-    print('   would give)')
-    print(f'{"what":<28} {"actuators":>9} {"x real time":>11} {"(CPU)":>7} '
-          f'{"with controller":>15} {"(CPU)":>7}')
+    print('   per wall-clock second over the run, per CPU second of this process, and in')
+    print("   the run's fastest 0.1 s (the nearest to a core of its own)")
+    print(f'{"what":<28} {"actuators":>9} {"x real time":>11} {"(CPU)":>7} {"(best)":>7} '
+          f'{"with controller":>15} {"(CPU)":>7} {"(best)":>7}')
     for label, model, tendons in [('elbow twin (MuJoCo)', 'elbow', ['biceps', 'triceps']),
                                   ('bench plant (springs)', None, ['a', 'b']),
                                   ('hand16 twin (MuJoCo)', 'hand16', hand),
                                   ('bench plant (springs)', None, hand)]:
         bare = core_loop_rate(model, tendons, args.seconds, control=False)
         full = core_loop_rate(model, tendons, args.seconds, control=True)
-        print(f'{label:<28} {len(tendons):9d} {bare[0]:11.1f} {bare[1]:7.1f} '
-              f'{full[0]:15.1f} {full[1]:7.1f}', flush=True)
+        print(f'{label:<28} {len(tendons):9d} {bare[0]:11.1f} {bare[1]:7.1f} {bare[2]:7.1f} '
+              f'{full[0]:15.1f} {full[1]:7.1f} {full[2]:7.1f}', flush=True)
+    print('\n   the elbow loop by piece, us per call (best of 7 x 1000 calls, CPU time);')
+    print('   20x real time is 50 us per loop')
+    for piece, us in elbow_pieces():
+        print(f'   {piece:<34} {us:7.1f}')
     if args.no_node:
         return 0
 

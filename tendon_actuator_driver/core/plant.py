@@ -322,8 +322,6 @@ class Plant:
                                     for j, p in enumerate(plist)])
         self._sense_offset = np.stack([self._lc_offset, self._hall_zero, z])
         self._noise = np.zeros((_NOISE_BLOCK, 3, self.n))
-        # Work arrays of one step.
-        self._u, self._lo, self._hi = z.copy(), z.copy(), z.copy()
         self._k = 0
         self.t = 0.0
         self.reset(slack=slack)
@@ -397,50 +395,47 @@ class Plant:
             raise ValueError('far_end_length/far_end_velocity need a plant built with '
                              'far_end=True')
         # Numpy's cost at a few actuators is per call, not per element: each line below is
-        # as few ufunc calls as the equation allows, into preallocated arrays where the
-        # result is a work array, with per-actuator constants (negated limits too) derived
-        # once in __init__. Changing the order of an operation would change the last bit
-        # of the results, so none is reordered.
-        u = np.maximum(np.asarray(duty, dtype=float), self._neg_max_duty, out=self._u)
-        np.minimum(u, self._max_duty, out=u)
+        # as few ufunc calls as the equation allows, with per-actuator constants (negated
+        # limits too) derived once in __init__, and array operands rather than Python
+        # floats (_zero: a float operand costs a conversion per call). No operation is
+        # reordered, which would change the last bit of the results.
+        u = np.minimum(np.maximum(np.asarray(duty, dtype=float), self._neg_max_duty),
+                       self._max_duty)
         omega = self._omega
         tension0, phi0, i0 = self._tension, self._phi, self._i  # the state at step k
         self._k += 1
         tension, phi, current = self._rows[self._k % self._depth]  # step k + 1's row
         # Eq. 1 with the driver's voltage limit: R i + Kt w must stay within +-V.
         emf = self._emf_over_r * omega
-        lo = np.subtract(self._neg_v_over_r, emf, out=self._lo)
-        hi = np.subtract(self._v_over_r, emf, out=self._hi)
-        i_target = np.minimum(np.maximum(self._ki * u, lo, out=lo), hi, out=hi)
+        i_target = np.minimum(np.maximum(self._ki * u, self._neg_v_over_r - emf),
+                              self._v_over_r - emf)
         di = i0 - i_target
         i_mean = i_target + di * self._i_avg
-        np.add(i_target, np.multiply(di, self._i_decay, out=di), out=current)
+        np.add(i_target, di * self._i_decay, out=current)
         # Eqs. 2-5: torque balance at the motor shaft, load from the tendon's tension.
         load = tension0 * self._r_eff * self._load_per_n
         coulomb = self._tc0 + self._mu * load
         w_free = (omega + self._w_gain * (self._kt * i_mean - load)) * self._w_keep
         # Coulomb friction, implicit: stick when it can stop the motor within this step.
         stop = np.abs(w_free) - self._w_stop * coulomb
-        np.copysign(np.maximum(stop, self._zero, out=stop), w_free, out=omega)
+        omega = self._omega = np.copysign(np.maximum(stop, self._zero), w_free)
         np.add(phi0, omega * self._dt_over_ig, out=phi)
         # Creep: first-order towards its equilibrium elongation, solved exactly. Until a
         # tension first exceeds the threshold the creep is exactly 0 and stays so: skipped.
-        creep = self._creep
         excess = tension0 - self._creep_f0
         if self._creeping or np.count_nonzero(excess <= self._zero) < self.n:
             self._creeping = True
-            creep_eq = self._creep_c * np.maximum(excess, self._zero, out=excess)
-            np.add(creep_eq, np.multiply(np.subtract(creep, creep_eq, out=creep),
-                                         self._creep_keep, out=creep), out=creep)
+            creep_eq = self._creep_c * np.maximum(excess, self._zero)
+            self._creep = creep_eq + (self._creep - creep_eq) * self._creep_keep
         # Eq. 6 with slack, series compliance, winding radius and structural damping; the
         # two radii r0 + a phi (the effective one) and r0 + a/2 phi (L / phi) in one block.
         radii = self._radius_slopes * phi
         radii += self._r0
-        r_eff = np.maximum(radii[0], self._r_min, out=self._r_eff)
+        self._r_eff = np.maximum(radii[0], self._r_min)
         stretch = phi * radii[1]
         stretch -= self._slack
-        stretch -= creep
-        rate = r_eff * omega
+        stretch -= self._creep
+        rate = self._r_eff * omega
         rate *= self._inv_ig
         if self.far_end:
             stretch += self._far_x
