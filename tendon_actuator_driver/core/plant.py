@@ -273,7 +273,6 @@ class Plant:
         self._r0 = col['spool_radius']
         self._a = col['radius_growth']
         self._half_a = 0.5 * col['radius_growth']
-        self._radius_slopes = np.stack([self._a, self._half_a])
         self._r_min = 0.5 * col['spool_radius']
         self.far_end = bool(far_end)
         self._k_series = 1.0 / (1.0 / col['spring_stiffness'] + 1.0 / col['tendon_stiffness'])
@@ -427,12 +426,9 @@ class Plant:
             self._creeping = True
             creep_eq = self._creep_c * np.maximum(excess, self._zero)
             self._creep = creep_eq + (self._creep - creep_eq) * self._creep_keep
-        # Eq. 6 with slack, series compliance, winding radius and structural damping; the
-        # two radii r0 + a phi (the effective one) and r0 + a/2 phi (L / phi) in one block.
-        radii = self._radius_slopes * phi
-        radii += self._r0
-        self._r_eff = np.maximum(radii[0], self._r_min)
-        stretch = phi * radii[1]
+        # Eq. 6 with slack, series compliance, winding radius and structural damping.
+        self._r_eff = np.maximum(self._r0 + self._a * phi, self._r_min)
+        stretch = phi * (self._r0 + self._half_a * phi)
         stretch -= self._slack
         stretch -= self._creep
         rate = self._r_eff * omega
