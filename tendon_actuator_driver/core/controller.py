@@ -132,6 +132,7 @@ class TensionController:
         self._last_r = z.copy()
         self._last_v = z.copy()
         self._dt = None
+        self._one = np.ones(n)
         self._derive()
 
     def _derive(self) -> None:
@@ -147,7 +148,8 @@ class TensionController:
         self._dt = dt
         self._tau_dt = self.d_filter + dt
         self._ki_dt = self.ki * dt
-        self._transfer_keep = math.exp(-dt / TRANSFER_TAU)
+        # As arrays: a Python float operand costs numpy a conversion on every call.
+        self._transfer_keep = np.full(self.n, math.exp(-dt / TRANSFER_TAU))
 
     def gains(self, index: int) -> ControllerGains:
         """Return the gains of actuator `index`."""
@@ -243,7 +245,7 @@ class TensionController:
         band = self.i_band + self.i_band_rel * np.abs(r) if self._band_rel else self.i_band
         q = e / band
         q *= q
-        q += 1.0
+        q += self._one
         grow = self._ki_dt * e
         grow /= q
         grow[windup] = 0.0

@@ -83,6 +83,9 @@ class LengthObserver:
         self._prev = z.copy()
         self._prev_multi = z.copy()
         self._elapsed = z.copy()
+        # Constants as arrays: a Python float operand costs numpy a conversion per call.
+        self._two_pi = np.full(self.n, TWO_PI)
+        self._tiny = np.full(self.n, 1e-12)
 
     @property
     def length(self) -> np.ndarray:
@@ -120,7 +123,8 @@ class LengthObserver:
             run = ok & self.initialised
         elapsed = self._elapsed
         raw = a - self._prev
-        step = raw - TWO_PI * np.rint((raw - self.angular_velocity * elapsed) / TWO_PI)
+        two_pi = self._two_pi
+        step = raw - two_pi * np.rint((raw - self.angular_velocity * elapsed) / two_pi)
         if counted is not None and multi_turn is not None:
             exact = np.asarray(counted, dtype=bool) & ok
             if np.count_nonzero(exact):
@@ -133,7 +137,7 @@ class LengthObserver:
         self.cumulative_angle += step
         # Backward-Euler low-pass of the rate over the time since the last reading.
         tau = self.velocity_filter
-        rate = step / np.maximum(elapsed, 1e-12)
+        rate = step / np.maximum(elapsed, self._tiny)
         w = self.angular_velocity
         new_w = w + elapsed / (tau + elapsed) * (rate - w)
         if run is None:

@@ -59,6 +59,7 @@ class BoardLaw:
         self._was_closing = np.zeros(n, dtype=bool)
         self._origin = z.copy()
         self._was_closed = False
+        self._zero = np.zeros(n)  # an array operand: a Python float costs a conversion
 
     # ----------------------------------------------------------------- configuration
     def configure(self, index: int, values: Dict[str, float]) -> None:
@@ -207,7 +208,7 @@ class BoardLaw:
         self.setpoint = moved if np.count_nonzero(closing) == n else \
             np.where(closing, moved, 0.0)
         # A zero setpoint means relax: no duty, no integral against a slack tendon.
-        closed = closing & (self.setpoint > 0.0)
+        closed = closing & (self.setpoint > self._zero)
         if not all_ok:
             closed &= ok
         measured = self.tension if all_ok else np.where(ok, self.tension, self.setpoint)
