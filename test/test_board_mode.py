@@ -230,3 +230,26 @@ def test_setpoint_watchdog_holds_then_acts(bench, action):
         assert not b.enabled
     stream(0.05)  # setpoints again: it drives again, no stale ramp left
     assert emu.board(1).enabled and not emu.board(1).watchdog
+
+
+def test_the_boards_law_takes_every_command_at_once_as_one_at_a_time():
+    """BoardLaw.command_all (the sim's path) leaves the law as n single commands do."""
+    from tendon_actuator_driver.runtime.board_law import BoardLaw
+    tension = np.array([30.0, -5.0, 12.0, 40.0])
+    duty = np.array([0.1, -0.2, 0.3, 0.0])
+    duty_mode = np.array([False, False, True, True])
+    enable = np.array([True, True, True, False])
+    one, batch = BoardLaw(4), BoardLaw(4)
+    for law in (one, batch):   # an earlier command of the other kind
+        law.command_duty(0, 0.05, True, 0.5)
+        law.command_tension(2, 25.0, True, 0.5)
+    for i in range(4):
+        if duty_mode[i]:
+            one.command_duty(i, duty[i], enable[i], 1.0)
+        else:
+            one.command_tension(i, tension[i], enable[i], 1.0)
+    batch.command_all(tension, duty, duty_mode, enable, 1.0)
+    for name in ('tension_mode', 'target', 'duty_command', 'enable', 'last_command',
+                 'sp_state'):
+        np.testing.assert_array_equal(getattr(batch, name), getattr(one, name), err_msg=name)
+    assert batch.target[1] == 0.0 and batch.duty_command[0] == 0.05  # clamped; kept

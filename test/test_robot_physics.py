@@ -257,3 +257,24 @@ def test_a_model_with_a_shorter_timestep_is_substepped():
     # 0.2 s of fall from horizontal: about -(m g l / I) t^2 / 2 = -0.98 rad, less damping.
     assert -1.0 < runs[1e-3] < -0.8
     assert runs[2.5e-4] == pytest.approx(runs[1e-3], abs=0.01)
+
+
+def test_the_actuators_may_name_the_tendons_in_any_order():
+    """Actuators listed against the model's tendon order: the same robot, permuted.
+
+    The twin reads path lengths and writes tensions as a slice when the tendons are the
+    model's consecutive ones in order, by index otherwise; both must move the same robot.
+    """
+    duty = {'biceps': 0.2, 'triceps': 0.05}   # both taut, the forearm near horizontal
+    runs = {}
+    for order in (['biceps', 'triceps'], ['triceps', 'biceps']):
+        twin = RobotTwin('elbow', order, dt=DT, params=NOISELESS, seed=0, slack=0.001)
+        for _ in range(600):
+            twin.step(np.array([duty[t] for t in order]))
+        tension = dict(zip(order, twin.plant.tension))
+        length = dict(zip(order, twin.path_length))
+        runs[tuple(order)] = (twin.joint_positions[0], tension, length)
+    (q_a, t_a, l_a), (q_b, t_b, l_b) = runs.values()
+    assert t_a['biceps'] > 50.0 and t_a['triceps'] > 20.0
+    assert q_b == q_a
+    assert t_b == t_a and l_b == l_a
