@@ -5,7 +5,8 @@
    node's tension controller, stepped at 1 kHz as fast as one core goes; printed as
    simulated seconds per wall-clock second (over the whole run, per CPU second, and in
    the run's fastest 0.1 s), beside the bench-only plant (fixed springs) at the same
-   actuator count; then the elbow's step taken apart, in microseconds per piece.
+   actuator count; then the elbow's step taken apart, in microseconds per piece, and
+   the sim backend's cost per control cycle at 16 actuators (what the node spends in it).
 2. The sim node pinned to one core, 1 kHz control, state at 200 Hz per actuator, every
    actuator under closed-loop control at 30 N: with the hand model (16 actuators, joint
    states at 100 Hz) and the bench-only sim with 16 actuators. From /diagnostics: control
@@ -120,6 +121,46 @@ def elbow_pieces(calls: int = 1000) -> list:
     return pieces
 
 
+def backend_cycle(model, names: list, calls: int = 1000) -> float:
+    """Microseconds of one sim backend cycle, `read` + `write_commands`, in board mode.
+
+    What the sim node's loop spends in its backend per control cycle: the boards' law
+    (observer, setpoint watchdog, controller), the plant and, with `model`, the robot;
+    every actuator at 30 N, best of 7 runs of `calls` cycles in CPU time.
+    """
+    from tendon_actuator_driver.core.controller import TUNED
+    from tendon_actuator_sim.sim_backend import SimBackend
+    n = len(names)
+    if model is None:
+        backend = SimBackend(names, 1e-3, seed=1, slack=[0.002] * n)
+    else:
+        from tendon_actuator_sim.robot_backend import RobotSimBackend
+        backend = RobotSimBackend(names, 1e-3, model, names, seed=1, slack=[0.002] * n)
+    backend.open()
+    for i in range(n):
+        backend.configure_actuator(i, {
+            'kp': TUNED.kp, 'ki': TUNED.ki, 'kff': TUNED.kff, 'kv': TUNED.kv,
+            'i_limit': TUNED.i_limit, 'i_band': TUNED.i_band, 'duty_limit': 1.0,
+            'load_cell_gain': 100.0, 'load_cell_offset': 0.5, 'max_setpoint_rate': 5000.0,
+            'setpoint_hold': 0.5})
+    tension, duty = np.full(n, 30.0), np.zeros(n)
+    duty_mode, enable = np.zeros(n, dtype=bool), np.ones(n, dtype=bool)
+
+    def cycle():
+        backend.read()
+        backend.write_commands(tension, duty, duty_mode, enable)
+    for _ in range(500):
+        cycle()
+    runs = []
+    for _ in range(7):
+        c0 = time.process_time()
+        for _ in range(calls):
+            cycle()
+        runs.append(time.process_time() - c0)
+    backend.close()
+    return min(runs) / calls * 1e6
+
+
 # ----------------------------------------------------------------------- 2. the node
 def run_node(params: dict, names: list, seconds: float, core: int) -> dict:
     import rclpy
@@ -214,6 +255,10 @@ def main() -> int:
     print('   20x real time is 50 us per loop')
     for piece, us in elbow_pieces():
         print(f'   {piece:<34} {us:7.1f}')
+    print('\n   the sim backend per control cycle (read + write_commands: boards\' law, plant,')
+    print('   model), 16 actuators at 30 N, us (best of 7 x 1000 cycles, CPU time)')
+    for label, model in [('hand16 twin (MuJoCo)', 'hand16'), ('bench sim (springs)', None)]:
+        print(f'   {label:<34} {backend_cycle(model, hand):7.1f}', flush=True)
     if args.no_node:
         return 0
 
