@@ -72,6 +72,17 @@ def core_loop_rate(model, tendons, seconds: float, control: bool) -> tuple:
             0.1 / fastest)
 
 
+def best_us(fn, calls: int) -> float:
+    """Microseconds per call of `fn`: the best of 7 runs of `calls` calls, in CPU time."""
+    runs = []
+    for _ in range(7):
+        c0 = time.process_time()
+        for _ in range(calls):
+            fn()
+        runs.append(time.process_time() - c0)
+    return min(runs) / calls * 1e6
+
+
 def elbow_pieces(calls: int = 1000) -> list:
     """Take the elbow's loop apart: (piece, microseconds per call) for each piece.
 
@@ -99,13 +110,7 @@ def elbow_pieces(calls: int = 1000) -> list:
     velocity = d.ten_velocity[0:2].copy()
 
     def best(fn):
-        runs = []
-        for _ in range(7):
-            c0 = time.process_time()
-            for _ in range(calls):
-                fn()
-            runs.append(time.process_time() - c0)
-        return min(runs) / calls * 1e6
+        return best_us(fn, calls)
     # MuJoCo is timed on a copy of the robot's state, so it does not move the twin on.
     pieces = [('Plant.sensors', best(plant.sensors)),
               ('TensionController.update', best(
@@ -151,14 +156,9 @@ def backend_cycle(model, names: list, calls: int = 1000) -> float:
         backend.write_commands(tension, duty, duty_mode, enable)
     for _ in range(500):
         cycle()
-    runs = []
-    for _ in range(7):
-        c0 = time.process_time()
-        for _ in range(calls):
-            cycle()
-        runs.append(time.process_time() - c0)
+    us = best_us(cycle, calls)
     backend.close()
-    return min(runs) / calls * 1e6
+    return us
 
 
 # ----------------------------------------------------------------------- 2. the node
