@@ -155,7 +155,13 @@ def main() -> int:
     held = []
     for n in args.counts:
         a = in_process(n, args.seconds)
-        b = through_node(n, args.steps_per_actuator * n, args.spacing)
+        try:
+            b = through_node(n, args.steps_per_actuator * n, args.spacing)
+        except RuntimeError as e:  # the node never had every actuator measured and driving
+            print(f"| {n} | {len(a['fps'])} | {a['cpu'] * 100:.0f} / - | - | - | "
+                  f"{a['missed']} of {a['cycles']} / - | node not up: {e} | "
+                  f"{a['faults']} / - |", flush=True)
+            continue
         fps = ', '.join(f'{x:.0f}' for x in a['fps'].values()) + ' (' + ', '.join(
             f'{x:.0%}' for x in a['status'].values()) + ')'
         loads = list(a['load'].values())
