@@ -74,6 +74,8 @@ def test_status_group_exact_bytes():
     (0x120, (0x2800).to_bytes(32, "little"), "-2048"),  # duty mode, count 0x800
     (0x1C0, bytes(24), "24 data bytes"),
     (0x1C1, bytes(8) + b"\x01" + bytes(23), "empty slot 1 is not zero"),
+    # Group 15's slot 3 would be node 64: there is no such board (ids 1..63).
+    (0x1CF, bytes(24) + (1 << 31).to_bytes(8, "little"), "node 64, above 63"),
 ])
 def test_malformed_fd_frames(arbitration_id, data, words):
     with pytest.raises(p.MalformedFrameError, match=words):

@@ -40,25 +40,73 @@ def launch_arguments(tree):
             and getattr(n.func, 'id', '') == 'DeclareLaunchArgument'}
 
 
-def test_emulate_is_passed_to_the_driver_as_can_emulate():
+def load_with_stand_ins():
+    """The launch file's module, over minimal stand-ins of launch and launch_ros.
+
+    Not on PyPI, so not here: the stand-ins record what the file builds, which is all
+    `actuator_node` does with them (resolve arguments, make a Node).
+    """
+    import types
+
+    class Recorded:
+        def __init__(self, *args, **kwargs):
+            self.args, self.kwargs = args, kwargs
+
+    class LaunchConfiguration(Recorded):
+        def perform(self, context):
+            return context[self.args[0]]
+
+    mods = {name: types.ModuleType(name) for name in (
+        'launch', 'launch.actions', 'launch.conditions', 'launch.substitutions', 'launch_ros',
+        'launch_ros.actions', 'launch_ros.parameter_descriptions', 'launch_ros.substitutions')}
+    mods['launch'].LaunchDescription = Recorded
+    mods['launch.actions'].DeclareLaunchArgument = Recorded
+    mods['launch.actions'].OpaqueFunction = Recorded
+    mods['launch.conditions'].IfCondition = Recorded
+    mods['launch.substitutions'].LaunchConfiguration = LaunchConfiguration
+    mods['launch.substitutions'].PathJoinSubstitution = Recorded
+    mods['launch_ros.actions'].Node = Recorded
+    mods['launch_ros.parameter_descriptions'].ParameterValue = Recorded
+    mods['launch_ros.substitutions'].FindPackageShare = Recorded
+    import importlib.util
+    import sys
+    saved = {k: sys.modules.get(k) for k in mods}
+    sys.modules.update(mods)
+    try:
+        spec = importlib.util.spec_from_file_location('launch_file', LAUNCH)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                sys.modules.pop(k, None)
+            else:
+                sys.modules[k] = v
+    return module
+
+
+def test_emulate_is_passed_to_the_driver_as_can_emulate_only_when_given():
     from tendon_actuator_driver.canbus.parameters import BUS_PARAMETERS
     from tendon_actuator_sim.sim_backend import SimBackendFactory
-    tree = ast.parse(LAUNCH.read_text())
-    emulate = launch_arguments(tree)['emulate']
-    assert emulate['default_value'].value == 'false'
-    assert {e.value for e in emulate['choices'].elts} == {'true', 'false'}
-    node = next(n for n in ast.walk(tree) if isinstance(n, ast.Call)
-                and getattr(n.func, 'id', '') == 'Node' and any(
-                    kw.arg == 'executable' and isinstance(kw.value, ast.Call)
-                    for kw in n.keywords))  # the node whose executable is `backend`
-    params = next(kw.value for kw in node.keywords if kw.arg == 'parameters')
-    # The file first, then the argument: a later entry wins in launch_ros.
-    assert ast.unparse(params.elts[0]) == "LaunchConfiguration('config')"
-    given = params.elts[1]
-    assert [k.value for k in given.keys] == ['can.emulate']
-    # Typed: launch_ros would otherwise guess the type from the text.
-    assert ast.unparse(given.values[0]) == (
-        "ParameterValue(LaunchConfiguration('emulate'), value_type=bool)")
+    emulate = launch_arguments(ast.parse(LAUNCH.read_text()))['emulate']
+    assert emulate['default_value'].value == ''
+    assert {e.value for e in emulate['choices'].elts} == {'', 'true', 'false'}
+    module = load_with_stand_ins()
+
+    def parameters(value):
+        [node] = module.actuator_node({'emulate': value, 'backend': 'driver'})
+        return node.kwargs['parameters']
+    # Not given: only the file, so its can.emulate holds; the argument never turns a
+    # file meant for emulated boards onto real hardware.
+    [config] = parameters('')
+    assert config.args == ('config',)
+    for value, want in (('true', True), ('false', False)):
+        config, given = parameters(value)
+        assert config.args == ('config',)  # the file first: a later entry wins in launch_ros
+        assert list(given) == ['can.emulate']
+        # Typed: launch_ros would otherwise guess the type from the text.
+        assert given['can.emulate'].args == (want,)
+        assert given['can.emulate'].kwargs == {'value_type': bool}
     # A driver parameter, which the sim (given the same parameters) accepts and ignores.
     assert 'can.emulate' in {s.name for s in BUS_PARAMETERS}
     assert 'can.emulate' in SimBackendFactory.foreign_parameters(['a'])

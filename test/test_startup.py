@@ -58,7 +58,6 @@ def test_on_localhost_the_profile_lists_the_domain_ports_highest_id_first():
     {},
     {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'},
     {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'},
-    {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_LOCALHOST_ONLY': '1'},
 ])
 def test_beyond_localhost_the_initial_peers_are_left_to_multicast(environ):
     # A list of initial peers would replace Fast DDS' multicast announcements: other
@@ -72,6 +71,11 @@ def test_beyond_localhost_the_initial_peers_are_left_to_multicast(environ):
 def test_the_deprecated_localhost_only_still_means_localhost():
     text = discovery.wanted_profile({'ROS_LOCALHOST_ONLY': '1', 'ROS_DOMAIN_ID': '3'})
     assert peer_ports(text)[0] == spec_port(3, 31)
+    # It wins over the range, as in Jazzy's rcl (librcl: "'localhost_only' is enabled,
+    # 'automatic_discovery_range' and 'static_peers' will be ignored.").
+    assert discovery.localhost_only({'ROS_LOCALHOST_ONLY': '1',
+                                     'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'})
+    assert not discovery.localhost_only({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'})
 
 
 @pytest.mark.parametrize('environ', [

@@ -23,7 +23,9 @@ from .link import BoardLink, LINK_UP
 class CommandSchedule:
     """The command frames of the groups of `acts`: per group its counter and last setpoint.
 
-    :param acts: the backend's board links (their ``group``, ``slot``, ``location``).
+    :param acts: the backend's board links (their ``node_id``, ``index``, ``location``, and
+        ``link``, ``latched``, ``refused`` each cycle). A slot with no board goes out
+        disabled, as duty 0 (duty mode).
     :param setpoint_rate: most setpoint frames per second of a board-mode group (Hz).
     :param fd: an FD bus: SETPOINT_FD frames, one per FD group of sixteen.
     """

@@ -49,12 +49,13 @@ def metatraffic_port(domain_id: int, participant_id: int) -> int:
 def localhost_only(environ: Mapping[str, str]) -> bool:
     """True when ROS keeps discovery on this machine (the range LOCALHOST).
 
-    As rcl reads it: ROS_AUTOMATIC_DISCOVERY_RANGE, else the deprecated ROS_LOCALHOST_ONLY=1.
+    As Jazzy's rcl reads it: the deprecated ROS_LOCALHOST_ONLY=1 wins ("'localhost_only'
+    is enabled, 'automatic_discovery_range' and 'static_peers' will be ignored"), else
+    ROS_AUTOMATIC_DISCOVERY_RANGE.
     """
-    chosen = environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper()
-    if chosen:
-        return chosen == 'LOCALHOST'
-    return environ.get('ROS_LOCALHOST_ONLY', '').strip() == '1'
+    if environ.get('ROS_LOCALHOST_ONLY', '').strip() == '1':
+        return True
+    return environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper() == 'LOCALHOST'
 
 
 def profile_xml(domain_id: int, localhost: bool) -> str:

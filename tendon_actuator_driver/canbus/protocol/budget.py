@@ -3,7 +3,7 @@
 Classic and FD buses (ISO 11898-1:2015). Print one configuration's worst case, frame by
 frame::
 
-    python -m tendon_actuator_driver.canbus.protocol.budget --fd --actuators 16 \
+    python -m tendon_actuator_driver.canbus.protocol --fd --actuators 16 \
         --state-rate 1000 --location board --status group
 """
 

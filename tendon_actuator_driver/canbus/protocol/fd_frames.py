@@ -17,7 +17,7 @@ from typing import Optional, Sequence, Tuple
 from .board_frames import SetpointCommand
 from .frames import _field, _put, _put_signed, _signed, parse_status, Status
 from .wire import (CanFrame, DLC, DUTY_SCALE, duty_to_counts, FD_DLC, FD_MAX_GROUP,
-                   FD_SLOTS_PER_GROUP, MalformedFrameError, MAX_GROUP, node_of,
+                   FD_SLOTS_PER_GROUP, MalformedFrameError, MAX_GROUP, MAX_NODE_ID, node_of,
                    SETPOINT_FD_BASE, SLOTS_PER_GROUP, STATUS_BASE, STATUS_GROUP_BASE,
                    tension_to_counts)
 
@@ -147,6 +147,10 @@ def parse_status_group(group: int, data: bytes) -> StatusGroup:
                 raise MalformedFrameError(f"status group: empty slot {slot} is not zero")
             out.append(None)
             continue
+        node = node_of(group, slot)
+        if node > MAX_NODE_ID:  # group 15's slot 3 would be node 64: no such board
+            raise MalformedFrameError(f"status group: slot {slot} of group {group} is node "
+                                      f"{node}, above {MAX_NODE_ID}")
         w &= ~(1 << STATUS_GROUP_VALID_BIT)
-        out.append(parse_status(node_of(group, slot), w.to_bytes(DLC, "little")))
+        out.append(parse_status(node, w.to_bytes(DLC, "little")))
     return StatusGroup(group, tuple(out))
