@@ -159,7 +159,8 @@ class MultiBusBackend(Backend):
                     continue
                 with self._lock:
                     u = self._unopened.pop(bus, None)
-                    self._opened.append(bus)
+                    if u is not None:  # else closed meanwhile: not one of the open buses
+                        self._opened.append(bus)
                 if u is None:  # closed meanwhile: close what this opened
                     be.close()
                     return
