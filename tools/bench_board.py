@@ -144,6 +144,108 @@ def freeze(location: str, ns: str) -> dict:
             'driver': tail.strip()}
 
 
+# ------------------------------------------------------------------ boards apart
+
+PORT = 43113
+"""udp_multicast's port; the buses of `BoardsApart` take this and the ones after it."""
+RECORD = 2_000_000
+"""Command changes each boards' process keeps for the latency (bench_driver.latency)."""
+
+
+BUS_KWARGS_ENV = 'BENCH_BOARDS_BUS_KWARGS'
+"""The driver child's environment variable: JSON, python-can arguments by bus name."""
+
+
+def per_bus_from_env() -> dict:
+    """`canbus.parameters.from_parameters`'s ``per_bus`` that `BoardsApart.env` says."""
+    return {b: {'bus_kwargs': kw} for b, kw in
+            json.loads(os.environ.get(BUS_KWARGS_ENV, '{}')).items()}
+
+
+def command_columns(emulators) -> dict:
+    """The command logs of `emulators`, merged in time order, as columns (for JSON)."""
+    log = sorted((c for e in emulators for c in e.command_log()), key=lambda c: c.timestamp)
+    return {'t': [c.timestamp for c in log], 'node': [c.node_id for c in log],
+            'duty': [c.duty for c in log], 'tension': [c.tension for c in log],
+            'taken': [c.taken for c in log]}
+
+
+def boards_child(spec: str) -> int:
+    """One bus's boards on udp_multicast until SIGTERM; then their command log to a file.
+
+    `spec`: JSON of ``nodes``, ``group``, ``port``, ``seed``, ``out`` (the file).
+    """
+    from tendon_actuator_driver.canbus.emulator import ActuatorBoardEmulator
+    s = json.loads(spec)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    emu = ActuatorBoardEmulator(s['nodes'], s['group'], interface='udp_multicast',
+                                bus_kwargs={'port': s['port']}, seed=s['seed'],
+                                record_commands=RECORD)
+    with emu:
+        print('ready', flush=True)
+        stop.wait()
+    Path(s['out']).write_text(json.dumps(command_columns([emu])))
+    return 0
+
+
+class BoardsApart:
+    """The emulated boards of each bus in a process of their own, on udp_multicast.
+
+    `layout`: each actuator's bus (``<actuator>.bus``, every one named), actuator `i`
+    at node id ``i + 1``. Bus `k` (in order of first use) is group 239.74.164.<k+1>, port
+    ``PORT + k``: a udp_multicast socket takes every group's datagrams sent to its port,
+    so each bus has its own. Needs a network namespace with multicast on loopback
+    (`netns`, `reexec_in_netns`). The driver's side: ``params`` (its parameter values,
+    boards' timeouts 0.5 s as when emulating: this host stalls processes for 100 ms now
+    and then) and ``env`` (for its process: the port of each bus, which no parameter of
+    the node's says; `per_bus_from_env` reads it). ``stop()`` gives the command log.
+    """
+
+    def __init__(self, layout, state_rate: float) -> None:
+        self.buses = list(dict.fromkeys(layout))
+        self.tmp = Path(f'/tmp/bench_boards_{os.getpid()}')
+        self.tmp.mkdir(exist_ok=True)
+        self.params: dict = {'can.emulate': False, 'can.status_timeout': 0.5}
+        bus_kwargs = {}
+        self.procs = []
+        for i in range(len(layout)):
+            self.params[f'act{i}.board_watchdog_timeout'] = 0.5
+        for k, b in enumerate(self.buses):
+            group = f'239.74.164.{k + 1}'
+            self.params.update({f'can.{b}.interface': 'udp_multicast', f'can.{b}.channel': group})
+            bus_kwargs[b] = {'port': PORT + k}
+            spec = {'nodes': [i + 1 for i, x in enumerate(layout) if x == b], 'group': group,
+                    'port': PORT + k, 'seed': k, 'out': str(self.tmp / f'{b}.json')}
+            self.procs.append(subprocess.Popen(
+                [sys.executable, __file__, '--boards-child', json.dumps(spec)],
+                stdout=subprocess.PIPE, text=True, cwd=str(ROOT)))
+        self.env = {BUS_KWARGS_ENV: json.dumps(bus_kwargs)}
+        for proc in self.procs:
+            if proc.stdout.readline().strip() != 'ready':
+                self.stop()
+                raise RuntimeError('a boards\' process did not start')
+
+    @property
+    def pids(self):
+        return [p.pid for p in self.procs]
+
+    def stop(self) -> dict:
+        """Stop every boards' process; their command logs merged in time order (columns)."""
+        for proc in self.procs:
+            proc.send_signal(signal.SIGTERM)
+        cols: dict = {}
+        for b, proc in zip(self.buses, self.procs):
+            proc.wait(30)
+            f = self.tmp / f'{b}.json'
+            if f.exists():
+                for key, v in json.loads(f.read_text()).items():
+                    cols.setdefault(key, []).extend(v)
+                f.unlink()
+        order = np.argsort(cols.get('t', []), kind='stable')
+        return {key: [v[i] for i in order] for key, v in cols.items()}
+
+
 # ------------------------------------------------------------------ (c) bus
 
 def bus(n: int, state_rate: float, seconds: float = 2.0) -> dict:
@@ -191,6 +293,7 @@ def bus(n: int, state_rate: float, seconds: float = 2.0) -> dict:
 # ------------------------------------------------------------------ main
 
 def netns() -> str:
+    """A new network namespace with only loopback, multicast on it (ENVIRONMENT.md)."""
     ns = f'canlab{os.getpid()}'
     for cmd in (['ip', 'netns', 'add', ns], ['ip', 'netns', 'exec', ns, 'ip', 'link', 'set',
                                              'lo', 'up'],
@@ -200,6 +303,19 @@ def netns() -> str:
     return ns
 
 
+def reexec_in_netns(flag: str) -> int:
+    """Run this process's command again inside a new `netns`, with `flag` added.
+
+    Every process it starts is then in the namespace too. The namespace is deleted after.
+    """
+    ns = netns()
+    try:
+        return subprocess.run(['ip', 'netns', 'exec', ns, sys.executable] + sys.argv
+                              + [flag], check=False).returncode
+    finally:
+        subprocess.run(['ip', 'netns', 'del', ns], check=False)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--skip-freeze', action='store_true')
@@ -207,7 +323,10 @@ def main() -> int:
     ap.add_argument('--latency-steps', type=int, default=200)
     ap.add_argument('--board-child', help=argparse.SUPPRESS)
     ap.add_argument('--driver-child', help=argparse.SUPPRESS)
+    ap.add_argument('--boards-child', help=argparse.SUPPRESS)
     args, _ = ap.parse_known_args()
+    if args.boards_child:
+        return boards_child(args.boards_child)
     if args.board_child:
         return board_child(args.board_child)
     if args.driver_child:

@@ -273,12 +273,14 @@ def driver_child(report: str) -> int:
     from tendon_actuator_driver.main import CanBackendFactory
     from tendon_actuator_driver.runtime.node import ActuatorNode, run
 
+    from bench_board import command_columns, per_bus_from_env  # sibling
     made: dict = {}
+    per_bus = per_bus_from_env()  # boards in processes of their own: each bus's port
 
     class Factory(CanBackendFactory):
         def create(self, node, names):
             be = can_parameters.from_parameters(names, lambda k: node.get_parameter(k).value,
-                                                buses=self.buses,
+                                                buses=self.buses, per_bus=per_bus,
                                                 emulator_options={'record_commands': 2_000_000})
             made['node'], made['backend'] = node, be
             return be
@@ -304,11 +306,10 @@ def driver_child(report: str) -> int:
     out: dict = {'code': code, 'arrivals': arrivals}
     if 'backend' in made:
         be = made['backend']
-        log = sorted((c for x in getattr(be, 'buses', {'': be}).values()
-                      for c in x.emulator.command_log()), key=lambda c: c.timestamp)
-        out['commands'] = {'t': [c.timestamp for c in log], 'node': [c.node_id for c in log],
-                           'duty': [c.duty for c in log], 'tension': [c.tension for c in log],
-                           'taken': [c.taken for c in log]}
+        emulators = [x.emulator for x in getattr(be, 'buses', {'': be}).values()
+                     if x.emulator is not None]
+        if emulators:  # boards in this process; else the boards' processes keep the log
+            out['commands'] = command_columns(emulators)
     if 'loop' in made:
         c = made['loop'].counters
         out['loop'] = {'cycles': c.cycles, 'missed': c.deadlines_missed,
@@ -319,8 +320,10 @@ def driver_child(report: str) -> int:
 
 
 def yaml_params(n: int, path: Path, location: str = 'host', on: Optional[List[str]] = None,
-                state_rate: float = 100.0) -> List[str]:
-    """Write the driver's parameters file for `n` emulated actuators on buses `on`."""
+                state_rate: float = 100.0, extra: Optional[dict] = None) -> List[str]:
+    """Write the driver's parameters file for `n` emulated actuators on buses `on`.
+
+    `extra`: further parameter values, over these (`bench_board.BoardsApart.params`)."""
     import yaml
     names = [f'act{i}' for i in range(n)]
     on = on or [''] * n
@@ -333,6 +336,7 @@ def yaml_params(n: int, path: Path, location: str = 'host', on: Optional[List[st
         params[f'{name}.state_rate'] = state_rate
         params[f'{name}.control_location'] = location
         params[f'{name}.bus'] = bus
+    params.update(extra or {})
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
     return names
 
@@ -347,12 +351,16 @@ def cpu_seconds(pid: int) -> float:
 
 
 def latency(n: int, steps: int, spacing: float, location: str = 'host',
-            on: Optional[List[str]] = None, state_rate: float = 100.0) -> dict:
+            on: Optional[List[str]] = None, state_rate: float = 100.0,
+            boards=None) -> dict:
     """Setpoint latency through the driver node in its own process (see the module doc).
 
     `on`: each actuator's bus (default: all on the ``can.*`` bus); the result then has
     the latency per bus too (``by_bus``). Also the node process's CPU over the steps
     (``cpu``, fraction of one core).
+
+    `boards`: a started `bench_board.BoardsApart`, the boards out of the driver's process;
+    its processes' CPU over the steps is ``boards_cpu`` (one figure a process).
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -361,13 +369,15 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
 
     tmp = Path(tempfile.mkdtemp(prefix='bench_driver_'))
     on = on or [''] * n
-    names = yaml_params(n, tmp / 'params.yaml', location, on, state_rate)
+    names = yaml_params(n, tmp / 'params.yaml', location, on, state_rate,
+                        boards.params if boards is not None else None)
     report = tmp / 'report.json'
     log = open(tmp / 'driver.log', 'w')
     proc = subprocess.Popen([sys.executable, __file__, '--driver-child', str(report),
                              '--ros-args', '--params-file', str(tmp / 'params.yaml'),
                              '--log-level', 'warn'], stdout=log, stderr=subprocess.STDOUT,
-                            cwd=str(ROOT))
+                            cwd=str(ROOT), env=dict(os.environ, **(boards.env if boards else {})))
+    watched = boards.pids if boards is not None else []
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_driver', context=context)
@@ -400,6 +410,7 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
         level = [LOW] * n
         probe_run = Probe(steps * spacing + 1.0)
         cpu0, t0 = cpu_seconds(proc.pid), time.monotonic()
+        others0 = [cpu_seconds(p) for p in watched]
         next_at = time.monotonic()
         for k in range(steps):
             i = k % n
@@ -409,7 +420,9 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
             before = time.time()
             pubs[i].publish(Float64(data=level[i]))
             sent.append((before, time.time(), i + 1, level[i]))
-        cpu = (cpu_seconds(proc.pid) - cpu0) / (time.monotonic() - t0)
+        wall = time.monotonic() - t0
+        cpu = (cpu_seconds(proc.pid) - cpu0) / wall
+        boards_cpu = [(cpu_seconds(p) - c) / wall for p, c in zip(watched, others0)]
         time.sleep(0.2)
         probe_result = probe_run.result()
     finally:
@@ -422,7 +435,10 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         log.close()
+        commands = boards.stop() if boards is not None else None
     data = json.loads(report.read_text())
+    if commands is not None:
+        data['commands'] = commands
     t = np.array(data['commands']['t'])
     board = np.array(data['commands']['node'])
     duty = np.array(data['commands']['duty'])
@@ -461,7 +477,7 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
     where = np.array(where)
     by_bus = {b: percentiles_ms(lat[where == b]) for b in dict.fromkeys(x or 'can' for x in on)}
     return {'n': n, 'steps': len(sent), 'latency': percentiles_ms(lat), 'by_bus': by_bus,
-            'cpu': cpu,
+            'cpu': cpu, 'boards_cpu': boards_cpu,
             'to_board': percentiles_ms(np.array(applied)), 'location': location,
             'to_node': percentiles_ms(to_node[arrived]),
             'to_bus': percentiles_ms((lat - to_node)[arrived]),

@@ -21,8 +21,18 @@ one I/O thread each), state at 500 Hz, the control loop at 1 kHz. Each count is 
 Then "what one host can hold": the largest count whose node run kept its deadlines
 (under 1 % of its cycles missed) with no actuator faulted, at the load average printed.
 
+With ``--boards-apart`` (root; needs ``msgpack``) only the node run is made, and the
+emulated boards are out of the driver's process: the bench runs itself again inside a
+private network namespace with only loopback (`bench_board.reexec_in_netns`), starts the
+boards of each bus in a process of their own (`bench_board.BoardsApart`, python-can's
+``udp_multicast``, one group and port per bus), and the node gets
+``can.<bus>.interface: udp_multicast``, ``can.<bus>.channel: <group>``, ``can.emulate:
+false``. The node's CPU is then the driver's alone; the boards' processes' CPU is given
+apart (they share the host's cores with the driver). The setpoint latency runs to the
+kernel's receive stamp of the setpoint frame in the boards' process.
+
     tools/setup.sh python tools/bench_robot_bus.py [--counts 4 8 16 32] [--seconds 3]
-        [--steps-per-actuator 8] [--spacing 0.02]
+        [--steps-per-actuator 8] [--spacing 0.02] [--boards-apart]
 """
 
 from __future__ import annotations
@@ -96,11 +106,20 @@ def in_process(n: int, seconds: float) -> dict:
             'load': {b: x.budget.load for b, x in be.buses.items()}}
 
 
-def through_node(n: int, steps: int, spacing: float) -> dict:
-    """Run 2 of the module doc: `steps` setpoints, one every `spacing` s."""
-    r = latency(n, steps, spacing, location='board', on=robot_layout(n), state_rate=STATE_RATE)
+def through_node(n: int, steps: int, spacing: float, apart: bool = False) -> dict:
+    """Run 2 of the module doc: `steps` setpoints, one every `spacing` s.
+
+    `apart`: the boards in a process per bus (`bench_board.BoardsApart`).
+    """
+    boards = None
+    if apart:
+        from bench_board import BoardsApart  # sibling
+        boards = BoardsApart(robot_layout(n), STATE_RATE)
+    r = latency(n, steps, spacing, location='board', on=robot_layout(n), state_rate=STATE_RATE,
+                boards=boards)
     loop = r['loop']
     return {'by_bus': r['by_bus'], 'latency': r['latency'], 'cpu': r['cpu'],
+            'boards_cpu': r['boards_cpu'],
             'missing': r['missing'], 'steps': r['steps'], 'cycles': loop['cycles'],
             'missed': loop['missed'], 'faults': loop['faults_latched'], 'log': r['log']}
 
@@ -125,55 +144,75 @@ def print_fd_budget() -> None:
         print(f'  state {rate:g} Hz: ' + '; '.join(cells))
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    ap.add_argument('--counts', type=int, nargs='+', default=[4, 8, 16, 32])
-    ap.add_argument('--seconds', type=float, default=3.0,
-                    help='length of each in-process run (s)')
-    ap.add_argument('--steps-per-actuator', type=int, default=8,
-                    help='setpoint steps per actuator in each node run')
-    ap.add_argument('--spacing', type=float, default=0.02,
-                    help='time between setpoint publications (s)')
-    args = ap.parse_args()
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ.setdefault('ROS_DOMAIN_ID', str(101 + os.getpid() % 100))
-    sys.setswitchinterval(1e-4)  # as the driver's entry point does
-    print(f'host: {os.cpu_count()} CPUs, load average {loadavg()} (other users\' work '
-          'included)')
-    print(f'board mode, state {STATE_RATE:g} Hz, loop {RATE:g} Hz, {BOARD_PER_BUS} actuators '
-          'per 1 Mbit/s bus; in-process runs '
-          f'{args.seconds:g} s at {HOLD:g} N; node runs {args.steps_per_actuator} steps per '
-          f'actuator, one every {args.spacing * 1e3:g} ms')
-    print()
-    print_fd_budget()
-    print()
-    print('| actuators | buses | CPU, in-process / node (% of one core) | frames/s per bus, '
+def worst_case_loads(n: int) -> List[float]:
+    """The worst-case load of each bus of `n` actuators, by the driver's bus budget."""
+    names = [f'act{i}' for i in range(n)]
+    be = emulated_backend(names, robot_layout(n), 'board', STATE_RATE)
+    return [x.budget.load for x in be.buses.values()]
+
+
+def load_text(loads: List[float]) -> str:
+    if len(loads) > 1 and len(set(round(x, 3) for x in loads)) == 1:
+        return f'{loads[0]:.0%} each'
+    return ', '.join(f'{x:.0%}' for x in loads)
+
+
+def latency_text(b: dict) -> str:
+    """A node run's setpoint latency p50 / p99 per bus (ms), and the steps not found."""
+    lat = ', '.join(f'{x["p50"]:.1f} / {x["p99"]:.1f}' for x in b['by_bus'].values())
+    return lat + (f" ({b['missing']} of {b['steps']} steps not found)" if b['missing'] else '')
+
+
+def kept(b: dict) -> bool:
+    """A node run kept its deadlines (under `KEPT` of its cycles missed), no fault."""
+    return b['missed'] < KEPT * max(b['cycles'], 1) and not b['faults']
+
+
+def node_run(n: int, args) -> dict:
+    """The node run of `n` actuators; ``{'error': ...}`` if the node never came up."""
+    try:
+        return through_node(n, args.steps_per_actuator * n, args.spacing, args.boards_apart)
+    except RuntimeError as e:  # the node never had every actuator measured and driving
+        return {'error': str(e)}
+
+
+APART_HEADER = ('| actuators | buses | node CPU, driver alone (% of one core) | boards\' '
+                'processes CPU, sum (per process) | worst-case load per bus | deadlines '
+                'missed | setpoint latency p50 / p99 per bus (ms) | faults |')
+
+
+def apart_row(n: int, b: dict) -> str:
+    """A table row of ``--boards-apart``: the node run `b` of `n` actuators."""
+    buses = len(set(robot_layout(n)))
+    if 'error' in b:
+        return f"| {n} | {buses} | - | - | - | - | node not up: {b['error']} | - |"
+    per = ', '.join(f'{x * 100:.0f}' for x in b['boards_cpu'])
+    return (f"| {n} | {buses} | {b['cpu'] * 100:.0f} | {sum(b['boards_cpu']) * 100:.0f} "
+            f"({per}) | {load_text(worst_case_loads(n))} | {b['missed']} of {b['cycles']} | "
+            f"{latency_text(b)} | {b['faults']} |")
+
+
+HEADER = ('| actuators | buses | CPU, in-process / node (% of one core) | frames/s per bus, '
           'measured (status received, % of 500 Hz) | worst-case load per bus | deadlines '
           'missed, in-process / node | setpoint latency p50 / p99 per bus (ms) | faults, '
           'in-process / node |')
-    print('|---|---|---|---|---|---|---|---|')
-    held = []
-    for n in args.counts:
-        a = in_process(n, args.seconds)
-        try:
-            b = through_node(n, args.steps_per_actuator * n, args.spacing)
-        except RuntimeError as e:  # the node never had every actuator measured and driving
-            print(f"| {n} | {len(a['fps'])} | {a['cpu'] * 100:.0f} / - | - | - | "
-                  f"{a['missed']} of {a['cycles']} / - | node not up: {e} | "
-                  f"{a['faults']} / - |", flush=True)
-            continue
-        fps = ', '.join(f'{x:.0f}' for x in a['fps'].values()) + ' (' + ', '.join(
-            f'{x:.0%}' for x in a['status'].values()) + ')'
-        loads = list(a['load'].values())
-        load = (f'{loads[0]:.0%} each' if len(set(round(x, 3) for x in loads)) == 1
-                and len(loads) > 1 else ', '.join(f'{x:.0%}' for x in loads))
-        lat = ', '.join(f'{x["p50"]:.1f} / {x["p99"]:.1f}' for x in b['by_bus'].values())
-        missing = f" ({b['missing']} of {b['steps']} steps not found)" if b['missing'] else ''
-        print(f"| {n} | {len(a['fps'])} | {a['cpu'] * 100:.0f} / {b['cpu'] * 100:.0f} | "
-              f"{fps} | {load} | {a['missed']} of {a['cycles']} / {b['missed']} of "
-              f"{b['cycles']} | {lat}{missing} | {a['faults']} / {b['faults']} |", flush=True)
-        if b['missed'] < KEPT * max(b['cycles'], 1) and not b['faults']:
-            held.append(n)
+
+
+def row(n: int, a: dict, b: dict) -> str:
+    """A table row: the in-process run `a` and the node run `b` of `n` actuators."""
+    if 'error' in b:
+        return (f"| {n} | {len(a['fps'])} | {a['cpu'] * 100:.0f} / - | - | - | "
+                f"{a['missed']} of {a['cycles']} / - | node not up: {b['error']} | "
+                f"{a['faults']} / - |")
+    fps = ', '.join(f'{x:.0f}' for x in a['fps'].values()) + ' (' + ', '.join(
+        f'{x:.0%}' for x in a['status'].values()) + ')'
+    load = load_text(list(a['load'].values()))
+    return (f"| {n} | {len(a['fps'])} | {a['cpu'] * 100:.0f} / {b['cpu'] * 100:.0f} | "
+            f"{fps} | {load} | {a['missed']} of {a['cycles']} / {b['missed']} of "
+            f"{b['cycles']} | {latency_text(b)} | {a['faults']} / {b['faults']} |")
+
+
+def verdict(args, held: List[int]) -> int:
     print()
     print(f'load average at the end: {loadavg()}')
     if held:
@@ -187,6 +226,52 @@ def main() -> int:
               f'even {min(args.counts)}: the host, not the buses (each within its budget), '
               'is the limit here.')
     return 0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--counts', type=int, nargs='+', default=[4, 8, 16, 32])
+    ap.add_argument('--seconds', type=float, default=3.0,
+                    help='length of each in-process run (s)')
+    ap.add_argument('--steps-per-actuator', type=int, default=8,
+                    help='setpoint steps per actuator in each node run')
+    ap.add_argument('--spacing', type=float, default=0.02,
+                    help='time between setpoint publications (s)')
+    ap.add_argument('--boards-apart', action='store_true',
+                    help='node runs only, the boards of each bus in a process of their own '
+                    '(root)')
+    ap.add_argument('--in-netns', action='store_true', help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.boards_apart and not args.in_netns:
+        from bench_board import reexec_in_netns  # sibling
+        return reexec_in_netns('--in-netns')
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(101 + os.getpid() % 100))
+    sys.setswitchinterval(1e-4)  # as the driver's entry point does
+    print(f'host: {os.cpu_count()} CPUs, load average {loadavg()} (other users\' work '
+          'included)')
+    print(f'board mode, state {STATE_RATE:g} Hz, loop {RATE:g} Hz, {BOARD_PER_BUS} actuators '
+          'per 1 Mbit/s bus; in-process runs '
+          f'{args.seconds:g} s at {HOLD:g} N; node runs {args.steps_per_actuator} steps per '
+          f'actuator, one every {args.spacing * 1e3:g} ms')
+    print()
+    if args.boards_apart:
+        print('boards apart: the driver node in one process, the boards of each bus in '
+              'another (udp_multicast in a network namespace with only loopback); '
+              'no in-process runs')
+    else:
+        print_fd_budget()
+    print()
+    print(APART_HEADER if args.boards_apart else HEADER)
+    print('|---|---|---|---|---|---|---|---|')
+    held = []
+    for n in args.counts:
+        a = None if args.boards_apart else in_process(n, args.seconds)
+        b = node_run(n, args)
+        print(apart_row(n, b) if a is None else row(n, a, b), flush=True)
+        if 'error' not in b and kept(b):
+            held.append(n)
+    return verdict(args, held)
 
 
 if __name__ == '__main__':
