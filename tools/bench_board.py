@@ -242,6 +242,10 @@ class BoardsApart:
                 for key, v in json.loads(f.read_text()).items():
                     cols.setdefault(key, []).extend(v)
                 f.unlink()
+        try:
+            self.tmp.rmdir()
+        except OSError:  # a file a process left (it did not stop as asked), kept to read
+            pass
         order = np.argsort(cols.get('t', []), kind='stable')
         return {key: [v[i] for i in order] for key, v in cols.items()}
 

@@ -323,7 +323,8 @@ def yaml_params(n: int, path: Path, location: str = 'host', on: Optional[List[st
                 state_rate: float = 100.0, extra: Optional[dict] = None) -> List[str]:
     """Write the driver's parameters file for `n` emulated actuators on buses `on`.
 
-    `extra`: further parameter values, over these (`bench_board.BoardsApart.params`)."""
+    `extra`: further parameter values, over these (`bench_board.BoardsApart.params`).
+    """
     import yaml
     names = [f'act{i}' for i in range(n)]
     on = on or [''] * n
