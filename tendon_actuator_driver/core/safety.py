@@ -47,6 +47,8 @@ PROCEDURES = {'calibration': MODE_OPEN_LOOP, 'pretension': MODE_PRETENSION,
               'tare': MODE_TARE}
 #: Modes in which the motor may be powered.
 DRIVING_MODES = (MODE_TENSION, MODE_OPEN_LOOP, MODE_PRETENSION)
+#: The same as a table indexed by mode (`np.isin` costs ~30 us a call; this ~1 us).
+_DRIVES = np.isin(np.arange(max(MODE_NAMES) + 1), DRIVING_MODES)
 #: Where each procedure may start from.
 _START_MODES = {'calibration': (MODE_DISABLED,),
                 'pretension': (MODE_DISABLED, MODE_TENSION),
@@ -104,7 +106,7 @@ class SafetyStateMachine:
     # ------------------------------------------------------------- queries
     def driving(self) -> np.ndarray:
         """Which motors may be powered now."""
-        return (np.isin(self.mode, DRIVING_MODES) & (self.faults == 0)) & self.active
+        return (_DRIVES[self.mode] & (self.faults == 0)) & self.active
 
     def valid(self, ticket: Ticket) -> bool:
         """True while `ticket`'s procedure may go on."""
