@@ -73,6 +73,17 @@ class NodeProcess:
             print(f'--- output of {" ".join(self.cmd)}:\n{self.output()}')
 
 
+def one_line_refusal(code, out, *words):
+    """Exit 2, no traceback, one configuration-error line holding every one of `words`."""
+    assert code == 2, out
+    assert 'Traceback' not in out, out
+    lines = [line for line in out.splitlines() if 'configuration error' in line]
+    assert len(lines) == 1, out
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
 def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT,
                  timeout: float = 10.0) -> int:
     """Signal a process and wait for it (SIGKILL after `timeout` s); its exit code.

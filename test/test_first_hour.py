@@ -15,7 +15,8 @@ import subprocess
 
 import pytest
 import yaml
-from conftest import ROOT, StateWatcher, executable, get_params, set_params
+from conftest import (ROOT, StateWatcher, executable, get_params, one_line_refusal,
+                      set_params)
 
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
@@ -52,17 +53,6 @@ def params_file(tmp_path, values, name='params.yaml') -> str:
     path = tmp_path / name
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': values}}))
     return str(path)
-
-
-def one_line_refusal(code, out, *words):
-    """Exit 2, no traceback, one configuration-error line holding every one of `words`."""
-    assert code == 2, out
-    assert 'Traceback' not in out, out
-    lines = [line for line in out.splitlines() if 'configuration error' in line]
-    assert len(lines) == 1, out
-    for w in words:
-        assert w in lines[0], lines[0]
-    return lines[0]
 
 
 GOOD = {'actuators': ['biceps'], 'sim.seed': 1}

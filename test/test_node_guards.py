@@ -14,7 +14,8 @@ import time
 
 import pytest
 import yaml
-from conftest import ROOT, StateWatcher, executable, get_params, set_params, stop_process
+from conftest import (ROOT, StateWatcher, executable, get_params, one_line_refusal,
+                      set_params, stop_process)
 
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
@@ -152,12 +153,7 @@ def test_a_bad_file_value_refuses_to_start_with_one_line(tmp_path, section, valu
     """The value (or key) `values` in `section`, beside good ones: exit 2, one clear line."""
     sections = {'/**': {**BASE, **values}} if section == '/**' else {'/**': BASE, section: values}
     code, out = start_from(tmp_path, sections)
-    assert code == 2, out
-    assert 'Traceback' not in out, out
-    lines = [line for line in out.splitlines() if 'configuration error' in line]
-    assert len(lines) == 1, out
-    for w in words:
-        assert w in lines[0], lines[0]
+    one_line_refusal(code, out, *words)
 
 
 def test_the_other_backends_keys_are_accepted_and_other_nodes_keys_ignored(
@@ -323,11 +319,7 @@ BUSES = {**BASE, 'can': {'buses': ['can0'], 'emulate': True,
 def test_a_misspelt_driver_key_is_refused_by_the_sim_as_by_the_driver(tmp_path, exe, bad,
                                                                       words):
     code, out = start_from(tmp_path, {'/**': {**BUSES, **bad}}, exe)
-    assert code == 2, out
-    lines = [line for line in out.splitlines() if 'configuration error' in line]
-    assert len(lines) == 1, out
-    for w in words:
-        assert w in lines[0], lines[0]
+    one_line_refusal(code, out, *words)
 
 
 def test_the_driver_keys_of_named_buses_are_accepted_by_the_sim(tmp_path, node_process,
