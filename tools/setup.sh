@@ -2,7 +2,8 @@
 # Prepare everything on a fresh machine, then run a command in the prepared environment.
 #
 #   tools/setup.sh                 set up only (venv, ROS, build)
-#   tools/setup.sh lock            re-resolve tools/requirements*.in into tools/requirements.lock
+#   tools/setup.sh lock            resolve tools/requirements*.in into tools/requirements.lock,
+#                                  keeping the versions already locked (--upgrade: newest)
 #   tools/setup.sh run EXE [ARGS]  like `ros2 run tendon_actuator EXE ARGS`
 #   tools/setup.sh test [ARGS]     the test suite (pytest ARGS)
 #   tools/setup.sh CMD [ARGS]      any command, with the workspace sourced
@@ -37,13 +38,22 @@ WHEELS_PYTHON=$(command -v python3.11 || command -v python3)
 
 if [ "${1:-}" = lock ]; then
   # Resolve the .in files in an empty venv (nothing installed is reused) and pin every
-  # distribution pip chose, with the sha256 of its file.
+  # distribution pip chose, with the sha256 of its file. Every version already in the lock
+  # is kept (a constraint) unless `lock --upgrade`: adding a package then adds it and what
+  # it needs, and moves nothing else, as pip-compile does without --upgrade.
   tmp=$(mktemp -d)
   trap 'rm -rf "$tmp"' EXIT
-  log "resolving $ROS_IN and $REQ_IN (a minute or two)"
+  keep=()
+  if [ "${2:-}" != --upgrade ] && [ -f "$LOCK" ]; then
+    grep -v '^#' "$LOCK" | sed 's/ --hash=.*//' > "$tmp/keep.txt"
+    keep=(-c "$tmp/keep.txt")
+    log "resolving $ROS_IN and $REQ_IN, keeping the locked versions (a minute or two)"
+  else
+    log "resolving $ROS_IN and $REQ_IN at their newest versions (a minute or two)"
+  fi
   "$WHEELS_PYTHON" -m venv "$tmp/venv"
   pip_quiet "$tmp/venv/bin/pip" install --quiet --disable-pip-version-check --dry-run \
-    --ignore-installed --report "$tmp/report.json" -r "$ROS_IN" -r "$REQ_IN" \
+    --ignore-installed --report "$tmp/report.json" -r "$ROS_IN" -r "$REQ_IN" "${keep[@]}" \
     || { log "pip could not resolve the requirements"; exit 1; }
   "$tmp/venv/bin/python" tools/lock_requirements.py "$tmp/report.json" "$inputs_sha1" \
     > "$tmp/lock" || exit 1
