@@ -173,6 +173,20 @@ class EmulatedBoard:
         self.cmd_counter[group_key] = counter
 
 
+def board_ranges(fd: bool, overrides: Optional[Mapping[int, Tuple[float, float, float]]] = None
+                 ) -> Dict[int, Tuple[float, float, float]]:
+    """Accepted range and power-on value per key of a board on a classic or an FD bus.
+
+    A classic-only board takes FRAME_FORMAT 0 only (it cannot send an FD frame): 1 and 2
+    are OUT_OF_RANGE. `overrides` replace the document's ranges (a board that disagrees).
+    """
+    ranges = {int(k): v for k, v in p.CONFIG_RANGES.items()}
+    if not fd:
+        ranges[int(p.ConfigKey.FRAME_FORMAT)] = (0.0, 0.0, 0.0)
+    ranges.update({int(k): v for k, v in (overrides or {}).items()})
+    return ranges
+
+
 def settings_of(config: Mapping[int, float]) -> Dict[str, float]:
     """Wire-unit configuration -> the SI settings `BoardLaw.configure` takes."""
     out = {}
@@ -218,7 +232,8 @@ def answer_config(b: EmulatedBoard, w: p.ConfigWrite, now: float,
     key = w.key
     if key == p.ConfigKey.COMMIT:
         want = w.value
-        if math.isfinite(want) and want == len(b.staged):
+        # COMMIT 0 applies nothing: it cannot make a board CONFIGURED on power-on limits.
+        if math.isfinite(want) and want == len(b.staged) and (want > 0 or b.configured):
             changed = dict(b.staged)
             b.config.update(changed)
             b.staged = {}

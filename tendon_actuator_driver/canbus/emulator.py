@@ -39,8 +39,9 @@ import can
 import numpy as np
 
 from . import protocol as p
-from .board_state import (answer_config, BoardSnapshot, CommandChange,  # noqa: F401
-                          EmulatedBoard, FAULT_REPEAT, settings_of, status_on_wire)
+from .board_state import (answer_config, board_ranges, BoardSnapshot,  # noqa: F401
+                          CommandChange, EmulatedBoard, FAULT_REPEAT, settings_of,
+                          status_on_wire)
 from ..core.plant import Plant, PlantParams
 from ..runtime.board_law import BoardLaw
 
@@ -107,8 +108,7 @@ class ActuatorBoardEmulator:
         self.protocol = int(protocol)
         self.conventions = int(conventions)
         self.serial_base = int(serial_base)
-        self.ranges = {int(k): v for k, v in p.CONFIG_RANGES.items()}
-        self.ranges.update({int(k): v for k, v in (config_ranges or {}).items()})
+        self.ranges = board_ranges(bool(fd), config_ranges)
         self._overcurrent_ticks = max(1, int(round(overcurrent_time / dt)))
         if plant is None:
             plant = Plant(len(ids), params if params is not None else PlantParams(), dt=dt,
@@ -454,8 +454,8 @@ class ActuatorBoardEmulator:
                  | (p.StatusFlag.LIMIT if b.limited else 0)
                  | (p.StatusFlag.TENSION if law.tension_mode[i] else 0))
         hall = float(s.hall_angle[i])
-        if math.isfinite(hall) and law.observer.initialised[i]:
-            # Turns and angle of one count of the multi-turn angle, so that they agree.
+        if law.observer.initialised[i]:
+            # One count of the multi-turn angle, so that they agree (held on a Hall error).
             total = int(round(float(law.multi_turn_angle[i]) / p.HALL_RAD_PER_COUNT))
             hall_counts, turns = total % p.HALL_COUNTS, total // p.HALL_COUNTS
         else:
