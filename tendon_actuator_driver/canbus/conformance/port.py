@@ -9,6 +9,7 @@ every 10 ms, as the driver's keepalive does.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, List, Optional
@@ -61,6 +62,8 @@ class BoardPort:
         self.stream: Optional[Command] = None
         self.counter = 0
         """The counter of the next command frame sent."""
+        self.last_command_at = -math.inf
+        """When the last command frame was sent (s, monotonic)."""
         self._next_stream = 0.0
 
     # ------------------------------------------------------------------ sending
@@ -102,6 +105,7 @@ class BoardPort:
         """Send `cmd` in the next command frame (its counter advances by one)."""
         t = self.send(self.command_frame(cmd))
         self.counter = (self.counter + 1) & 0xFF
+        self.last_command_at = t
         return t
 
     # ------------------------------------------------------------------ receiving

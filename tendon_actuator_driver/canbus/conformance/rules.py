@@ -156,9 +156,12 @@ def summary(outcomes: List[Outcome]) -> str:
 
 
 def settings(frame_format: Optional[int]) -> Dict[int, float]:
-    """The configuration the tool commits, in wire units: the power-on values (zero gains:
-    a tension slot's duty stays 0), with DUTY_LIMIT 0.1, the watchdogs, CONTROL and
-    heartbeat at the times above, SP_ACTION CUT; FRAME_FORMAT only on an FD bus."""
+    """Return the configuration the tool commits, in wire units.
+
+    The power-on values (zero gains: a tension slot's duty stays 0), with DUTY_LIMIT 0.1,
+    the watchdogs, CONTROL and heartbeat at the times above, SP_ACTION CUT; FRAME_FORMAT
+    only on an FD bus.
+    """
     out = {int(k): v[2] for k, v in p.CONFIG_RANGES.items() if k != K.FRAME_FORMAT}
     out.update({int(K.DUTY_LIMIT): 0.1, int(K.WATCHDOG_TIMEOUT_MS): WATCHDOG_MS,
                 int(K.HEARTBEAT_PERIOD_MS): HEARTBEAT_MS, int(K.STATUS_PERIOD_US): 1000.0,

@@ -16,7 +16,8 @@ from typing import Callable, Dict, List, Optional
 from .. import protocol as p
 from .port import BoardPort, Command, Rx
 from .rules import (counter_gaps, FAIL, HOLD_MS, judge, Outcome, power_on_values,
-                    QUIET_NAN, RULE_NAMES, RULES, same_f32, settings, skip, state_agrees, WATCHDOG_MS)
+                    QUIET_NAN, RULE_NAMES, RULES, same_f32, settings, skip, state_agrees,
+                    WATCHDOG_MS)
 
 K = p.ConfigKey
 F = p.FrameKind
@@ -247,12 +248,10 @@ class Conformance:
         self.add(judge(rule, not wrong, "; ".join(wrong) or f"{len(want)} settings"))
 
     # ------------------------------------------------------------------ commands
-    def stop_stream(self, disable: bool = False) -> float:
-        """Stop the command stream (with one disabling frame if `disable`)."""
-        cmd, self.port.stream = self.port.stream, None
-        if disable and cmd is not None:
-            return self.port.command(Command(cmd.tension, cmd.duty, False))
-        return time.monotonic()
+    def stop_stream(self) -> float:
+        """Stop the command stream; return when its last frame was sent (s, monotonic)."""
+        self.port.stream = None
+        return self.port.last_command_at
 
     def commands(self) -> None:
         port = self.port
@@ -276,20 +275,21 @@ class Conformance:
                        f"WATCHDOG {dt:.0f} ms after the last setpoint (hold {HOLD_MS:g} ms)"
                        + ("" if ok or st_rx is None else ", still ENABLED")))
         frame = port.command_frame(Command(0.0, None, True))
-        other = (port.slot + 1) % p.SLOTS_PER_GROUP
-        word = int.from_bytes(frame.data, "little")
-        word = (word & ~(0xFFF << 12 * other)) | (0x800 << 12 * other) | 1 << (52 + other)
-        if not port.fd:
-            port.send_raw(frame.arbitration_id, word.to_bytes(8, "little"))
-            mark = port.mark()
-            port.pump(0.06)
-            sts = [r.frame for r in port.frames(F.STATUS, mark) if r.frame is not None]
-            self.add(judge("malformed-setpoint-ignored", bool(sts) and all(
-                s.flags & S.WATCHDOG and not s.flags & S.ENABLED for s in sts),
-                f"{len(sts)} STATUS after it, WATCHDOG kept in "
-                f"{sum(bool(s.flags & S.WATCHDOG) for s in sts)}"))
-        else:
-            self.add(skip("malformed-setpoint-ignored", "an FD bus: no SETPOINT_CMD"))
+        if port.fd:  # SETPOINT_FD: slot s is 14 bits at 14 s, duty_mode its bit 13
+            other, width, mode_bit = (port.fd_slot + 1) % p.FD_SLOTS_PER_GROUP, 14, 13
+        else:  # SETPOINT_CMD: value s at 12 s, duty_mode s at bit 52 + s
+            other, width, mode_bit = (port.slot + 1) % p.SLOTS_PER_GROUP, 12, None
+        word = int.from_bytes(frame.data, "little") & ~(0xFFF << width * other)
+        word |= 0x800 << width * other
+        word |= 1 << (width * other + mode_bit if mode_bit else 52 + other)
+        port.send_raw(frame.arbitration_id, word.to_bytes(len(frame.data), "little"), frame.fd)
+        mark = port.mark()
+        port.pump(0.06)
+        sts = [r.frame for r in port.frames(F.STATUS, mark) if r.frame is not None]
+        self.add(judge("malformed-setpoint-ignored", bool(sts) and all(
+            s.flags & S.WATCHDOG and not s.flags & S.ENABLED for s in sts),
+            f"{len(sts)} STATUS after it, WATCHDOG kept in "
+            f"{sum(bool(s.flags & S.WATCHDOG) for s in sts)}"))
         port.stream = Command(0.0, None, True)
         st = self.status(lambda s: bool(s.flags & S.ENABLED and not s.flags & S.WATCHDOG),
                          0.05)
@@ -414,7 +414,8 @@ class Conformance:
         uptime = hb.frame.uptime_ms if hb else None
         mark = port.mark()
         reset()
-        ident = port.pump(self.event_wait + self.tol, since=mark, until=lambda r: r.kind == F.IDENTITY)
+        ident = port.pump(self.event_wait + self.tol, since=mark,
+                          until=lambda r: r.kind == F.IDENTITY)
         port.pump(0.25 + self.tol)
         if ident is None:
             for name in names:
