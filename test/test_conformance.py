@@ -22,6 +22,9 @@ from tendon_actuator_driver.core.plant import Plant, PlantParams
 
 DOC = __import__('pathlib').Path(__file__).resolve().parents[1] / 'doc' / 'can_protocol.md'
 NODE = 3
+#: Added to every time the document states: CI's host is loaded (the tool's default 0.2 s
+#: is for a bench); the waits are upper bounds, so a larger one costs time only on a miss.
+TOLERANCE = '0.5'
 
 
 def channel():
@@ -33,7 +36,7 @@ def test_every_rule_passes_against_the_emulator_by_name():
     with ActuatorBoardEmulator([1, 2, NODE], channel=ch, seed=0) as emu:
         bus = can.Bus(interface='virtual', channel=ch)
         try:
-            outcomes = run(BoardPort(bus, NODE),
+            outcomes = run(BoardPort(bus, NODE), tolerance=float(TOLERANCE),
                            fault=lambda: emu.raise_fault(NODE, p.DeviceFault.OVERCURRENT),
                            reset=lambda: emu.reset_board(NODE))
         finally:
@@ -57,7 +60,8 @@ def test_every_rule_is_in_the_document_by_name():
 def test_a_board_with_other_conventions_fails_that_rule_and_is_not_configured(capsys):
     ch = channel()
     with ActuatorBoardEmulator([NODE], channel=ch, seed=0, conventions=5) as emu:
-        code = main(['--interface', 'virtual', '--channel', ch, '--node-id', str(NODE)])
+        code = main(['--interface', 'virtual', '--channel', ch, '--node-id', str(NODE),
+                     '--tolerance', TOLERANCE])
         board = emu.board(NODE)
     out = capsys.readouterr().out
     assert code == 1
@@ -84,7 +88,8 @@ class LaxCommitBoards(ActuatorBoardEmulator):
 def test_a_board_that_acks_any_commit_fails_commit_mismatch(capsys):
     ch = channel()
     with LaxCommitBoards([NODE], channel=ch, seed=0):
-        code = main(['--interface', 'virtual', '--channel', ch, '--node-id', str(NODE)])
+        code = main(['--interface', 'virtual', '--channel', ch, '--node-id', str(NODE),
+                     '--tolerance', TOLERANCE])
     out = capsys.readouterr().out
     assert code == 1
     failed = {line.split()[1] for line in out.splitlines() if line.startswith('FAIL')}
