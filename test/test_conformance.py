@@ -37,7 +37,10 @@ def test_every_rule_passes_against_the_emulator_by_name():
         bus = can.Bus(interface='virtual', channel=ch)
         try:
             outcomes = run(BoardPort(bus, NODE), tolerance=float(TOLERANCE),
-                           fault=lambda: emu.raise_fault(NODE, p.DeviceFault.OVERCURRENT),
+                           fault=lambda: emu.raise_fault(NODE, p.DeviceFault.HALL_SENSOR,
+                                                         persistent=True),
+                           cause_gone=lambda: emu.remove_fault_cause(
+                               NODE, p.DeviceFault.HALL_SENSOR),
                            reset=lambda: emu.reset_board(NODE))
         finally:
             bus.shutdown()

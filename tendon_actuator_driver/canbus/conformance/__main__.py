@@ -15,8 +15,9 @@ EPILOG = """\
 The board is configured (zero gains, DUTY_LIMIT 0.1, SP_HOLD_MS 100 with CUT) and
 enabled only at tension 0 N or duty 0: its motor stage is energised, never driven. The
 fault-clear and reset rules need the board to latch a fault or reset: with
---prompt-fault / --prompt-reset the tool asks you to (unplug its Hall sensor, cycle its
-power) and waits up to --prompt-time; without them those rules are skipped.
+--prompt-fault / --prompt-reset the tool asks you to (unplug its Hall sensor and keep it
+unplugged until asked to plug it back and press Enter; cycle its power) and waits up to
+--prompt-time; without them those rules are skipped.
 
 Exit status: 0 every rule passed or was skipped, 1 a rule failed, 2 bad arguments or
 the bus could not be opened.
@@ -68,9 +69,14 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _prompt(text: str) -> Callable[[], None]:
+def _prompt(text: str, wait_for_enter: bool = False) -> Callable[[], None]:
     def ask() -> None:
         print(text, flush=True)
+        if wait_for_enter:
+            try:
+                input()
+            except EOFError:  # no terminal: go on
+                pass
     return ask
 
 
@@ -107,8 +113,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         port = BoardPort(bus, args.node_id, fd=args.fd)
         outcomes = run(port, tolerance=args.tolerance, event_wait=wait,
                        frame_format=None if fmt is None else int(fmt),
-                       fault=_prompt(f"provoke a fault on node {args.node_id} now "
-                                     f"(waiting {wait:g} s)") if args.prompt_fault else None,
+                       fault=_prompt(f"provoke a fault on node {args.node_id} now and keep "
+                                     f"its cause (waiting {wait:g} s)")
+                       if args.prompt_fault else None,
+                       cause_gone=_prompt("now remove the fault's cause, then press Enter",
+                                          True) if args.prompt_fault else None,
                        reset=_prompt(f"reset node {args.node_id} now (waiting {wait:g} s)")
                        if args.prompt_reset else None)
     except can.CanError as e:

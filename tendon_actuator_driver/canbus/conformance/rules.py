@@ -87,6 +87,9 @@ RULES: Tuple[Rule, ...] = (
     Rule("fault-report", "fault clear",
          "a fault: FAULT frame with its bits, STATUS FAULT, ENABLED clear, HEARTBEAT FAULT"),
     Rule("fault-repeat", "fault clear", "FAULT is repeated every 100 ms while set"),
+    Rule("clear-with-cause-left", "fault clear",
+         "CLEAR_FAULTS while the cause stays: ack OK with the bits left as a number, "
+         "STATUS FAULT kept, FAULT repeating"),
     Rule("clear-faults", "fault clear",
          "CLEAR_FAULTS: FAULT frame with 0 before the ack, ack OK with 0, STATUS FAULT "
          "clear, no more FAULT frames"),

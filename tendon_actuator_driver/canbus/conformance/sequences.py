@@ -343,7 +343,8 @@ class Conformance:
                        f"cleared by the next: {back is not None}"))
 
     # ------------------------------------------------------------------ fault clear
-    def fault_clear(self, fault: Optional[Callable[[], None]]) -> None:
+    def fault_clear(self, fault: Optional[Callable[[], None]],
+                    cause_gone: Optional[Callable[[], None]] = None) -> None:
         port = self.port
         st = self.status(lambda s: True, 0.05)
         if st is not None and st.flags & S.FAULT:
@@ -356,7 +357,8 @@ class Conformance:
             self.add(judge("clear-without-fault", ack is not None and ack.frame.result ==
                            p.ConfigResult.OK and ack.frame.value == 0.0 and not faults,
                            f"{_ack_text(ack)}, {len(faults)} FAULT frames"))
-        names = ("fault-report", "fault-repeat", "clear-faults", "clear-repeated")
+        names = ("fault-report", "fault-repeat", "clear-with-cause-left", "clear-faults",
+                 "clear-repeated")
         if fault is None:
             for name in names:
                 self.add(skip(name, "no way to provoke a fault given (--prompt-fault)"))
@@ -381,7 +383,12 @@ class Conformance:
         gap = (again.t - first.t) * 1e3 if again else math.nan
         self.add(judge("fault-repeat", again is not None and 50.0 <= gap,
                        f"repeated after {gap:.0f} ms"))
-        for name in names[2:]:
+        if cause_gone is None:
+            self.add(skip("clear-with-cause-left", "the fault's cause cannot be kept"))
+        else:
+            self.cause_left(first.frame.active)
+            cause_gone()
+        for name in names[3:]:
             mark = port.mark()
             ack = self.ask(K.CLEAR_FAULTS, 1.0)
             clean = self.status(lambda s: not s.flags & S.FAULT, 0.05)
@@ -400,6 +407,21 @@ class Conformance:
                            and not later, f"{_ack_text(ack)}; FAULT frames before the ack "
                            f"{[r.frame.active for r in before if r.frame]}, after "
                            f"{len(later)}; STATUS FAULT clear {clean is not None}"))
+
+    def cause_left(self, bits: int) -> None:
+        """CLEAR_FAULTS while the fault's cause is still there."""
+        port = self.port
+        mark = port.mark()
+        ack = self.ask(K.CLEAR_FAULTS, 1.0)
+        port.pump(0.15 + self.tol)
+        sts = [r.frame for r in port.frames(F.STATUS, mark) if r.frame is not None]
+        reps = [r for r in port.frames(F.FAULT, mark) if r.frame is not None and r.frame.active]
+        kept = bool(sts) and all(s.flags & S.FAULT for s in sts)
+        self.add(judge("clear-with-cause-left", ack is not None
+                       and ack.frame.result == p.ConfigResult.OK
+                       and ack.frame.value == float(bits) and kept and bool(reps),
+                       f"{_ack_text(ack)} (latched: {bits}); FAULT repeated {len(reps)}, "
+                       f"STATUS FAULT kept {kept}"))
 
     # ------------------------------------------------------------------ reset
     def reset(self, reset: Optional[Callable[[], None]]) -> None:
@@ -452,19 +474,22 @@ class Conformance:
 
 def run(port: BoardPort, *, tolerance: float = 0.2, frame_format: Optional[int] = None,
         fault: Optional[Callable[[], None]] = None,
+        cause_gone: Optional[Callable[[], None]] = None,
         reset: Optional[Callable[[], None]] = None,
         event_wait: float = 5.0) -> List[Outcome]:
     """Play every sequence against the board behind `port`; one outcome per rule.
 
     `fault` and `reset` (optional) make the board latch a fault and reset; without them
     those sequences' rules are skipped; after calling one the tool waits `event_wait` (s)
-    for its first frame. The board is left disabled.
+    for its first frame. With `cause_gone` the fault's cause stays until it is called
+    (a clear first leaves the fault latched); without it the cause is gone at once. The
+    board is left disabled.
     """
     c = Conformance(port, tolerance, frame_format, event_wait)
     try:
         c.connection()
         c.commands()
-        c.fault_clear(fault)
+        c.fault_clear(fault, cause_gone)
         c.reset(reset)
     except _Refused as e:
         done = {o.rule for o in c.outcomes}
