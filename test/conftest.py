@@ -139,6 +139,26 @@ class Client:
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.01)
 
+    def change_state(self, node: str, transition: int, label: str = '') -> bool:
+        """Ask lifecycle node `node` for a transition: True when it reached the goal state.
+
+        `call` resends a request left unanswered for 3 s, and a transition can take that
+        long on a loaded host (activate waits for the first readings): the resent request
+        then meets the node already in the goal state and is refused. What counts is the
+        state reached, asked for afterwards.
+        """
+        from lifecycle_msgs.msg import State, Transition
+        from lifecycle_msgs.srv import ChangeState, GetState
+        goal = {Transition.TRANSITION_CONFIGURE: State.PRIMARY_STATE_INACTIVE,
+                Transition.TRANSITION_ACTIVATE: State.PRIMARY_STATE_ACTIVE,
+                Transition.TRANSITION_DEACTIVATE: State.PRIMARY_STATE_INACTIVE,
+                Transition.TRANSITION_CLEANUP: State.PRIMARY_STATE_UNCONFIGURED}
+        request = ChangeState.Request(transition=Transition(id=transition, label=label))
+        if self.call(ChangeState, f'{node}/change_state', request).success:
+            return True
+        now = self.call(GetState, f'{node}/get_state', GetState.Request()).current_state.id
+        return transition in goal and now == goal[transition]
+
     def call(self, srv_type, name: str, request, timeout: float = 20.0, resend: float = 3.0):
         """Call a service; resend after `resend` s without an answer.
 

@@ -17,7 +17,7 @@ from conftest import (ROOT, StateWatcher, commander, get_params, set_params,
 rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from lifecycle_msgs.msg import State, Transition  # noqa: E402
-from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
+from lifecycle_msgs.srv import GetState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 from tendon_actuator_msgs.msg import ActuatorState  # noqa: E402
@@ -180,8 +180,7 @@ def test_lifecycle_transitions(node_process, client):
         return client.call(GetState, f'{NODE}/get_state', GetState.Request()).current_state.id
 
     def change(tid):
-        return client.call(ChangeState, f'{NODE}/change_state',
-                           ChangeState.Request(transition=Transition(id=tid))).success
+        return client.change_state(NODE, tid)
 
     assert state() == State.PRIMARY_STATE_UNCONFIGURED
     assert change(Transition.TRANSITION_CONFIGURE)
