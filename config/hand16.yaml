@@ -24,19 +24,21 @@
     diagnostics_rate: 2.0
     sim.model: hand16
     sim.joint_state_rate: 100.0
-    index_mcp_flexor: {node_id: 1, state_rate: 200.0, max_tension: 150.0, sim.tendon: index_mcp_flexor}
-    index_mcp_extensor: {node_id: 2, state_rate: 200.0, max_tension: 150.0, sim.tendon: index_mcp_extensor}
-    index_pip_flexor: {node_id: 3, state_rate: 200.0, max_tension: 150.0, sim.tendon: index_pip_flexor}
-    index_pip_extensor: {node_id: 4, state_rate: 200.0, max_tension: 150.0, sim.tendon: index_pip_extensor}
-    middle_mcp_flexor: {node_id: 5, state_rate: 200.0, max_tension: 150.0, sim.tendon: middle_mcp_flexor}
-    middle_mcp_extensor: {node_id: 6, state_rate: 200.0, max_tension: 150.0, sim.tendon: middle_mcp_extensor}
-    middle_pip_flexor: {node_id: 7, state_rate: 200.0, max_tension: 150.0, sim.tendon: middle_pip_flexor}
-    middle_pip_extensor: {node_id: 8, state_rate: 200.0, max_tension: 150.0, sim.tendon: middle_pip_extensor}
-    ring_mcp_flexor: {node_id: 9, state_rate: 200.0, max_tension: 150.0, sim.tendon: ring_mcp_flexor}
-    ring_mcp_extensor: {node_id: 10, state_rate: 200.0, max_tension: 150.0, sim.tendon: ring_mcp_extensor}
-    ring_pip_flexor: {node_id: 11, state_rate: 200.0, max_tension: 150.0, sim.tendon: ring_pip_flexor}
-    ring_pip_extensor: {node_id: 12, state_rate: 200.0, max_tension: 150.0, sim.tendon: ring_pip_extensor}
-    little_mcp_flexor: {node_id: 13, state_rate: 200.0, max_tension: 150.0, sim.tendon: little_mcp_flexor}
-    little_mcp_extensor: {node_id: 14, state_rate: 200.0, max_tension: 150.0, sim.tendon: little_mcp_extensor}
-    little_pip_flexor: {node_id: 15, state_rate: 200.0, max_tension: 150.0, sim.tendon: little_pip_flexor}
-    little_pip_extensor: {node_id: 16, state_rate: 200.0, max_tension: 150.0, sim.tendon: little_pip_extensor}
+    # ks_slope 0.005968 /rad: the sim plant's radius growth (0.3 mm per turn on 4 mm,
+    # a / (2 rs)), so that tendon_length follows the path; see config/elbow.yaml.
+    index_mcp_flexor: {node_id: 1, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: index_mcp_flexor}
+    index_mcp_extensor: {node_id: 2, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: index_mcp_extensor}
+    index_pip_flexor: {node_id: 3, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: index_pip_flexor}
+    index_pip_extensor: {node_id: 4, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: index_pip_extensor}
+    middle_mcp_flexor: {node_id: 5, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: middle_mcp_flexor}
+    middle_mcp_extensor: {node_id: 6, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: middle_mcp_extensor}
+    middle_pip_flexor: {node_id: 7, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: middle_pip_flexor}
+    middle_pip_extensor: {node_id: 8, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: middle_pip_extensor}
+    ring_mcp_flexor: {node_id: 9, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: ring_mcp_flexor}
+    ring_mcp_extensor: {node_id: 10, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: ring_mcp_extensor}
+    ring_pip_flexor: {node_id: 11, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: ring_pip_flexor}
+    ring_pip_extensor: {node_id: 12, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: ring_pip_extensor}
+    little_mcp_flexor: {node_id: 13, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: little_mcp_flexor}
+    little_mcp_extensor: {node_id: 14, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: little_mcp_extensor}
+    little_pip_flexor: {node_id: 15, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: little_pip_flexor}
+    little_pip_extensor: {node_id: 16, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: little_pip_extensor}

@@ -9,7 +9,9 @@
     control_rate: 1000.0
     sim.model: wrist
     sim.joint_state_rate: 100.0
-    fcr: {node_id: 1, state_rate: 200.0, max_tension: 150.0, sim.tendon: fcr}
-    fcu: {node_id: 2, state_rate: 200.0, max_tension: 150.0, sim.tendon: fcu}
-    ecr: {node_id: 3, state_rate: 200.0, max_tension: 150.0, sim.tendon: ecr}
-    ecu: {node_id: 4, state_rate: 200.0, max_tension: 150.0, sim.tendon: ecu}
+    # ks_slope 0.005968 /rad: the sim plant's radius growth (0.3 mm per turn on 4 mm,
+    # a / (2 rs)), so that tendon_length follows the path; see config/elbow.yaml.
+    fcr: {node_id: 1, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: fcr}
+    fcu: {node_id: 2, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: fcu}
+    ecr: {node_id: 3, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: ecr}
+    ecu: {node_id: 4, state_rate: 200.0, max_tension: 150.0, ks_slope: 0.005968, sim.tendon: ecu}

@@ -36,6 +36,10 @@ M_PROX, M_DIST = 0.06, 0.04   # phalanx masses (kg)
 #: computes from the pose.
 _SIDE = {'flexor': 0.5, 'extensor': 2.5}
 
+#: The observer's radius correction that matches the sim plant's radius growth,
+#: a / (2 rs) with a = 0.3 mm per turn, rs = 4 mm (1/rad; config/elbow.yaml says why).
+KS_SLOPE = 0.005968
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 MODEL_FILE = os.path.join(HERE, 'models', 'hand16.xml')
 CONFIG_FILE = os.path.join(os.path.dirname(HERE), 'config', 'hand16.yaml')
@@ -138,10 +142,13 @@ def hand_yaml() -> str:
              '/**:', '  ros__parameters:', '    actuators:']
     lines += [f'      - {n}' for n in names]
     lines += ['    control_rate: 1000.0', '    diagnostics_rate: 2.0',
-              '    sim.model: hand16', '    sim.joint_state_rate: 100.0']
+              '    sim.model: hand16', '    sim.joint_state_rate: 100.0',
+              f'    # ks_slope {KS_SLOPE} /rad: the sim plant\'s radius growth (0.3 mm per turn '
+              'on 4 mm,', '    # a / (2 rs)), so that tendon_length follows the path; see '
+              'config/elbow.yaml.']
     for k, n in enumerate(names):
         lines.append(f'    {n}: {{node_id: {k + 1}, state_rate: 200.0, '
-                     f'max_tension: 150.0, sim.tendon: {n}}}')
+                     f'max_tension: 150.0, ks_slope: {KS_SLOPE}, sim.tendon: {n}}}')
     return '\n'.join(lines) + '\n'
 
 

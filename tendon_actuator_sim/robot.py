@@ -64,12 +64,31 @@ def model_path(name_or_path: str) -> str:
     return name_or_path
 
 
-def load_model(path: str, tendons: Sequence[str]) -> mujoco.MjModel:
-    """Compile the MJCF file at `path`, with one pulling actuator per tendon in `tendons`."""
+def model_actuators(spec: mujoco.MjSpec) -> List[str]:
+    """The actuators an MJCF model has of its own, by name (unnamed: `#index (joint)`)."""
+    return [a.name or f'#{i} (on {a.target or "?"})' for i, a in enumerate(spec.actuators)]
+
+
+def load_model(path: str, tendons: Sequence[str],
+               strip_actuators: bool = False) -> mujoco.MjModel:
+    """Compile the MJCF file at `path`, with one pulling actuator per tendon in `tendons`.
+
+    A model that has actuators of its own is refused, naming them: they would act on the
+    robot beside the tendons (a `<position>` servo holds its joint wherever the tendons
+    pull). `strip_actuators` removes them instead (`sim.strip_actuators`).
+    """
     try:
         spec = mujoco.MjSpec.from_file(path)
     except ValueError as e:  # mujoco reports XML and schema errors as ValueError
         raise RobotModelError(f'cannot load {path}: {e}') from None
+    own = model_actuators(spec)
+    if own and not strip_actuators:
+        raise RobotModelError(
+            f"{path} has actuators of its own ({', '.join(own)}): they would move the "
+            'robot beside the tendons; remove them from the file, or set '
+            'sim.strip_actuators: true to drop them')
+    for act in list(spec.actuators):
+        spec.delete(act)
     names = {t.name for t in spec.tendons}
     missing = [t for t in tendons if t not in names]
     if missing:

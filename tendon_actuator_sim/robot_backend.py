@@ -14,6 +14,7 @@ from __future__ import annotations
 import threading
 from typing import Dict, List, Optional, Sequence
 
+import mujoco
 import numpy as np
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from sensor_msgs.msg import JointState
@@ -21,7 +22,7 @@ from sensor_msgs.msg import JointState
 from tendon_actuator_driver.core.plant import PlantParams
 from tendon_actuator_driver.runtime.node import STATE_QOS
 
-from .robot import RobotTwin, load_model, model_path
+from .robot import RobotTwin, load_model, model_actuators, model_path
 from .sim_backend import SimBackend
 
 
@@ -33,7 +34,7 @@ class RobotSimBackend(SimBackend):
                  slack: Optional[Sequence[float]] = None, seed: Optional[int] = None,
                  real_time_factor: float = 1.0, publish_clock: bool = False,
                  clock_rate: float = 1000.0, node=None, joint_states_topic: str = '',
-                 joint_state_rate: float = 100.0) -> None:
+                 joint_state_rate: float = 100.0, strip_actuators: bool = False) -> None:
         super().__init__(names, dt, params=params, slack=slack, seed=seed,
                          real_time_factor=real_time_factor, publish_clock=publish_clock,
                          clock_rate=clock_rate)
@@ -43,7 +44,13 @@ class RobotSimBackend(SimBackend):
             raise ValueError(f'{len(self.tendons)} tendons for {self.n} actuators')
         # Compiled here, not in open(): a bad model or tendon name fails the factory with
         # its own message, before anything is built.
-        self._model = load_model(self.model_path, self.tendons)
+        self._model = load_model(self.model_path, self.tendons, strip_actuators)
+        if strip_actuators and node is not None:
+            own = model_actuators(mujoco.MjSpec.from_file(self.model_path))
+            if own:
+                node.get_logger().warning(
+                    f"sim.strip_actuators: dropped {self.model_path}'s own actuators "
+                    f"{', '.join(own)}")
         self.twin: Optional[RobotTwin] = None
         self._node = node
         self._topic = joint_states_topic

@@ -168,6 +168,9 @@ SIM_PARAMETERS = (
               "with sim.model: the robot's joints (sensor_msgs/JointState); '': none"),
     ParamSpec('sim.joint_state_rate', 100.0,
               'with sim.model: joint state rate in simulated time (Hz)', 1.0, 1000.0),
+    ParamSpec('sim.strip_actuators', False,
+              "with sim.model: drop the model's own actuators (false: a model that has "
+              'any is refused, naming them)'),
 )
 
 #: The sim's per-actuator parameters, declared as ``<actuator>.<name>``, all read-only.
@@ -291,7 +294,8 @@ class SimBackendFactory:
                 slack=slack, seed=seed, real_time_factor=get('sim.real_time_factor'),
                 publish_clock=get('sim.publish_clock'), clock_rate=get('sim.clock_rate'),
                 node=node, joint_states_topic=get('sim.joint_states_topic'),
-                joint_state_rate=get('sim.joint_state_rate'))
+                joint_state_rate=get('sim.joint_state_rate'),
+                strip_actuators=get('sim.strip_actuators'))
         return SimBackend(
             names, dt=1.0 / get('control_rate'), params=params, slack=slack, seed=seed,
             real_time_factor=get('sim.real_time_factor'),

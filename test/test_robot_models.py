@@ -42,6 +42,21 @@ def test_each_yaml_drives_every_tendon_of_its_model(model, config, joints, tendo
     assert sorted(ids) == list(range(1, tendons + 1))
 
 
+@pytest.mark.parametrize('config', [c for _, c, _, _ in SHIPPED])
+def test_each_yaml_gives_the_observer_the_sim_plant_s_spool(config):
+    """Issue 25, item 4: ks_slope = a / (2 rs), the plant's radius growth a on rs."""
+    from tendon_actuator_driver.core.plant import PlantParams
+    from tendon_actuator_driver.runtime.params import ACTUATOR_PARAMS
+    plant = PlantParams()
+    default = {p.name: p.default for p in ACTUATOR_PARAMS}
+    params = robot_yaml(config)
+    for n in params['actuators']:
+        radius = params[n].get('spool_radius', default['spool_radius'])
+        assert radius == plant.spool_radius
+        assert params[n].get('ks_slope', default['ks_slope']) == pytest.approx(
+            plant.radius_growth / (2.0 * plant.spool_radius), rel=1e-4)
+
+
 def test_the_elbow_s_actuators_are_those_of_two_actuators_yaml():
     assert robot_yaml('two_actuators.yaml')['actuators'] == robot_yaml('elbow.yaml')['actuators']
 
@@ -90,3 +105,22 @@ def test_bad_models_and_tendons_are_refused_with_what_is_wrong(tmp_path):
         load_model(model_path('elbow'), ['biceps', 'forearm'])
     with pytest.raises(RobotModelError, match='same tendon'):
         load_model(model_path('elbow'), ['biceps', 'biceps'])
+
+
+def test_a_model_s_own_actuators_are_refused_by_name_or_stripped(tmp_path):
+    """Issue 25, item 5: a `<position kp=50>` servo in the user's file held the elbow."""
+    with open(model_path('elbow')) as f:
+        xml = f.read().replace('</mujoco>', '<actuator><position name="servo" joint="elbow" '
+                               'kp="50"/><motor joint="elbow"/></actuator></mujoco>')
+    path = tmp_path / 'elbow_with_servo.xml'
+    path.write_text(xml)
+    with pytest.raises(RobotModelError, match=r"actuators of its own \(servo, #1 \(on elbow\)"
+                       r"\).*sim.strip_actuators"):
+        load_model(str(path), ['biceps', 'triceps'])
+    model = load_model(str(path), ['biceps', 'triceps'], strip_actuators=True)
+    assert model.nu == 2
+    # Stripped, the servo no longer holds the forearm: with slack tendons it falls.
+    twin = RobotTwin(model, ['biceps', 'triceps'], slack=0.05)
+    for _ in range(300):
+        twin.step(np.zeros(2))
+    assert twin.joint_positions[0] < -1.0

@@ -37,11 +37,17 @@ def test_tensions_move_the_elbow_and_joint_states_show_it(node_process, client):
         from std_srvs.srv import SetBool
         client.call(SetBool, f'/{name}/enable', SetBool.Request(data=True))
     triceps(20.0)
+    biceps(20.0)
+    # 20 N each: no net tendon torque, gravity holds the forearm on its lower limit.
+    client.spin_until(lambda: w.settled('triceps', 20.0, 2.0, 0.5)
+                      and w.settled('biceps', 20.0, 2.0, 0.5), 20.0, 'both at 20 N')
+    q0, length0 = joints[-1].position[0], w.last('triceps').tendon_length
     biceps(150.0)
     # 150 N - 20 N at 20 mm is 2.6 N m against 1.47 N m of gravity at most: it rises to
     # its upper limit.
     deadline = time.monotonic() + 30.0
-    while not joints[-1].position[0] > 1.1:
+    while not (joints[-1].position[0] > 1.1 and abs(joints[-1].velocity[0]) < 0.01
+               and w.settled('triceps', 20.0, 2.0, 0.5)):
         assert time.monotonic() < deadline, f'elbow at {joints[-1].position[0]:.3f} rad'
         client.spin_for(0.1)
         biceps(150.0, taken=False)
@@ -49,6 +55,13 @@ def test_tensions_move_the_elbow_and_joint_states_show_it(node_process, client):
     state = w.last('biceps')
     assert state.mode == ActuatorState.MODE_TENSION and state.faults == 0
     assert state.tension > 100.0
+    # Issue 25, item 4: the triceps' observed length (the node's observer, with the
+    # spool settings config/elbow.yaml gives it) follows its tendon's path. At the same
+    # 20 N before and after, the stretch is the same, so the length reeled in changes by
+    # minus the path's change: -20 mm/rad on the 20 mm pulley (-18.7 with ks_slope 0).
+    q1, length1 = joints[-1].position[0], w.last('triceps').tendon_length
+    assert q1 - q0 > 2.2
+    assert (length1 - length0) / (q1 - q0) == pytest.approx(-0.020, rel=0.01)
 
 
 def test_a_tendon_the_model_lacks_fails_configure_with_its_name(node_process, client):
