@@ -5,20 +5,24 @@
 
 Each finger has a proximal joint (`<f>_mcp`) and a distal one (`<f>_pip`), flexion only
 (0 to 1.4 rad, positive bending the finger down, towards -z). Four tendons per finger:
-`<f>_mcp_flexor`/`<f>_mcp_extensor` wrap the proximal joint's pulley (8 mm) and end on
-the proximal phalanx; `<f>_pip_flexor`/`<f>_pip_extensor` wrap both pulleys (8 mm, then
-6 mm) and end on the distal phalanx, so they act on both joints, as a finger's deep
-flexor does. Extensors keep a moment arm of exactly their pulleys' radii; flexors, on
-the inside of the bend, from the radius at 0.3 rad down to ~75 % of it at 1.35 rad, as
-MuJoCo computes from the routing. Phalanges 60 g / 50 mm and 40 g / 40 mm, joint damping
-0.005 N m s/rad. The joint limits are stiff (solreflimit 2 ms, twice the timestep):
-a finger's inertia is so small next to 50 N on its tendons that MuJoCo's default limit
-(20 ms) lets a joint through by a radian or more.
+`<f>_mcp_flexor`/`<f>_mcp_extensor` wrap the proximal joint's pulleys (8 mm) and end on
+them; `<f>_pip_flexor`/`<f>_pip_extensor` wrap those, run through a sheath on the
+proximal phalanx, wrap the distal joint's pulleys (6 mm) and end there, so they act on
+both joints, as a finger's deep flexor does. Each joint has a flexor and an extensor
+pulley, off its axis along the phalanx (`_ECCENTRIC`): a flexor's moment arm grows with
+flexion as a finger's does (mcp 8.1 -> 9.7 mm over 0.05-1.35 rad), an extensor's grows
+faster (8.3 -> 13.5 mm), so that equal tensions stiffen the joint (positive stiffness
+under co-contraction, 0.1-0.17 N m/rad at 40 N on every tendon at 0.05-0.7 rad;
+test_robot_posture.py pushes each finger and sees it come back). Phalanges 60 g / 50 mm
+and 40 g / 40 mm, joint damping 0.02 N m s/rad. The joint limits are stiff (solreflimit
+2 ms, twice the timestep): a finger's inertia is so small next to 50 N on its tendons
+that MuJoCo's default limit (20 ms) lets a joint through by a radian or more.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from typing import List
 
@@ -28,13 +32,37 @@ R_MCP, R_PIP = 0.008, 0.006   # pulley radii (m)
 L_PROX, L_DIST = 0.05, 0.04   # phalanx lengths (m)
 M_PROX, M_DIST = 0.06, 0.04   # phalanx masses (kg)
 
-#: Where each side's wrapping side site sits, in pulley radii from the axis. Extensors
-#: run on the outside of the bend and wrap their pulleys by themselves (an outside side
-#: site picks the side): moment arm exactly the radius. Flexors run on the inside, where a
-#: tendon bowstrings away from the joint; a side site inside the pulley forces the wrap
-#: (the finger's annular pulleys), leaving a moment arm near the radius that MuJoCo
-#: computes from the pose.
-_SIDE = {'flexor': 0.5, 'extensor': 2.5}
+#: Each joint has two pulleys, fixed to the phalanx it moves, one per side, of the same
+#: radius and offset along the phalanx from the joint's axis by these fractions of the
+#: radius: the flexor's 0.2 distal, so that its moment arm grows with flexion as a
+#: finger's does (8 -> 9.6 mm at the mcp), the extensor's 0.5 proximal, so that its arm
+#: grows with flexion too, and faster (8 -> 12 mm). Under co-contraction (equal tensions)
+#: the joint then has positive stiffness: T (0.5 - 0.2) R cos(q) per pair, 0.1 N m/rad at
+#: 40 N on the mcp, the more the harder the pair pulls. Each tendon arrives tangent to its
+#: pulley (the side site, outside, picks the side) and is fixed on it 30 degrees on.
+_ECCENTRIC = {'flexor': 0.2, 'extensor': -0.7}
+_SIDE = {'flexor': -1.0, 'extensor': 1.0}
+_SIN, _COS = math.sin(math.radians(100.0)), math.cos(math.radians(100.0))
+#: Joint damping (N m s/rad): 0.02 damps a finger's sway on its co-contraction stiffness
+#: against the tension loops within a second (0.005 let the fingers sway for seconds).
+DAMPING = 0.02
+
+
+def _pulley(name: str, radius: float, width: float) -> List[str]:
+    """The flexor's and the extensor's pulley of one joint, and where each tendon ends."""
+    out = []
+    for side in ('flexor', 'extensor'):
+        c = _ECCENTRIC[side] * radius
+        out.append(f'<geom name="{name}_{side}_pulley" type="cylinder" '
+                   f'fromto="{c:g} {-width:g} 0  {c:g} {width:g} 0" size="{radius:g}" '
+                   'rgba=".3 .9 .3 .5"/>')
+        # 100 degrees round from where the tendon arrives, so that it stays wrapped over
+        # the joint's whole range (1.4 rad), and just off the surface (a site inside a
+        # wrapping geom disables the wrap).
+        out.append(f'<site name="{name}_{side}_exit" pos="{c + 1.02 * radius * _SIN:.4g} 0 '
+                   f'{-_SIDE[side] * 1.02 * radius * _COS:.4g}"/>')
+    return out
+
 
 #: The observer's radius correction that matches the sim plant's radius growth,
 #: a / (2 rs) with a = 0.3 mm per turn, rs = 4 mm (1/rad; config/elbow.yaml says why).
@@ -60,29 +88,21 @@ def _rod(mass: float, length: float) -> str:
 def _finger(name: str, y: float) -> List[str]:
     lines = [f'    <body name="{name}_proximal" pos="0 {y:g} 0">',
              f'      <joint name="{name}_mcp" type="hinge" axis="0 1 0" range="0 1.4"/>',
-             f'      {_rod(M_PROX, L_PROX)}',
-             f'      <geom name="{name}_mcp_pulley" type="cylinder" '
-             f'fromto="0 -0.006 0  0 0.006 0" size="{R_MCP:g}" rgba=".3 .9 .3 .5"/>',
-             f'      <geom type="capsule" fromto="0.01 0 0  {L_PROX - 0.008:g} 0 0" '
-             'size="0.007"/>']
-    for side, z in (('flexor', -1.0), ('extensor', 1.0)):
-        lines += [f'      <site name="{name}_mcp_{side}_insertion" '
-                  f'pos="{L_PROX * 0.4:g} 0 {z * R_MCP:g}"/>',
-                  f'      <site name="{name}_pip_{side}_sheath" '
+             f'      {_rod(M_PROX, L_PROX)}']
+    lines += [f'      {x}' for x in _pulley(f'{name}_mcp', R_MCP, 0.006)]
+    lines += [f'      <geom type="capsule" fromto="0.01 0 0  {L_PROX - 0.008:g} 0 0" '
+              'size="0.007"/>']
+    for side, z in _SIDE.items():
+        lines += [f'      <site name="{name}_pip_{side}_sheath" '
                   f'pos="{L_PROX * 0.6:g} 0 {z * R_PIP:g}"/>',
                   f'      <site name="{name}_pip_{side}_side" '
-                  f'pos="{L_PROX:g} 0 {z * _SIDE[side] * R_PIP:g}"/>']
+                  f'pos="{L_PROX:g} 0 {z * 2.5 * R_PIP:g}"/>']
     lines += [f'      <body name="{name}_distal" pos="{L_PROX:g} 0 0">',
               f'        <joint name="{name}_pip" type="hinge" axis="0 1 0" range="0 1.4"/>',
-              f'        {_rod(M_DIST, L_DIST)}',
-              f'        <geom name="{name}_pip_pulley" type="cylinder" '
-              f'fromto="0 -0.005 0  0 0.005 0" size="{R_PIP:g}" rgba=".3 .9 .3 .5"/>',
-              f'        <geom type="capsule" fromto="0.008 0 0  {L_DIST:g} 0 0" '
-              'size="0.006"/>']
-    for side, z in (('flexor', -1.0), ('extensor', 1.0)):
-        lines.append(f'        <site name="{name}_pip_{side}_insertion" '
-                     f'pos="{L_DIST * 0.4:g} 0 {z * R_PIP:g}"/>')
-    lines += ['      </body>', '    </body>']
+              f'        {_rod(M_DIST, L_DIST)}']
+    lines += [f'        {x}' for x in _pulley(f'{name}_pip', R_PIP, 0.005)]
+    lines += [f'        <geom type="capsule" fromto="0.008 0 0  {L_DIST:g} 0 0" '
+              'size="0.006"/>', '      </body>', '    </body>']
     return lines
 
 
@@ -98,7 +118,8 @@ def hand_mjcf() -> str:
            '  <default>',
            '    <geom contype="0" conaffinity="0" rgba=".8 .6 .4 1"/>',
            '    <site size="0.002" rgba=".9 .9 .9 1"/>',
-           '    <joint damping="0.005" solreflimit="0.002 1" solimplimit="0.95 0.99 0.001"/>',
+           f'    <joint damping="{DAMPING:g}" solreflimit="0.002 1" '
+           'solimplimit="0.95 0.99 0.001"/>',
            '    <tendon width="0.001" rgba=".9 .2 .2 1"/>',
            '  </default>',
            '  <worldbody>',
@@ -106,28 +127,29 @@ def hand_mjcf() -> str:
            '    <geom name="palm" type="box" pos="-0.05 0.0375 0" size="0.045 0.05 0.012"/>']
     for k, f in enumerate(FINGERS):
         y = k * SPACING
-        for side, z in (('flexor', -1.0), ('extensor', 1.0)):
+        for side, z in _SIDE.items():
             for j in ('mcp', 'pip'):
                 out.append(f'    <site name="{f}_{j}_{side}_origin" '
                            f'pos="-0.09 {y:g} {z * R_MCP:g}"/>')
             out.append(f'    <site name="{f}_mcp_{side}_side" '
-                       f'pos="0 {y:g} {z * _SIDE[side] * R_MCP:g}"/>')
+                       f'pos="0 {y:g} {z * 2.5 * R_MCP:g}"/>')
         out += _finger(f, y)
     out += ['  </worldbody>', '  <tendon>']
     for f in FINGERS:
-        for side in ('flexor', 'extensor'):
+        for side in _SIDE:
             out += [f'    <spatial name="{f}_mcp_{side}">',
                     f'      <site site="{f}_mcp_{side}_origin"/>',
-                    f'      <geom geom="{f}_mcp_pulley" sidesite="{f}_mcp_{side}_side"/>',
-                    f'      <site site="{f}_mcp_{side}_insertion"/>',
+                    f'      <geom geom="{f}_mcp_{side}_pulley" sidesite="{f}_mcp_{side}_side"/>',
+                    f'      <site site="{f}_mcp_{side}_exit"/>',
                     '    </spatial>']
-        for side in ('flexor', 'extensor'):
+        for side in _SIDE:
             out += [f'    <spatial name="{f}_pip_{side}">',
                     f'      <site site="{f}_pip_{side}_origin"/>',
-                    f'      <geom geom="{f}_mcp_pulley" sidesite="{f}_mcp_{side}_side"/>',
+                    f'      <geom geom="{f}_mcp_{side}_pulley" sidesite="{f}_mcp_{side}_side"/>',
+                    f'      <site site="{f}_mcp_{side}_exit"/>',
                     f'      <site site="{f}_pip_{side}_sheath"/>',
-                    f'      <geom geom="{f}_pip_pulley" sidesite="{f}_pip_{side}_side"/>',
-                    f'      <site site="{f}_pip_{side}_insertion"/>',
+                    f'      <geom geom="{f}_pip_{side}_pulley" sidesite="{f}_pip_{side}_side"/>',
+                    f'      <site site="{f}_pip_{side}_exit"/>',
                     '    </spatial>']
     out += ['  </tendon>', '</mujoco>', '']
     return '\n'.join(out)

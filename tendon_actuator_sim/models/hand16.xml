@@ -7,7 +7,7 @@
   <default>
     <geom contype="0" conaffinity="0" rgba=".8 .6 .4 1"/>
     <site size="0.002" rgba=".9 .9 .9 1"/>
-    <joint damping="0.005" solreflimit="0.002 1" solimplimit="0.95 0.99 0.001"/>
+    <joint damping="0.02" solreflimit="0.002 1" solimplimit="0.95 0.99 0.001"/>
     <tendon width="0.001" rgba=".9 .2 .2 1"/>
   </default>
   <worldbody>
@@ -15,205 +15,221 @@
     <geom name="palm" type="box" pos="-0.05 0.0375 0" size="0.045 0.05 0.012"/>
     <site name="index_mcp_flexor_origin" pos="-0.09 0 -0.008"/>
     <site name="index_pip_flexor_origin" pos="-0.09 0 -0.008"/>
-    <site name="index_mcp_flexor_side" pos="0 0 -0.004"/>
+    <site name="index_mcp_flexor_side" pos="0 0 -0.02"/>
     <site name="index_mcp_extensor_origin" pos="-0.09 0 0.008"/>
     <site name="index_pip_extensor_origin" pos="-0.09 0 0.008"/>
     <site name="index_mcp_extensor_side" pos="0 0 0.02"/>
     <body name="index_proximal" pos="0 0 0">
       <joint name="index_mcp" type="hinge" axis="0 1 0" range="0 1.4"/>
       <inertial pos="0.025 0 0" mass="0.06" diaginertia="6e-07 1.25e-05 1.25e-05"/>
-      <geom name="index_mcp_pulley" type="cylinder" fromto="0 -0.006 0  0 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <geom name="index_mcp_flexor_pulley" type="cylinder" fromto="0.0016 -0.006 0  0.0016 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <site name="index_mcp_flexor_exit" pos="0.009636 0 -0.001417"/>
+      <geom name="index_mcp_extensor_pulley" type="cylinder" fromto="-0.0056 -0.006 0  -0.0056 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <site name="index_mcp_extensor_exit" pos="0.002436 0 0.001417"/>
       <geom type="capsule" fromto="0.01 0 0  0.042 0 0" size="0.007"/>
-      <site name="index_mcp_flexor_insertion" pos="0.02 0 -0.008"/>
       <site name="index_pip_flexor_sheath" pos="0.03 0 -0.006"/>
-      <site name="index_pip_flexor_side" pos="0.05 0 -0.003"/>
-      <site name="index_mcp_extensor_insertion" pos="0.02 0 0.008"/>
+      <site name="index_pip_flexor_side" pos="0.05 0 -0.015"/>
       <site name="index_pip_extensor_sheath" pos="0.03 0 0.006"/>
       <site name="index_pip_extensor_side" pos="0.05 0 0.015"/>
       <body name="index_distal" pos="0.05 0 0">
         <joint name="index_pip" type="hinge" axis="0 1 0" range="0 1.4"/>
         <inertial pos="0.02 0 0" mass="0.04" diaginertia="4e-07 5.333e-06 5.333e-06"/>
-        <geom name="index_pip_pulley" type="cylinder" fromto="0 -0.005 0  0 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <geom name="index_pip_flexor_pulley" type="cylinder" fromto="0.0012 -0.005 0  0.0012 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <site name="index_pip_flexor_exit" pos="0.007227 0 -0.001063"/>
+        <geom name="index_pip_extensor_pulley" type="cylinder" fromto="-0.0042 -0.005 0  -0.0042 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <site name="index_pip_extensor_exit" pos="0.001827 0 0.001063"/>
         <geom type="capsule" fromto="0.008 0 0  0.04 0 0" size="0.006"/>
-        <site name="index_pip_flexor_insertion" pos="0.016 0 -0.006"/>
-        <site name="index_pip_extensor_insertion" pos="0.016 0 0.006"/>
       </body>
     </body>
     <site name="middle_mcp_flexor_origin" pos="-0.09 0.025 -0.008"/>
     <site name="middle_pip_flexor_origin" pos="-0.09 0.025 -0.008"/>
-    <site name="middle_mcp_flexor_side" pos="0 0.025 -0.004"/>
+    <site name="middle_mcp_flexor_side" pos="0 0.025 -0.02"/>
     <site name="middle_mcp_extensor_origin" pos="-0.09 0.025 0.008"/>
     <site name="middle_pip_extensor_origin" pos="-0.09 0.025 0.008"/>
     <site name="middle_mcp_extensor_side" pos="0 0.025 0.02"/>
     <body name="middle_proximal" pos="0 0.025 0">
       <joint name="middle_mcp" type="hinge" axis="0 1 0" range="0 1.4"/>
       <inertial pos="0.025 0 0" mass="0.06" diaginertia="6e-07 1.25e-05 1.25e-05"/>
-      <geom name="middle_mcp_pulley" type="cylinder" fromto="0 -0.006 0  0 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <geom name="middle_mcp_flexor_pulley" type="cylinder" fromto="0.0016 -0.006 0  0.0016 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <site name="middle_mcp_flexor_exit" pos="0.009636 0 -0.001417"/>
+      <geom name="middle_mcp_extensor_pulley" type="cylinder" fromto="-0.0056 -0.006 0  -0.0056 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <site name="middle_mcp_extensor_exit" pos="0.002436 0 0.001417"/>
       <geom type="capsule" fromto="0.01 0 0  0.042 0 0" size="0.007"/>
-      <site name="middle_mcp_flexor_insertion" pos="0.02 0 -0.008"/>
       <site name="middle_pip_flexor_sheath" pos="0.03 0 -0.006"/>
-      <site name="middle_pip_flexor_side" pos="0.05 0 -0.003"/>
-      <site name="middle_mcp_extensor_insertion" pos="0.02 0 0.008"/>
+      <site name="middle_pip_flexor_side" pos="0.05 0 -0.015"/>
       <site name="middle_pip_extensor_sheath" pos="0.03 0 0.006"/>
       <site name="middle_pip_extensor_side" pos="0.05 0 0.015"/>
       <body name="middle_distal" pos="0.05 0 0">
         <joint name="middle_pip" type="hinge" axis="0 1 0" range="0 1.4"/>
         <inertial pos="0.02 0 0" mass="0.04" diaginertia="4e-07 5.333e-06 5.333e-06"/>
-        <geom name="middle_pip_pulley" type="cylinder" fromto="0 -0.005 0  0 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <geom name="middle_pip_flexor_pulley" type="cylinder" fromto="0.0012 -0.005 0  0.0012 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <site name="middle_pip_flexor_exit" pos="0.007227 0 -0.001063"/>
+        <geom name="middle_pip_extensor_pulley" type="cylinder" fromto="-0.0042 -0.005 0  -0.0042 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <site name="middle_pip_extensor_exit" pos="0.001827 0 0.001063"/>
         <geom type="capsule" fromto="0.008 0 0  0.04 0 0" size="0.006"/>
-        <site name="middle_pip_flexor_insertion" pos="0.016 0 -0.006"/>
-        <site name="middle_pip_extensor_insertion" pos="0.016 0 0.006"/>
       </body>
     </body>
     <site name="ring_mcp_flexor_origin" pos="-0.09 0.05 -0.008"/>
     <site name="ring_pip_flexor_origin" pos="-0.09 0.05 -0.008"/>
-    <site name="ring_mcp_flexor_side" pos="0 0.05 -0.004"/>
+    <site name="ring_mcp_flexor_side" pos="0 0.05 -0.02"/>
     <site name="ring_mcp_extensor_origin" pos="-0.09 0.05 0.008"/>
     <site name="ring_pip_extensor_origin" pos="-0.09 0.05 0.008"/>
     <site name="ring_mcp_extensor_side" pos="0 0.05 0.02"/>
     <body name="ring_proximal" pos="0 0.05 0">
       <joint name="ring_mcp" type="hinge" axis="0 1 0" range="0 1.4"/>
       <inertial pos="0.025 0 0" mass="0.06" diaginertia="6e-07 1.25e-05 1.25e-05"/>
-      <geom name="ring_mcp_pulley" type="cylinder" fromto="0 -0.006 0  0 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <geom name="ring_mcp_flexor_pulley" type="cylinder" fromto="0.0016 -0.006 0  0.0016 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <site name="ring_mcp_flexor_exit" pos="0.009636 0 -0.001417"/>
+      <geom name="ring_mcp_extensor_pulley" type="cylinder" fromto="-0.0056 -0.006 0  -0.0056 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <site name="ring_mcp_extensor_exit" pos="0.002436 0 0.001417"/>
       <geom type="capsule" fromto="0.01 0 0  0.042 0 0" size="0.007"/>
-      <site name="ring_mcp_flexor_insertion" pos="0.02 0 -0.008"/>
       <site name="ring_pip_flexor_sheath" pos="0.03 0 -0.006"/>
-      <site name="ring_pip_flexor_side" pos="0.05 0 -0.003"/>
-      <site name="ring_mcp_extensor_insertion" pos="0.02 0 0.008"/>
+      <site name="ring_pip_flexor_side" pos="0.05 0 -0.015"/>
       <site name="ring_pip_extensor_sheath" pos="0.03 0 0.006"/>
       <site name="ring_pip_extensor_side" pos="0.05 0 0.015"/>
       <body name="ring_distal" pos="0.05 0 0">
         <joint name="ring_pip" type="hinge" axis="0 1 0" range="0 1.4"/>
         <inertial pos="0.02 0 0" mass="0.04" diaginertia="4e-07 5.333e-06 5.333e-06"/>
-        <geom name="ring_pip_pulley" type="cylinder" fromto="0 -0.005 0  0 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <geom name="ring_pip_flexor_pulley" type="cylinder" fromto="0.0012 -0.005 0  0.0012 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <site name="ring_pip_flexor_exit" pos="0.007227 0 -0.001063"/>
+        <geom name="ring_pip_extensor_pulley" type="cylinder" fromto="-0.0042 -0.005 0  -0.0042 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <site name="ring_pip_extensor_exit" pos="0.001827 0 0.001063"/>
         <geom type="capsule" fromto="0.008 0 0  0.04 0 0" size="0.006"/>
-        <site name="ring_pip_flexor_insertion" pos="0.016 0 -0.006"/>
-        <site name="ring_pip_extensor_insertion" pos="0.016 0 0.006"/>
       </body>
     </body>
     <site name="little_mcp_flexor_origin" pos="-0.09 0.075 -0.008"/>
     <site name="little_pip_flexor_origin" pos="-0.09 0.075 -0.008"/>
-    <site name="little_mcp_flexor_side" pos="0 0.075 -0.004"/>
+    <site name="little_mcp_flexor_side" pos="0 0.075 -0.02"/>
     <site name="little_mcp_extensor_origin" pos="-0.09 0.075 0.008"/>
     <site name="little_pip_extensor_origin" pos="-0.09 0.075 0.008"/>
     <site name="little_mcp_extensor_side" pos="0 0.075 0.02"/>
     <body name="little_proximal" pos="0 0.075 0">
       <joint name="little_mcp" type="hinge" axis="0 1 0" range="0 1.4"/>
       <inertial pos="0.025 0 0" mass="0.06" diaginertia="6e-07 1.25e-05 1.25e-05"/>
-      <geom name="little_mcp_pulley" type="cylinder" fromto="0 -0.006 0  0 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <geom name="little_mcp_flexor_pulley" type="cylinder" fromto="0.0016 -0.006 0  0.0016 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <site name="little_mcp_flexor_exit" pos="0.009636 0 -0.001417"/>
+      <geom name="little_mcp_extensor_pulley" type="cylinder" fromto="-0.0056 -0.006 0  -0.0056 0.006 0" size="0.008" rgba=".3 .9 .3 .5"/>
+      <site name="little_mcp_extensor_exit" pos="0.002436 0 0.001417"/>
       <geom type="capsule" fromto="0.01 0 0  0.042 0 0" size="0.007"/>
-      <site name="little_mcp_flexor_insertion" pos="0.02 0 -0.008"/>
       <site name="little_pip_flexor_sheath" pos="0.03 0 -0.006"/>
-      <site name="little_pip_flexor_side" pos="0.05 0 -0.003"/>
-      <site name="little_mcp_extensor_insertion" pos="0.02 0 0.008"/>
+      <site name="little_pip_flexor_side" pos="0.05 0 -0.015"/>
       <site name="little_pip_extensor_sheath" pos="0.03 0 0.006"/>
       <site name="little_pip_extensor_side" pos="0.05 0 0.015"/>
       <body name="little_distal" pos="0.05 0 0">
         <joint name="little_pip" type="hinge" axis="0 1 0" range="0 1.4"/>
         <inertial pos="0.02 0 0" mass="0.04" diaginertia="4e-07 5.333e-06 5.333e-06"/>
-        <geom name="little_pip_pulley" type="cylinder" fromto="0 -0.005 0  0 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <geom name="little_pip_flexor_pulley" type="cylinder" fromto="0.0012 -0.005 0  0.0012 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <site name="little_pip_flexor_exit" pos="0.007227 0 -0.001063"/>
+        <geom name="little_pip_extensor_pulley" type="cylinder" fromto="-0.0042 -0.005 0  -0.0042 0.005 0" size="0.006" rgba=".3 .9 .3 .5"/>
+        <site name="little_pip_extensor_exit" pos="0.001827 0 0.001063"/>
         <geom type="capsule" fromto="0.008 0 0  0.04 0 0" size="0.006"/>
-        <site name="little_pip_flexor_insertion" pos="0.016 0 -0.006"/>
-        <site name="little_pip_extensor_insertion" pos="0.016 0 0.006"/>
       </body>
     </body>
   </worldbody>
   <tendon>
     <spatial name="index_mcp_flexor">
       <site site="index_mcp_flexor_origin"/>
-      <geom geom="index_mcp_pulley" sidesite="index_mcp_flexor_side"/>
-      <site site="index_mcp_flexor_insertion"/>
+      <geom geom="index_mcp_flexor_pulley" sidesite="index_mcp_flexor_side"/>
+      <site site="index_mcp_flexor_exit"/>
     </spatial>
     <spatial name="index_mcp_extensor">
       <site site="index_mcp_extensor_origin"/>
-      <geom geom="index_mcp_pulley" sidesite="index_mcp_extensor_side"/>
-      <site site="index_mcp_extensor_insertion"/>
+      <geom geom="index_mcp_extensor_pulley" sidesite="index_mcp_extensor_side"/>
+      <site site="index_mcp_extensor_exit"/>
     </spatial>
     <spatial name="index_pip_flexor">
       <site site="index_pip_flexor_origin"/>
-      <geom geom="index_mcp_pulley" sidesite="index_mcp_flexor_side"/>
+      <geom geom="index_mcp_flexor_pulley" sidesite="index_mcp_flexor_side"/>
+      <site site="index_mcp_flexor_exit"/>
       <site site="index_pip_flexor_sheath"/>
-      <geom geom="index_pip_pulley" sidesite="index_pip_flexor_side"/>
-      <site site="index_pip_flexor_insertion"/>
+      <geom geom="index_pip_flexor_pulley" sidesite="index_pip_flexor_side"/>
+      <site site="index_pip_flexor_exit"/>
     </spatial>
     <spatial name="index_pip_extensor">
       <site site="index_pip_extensor_origin"/>
-      <geom geom="index_mcp_pulley" sidesite="index_mcp_extensor_side"/>
+      <geom geom="index_mcp_extensor_pulley" sidesite="index_mcp_extensor_side"/>
+      <site site="index_mcp_extensor_exit"/>
       <site site="index_pip_extensor_sheath"/>
-      <geom geom="index_pip_pulley" sidesite="index_pip_extensor_side"/>
-      <site site="index_pip_extensor_insertion"/>
+      <geom geom="index_pip_extensor_pulley" sidesite="index_pip_extensor_side"/>
+      <site site="index_pip_extensor_exit"/>
     </spatial>
     <spatial name="middle_mcp_flexor">
       <site site="middle_mcp_flexor_origin"/>
-      <geom geom="middle_mcp_pulley" sidesite="middle_mcp_flexor_side"/>
-      <site site="middle_mcp_flexor_insertion"/>
+      <geom geom="middle_mcp_flexor_pulley" sidesite="middle_mcp_flexor_side"/>
+      <site site="middle_mcp_flexor_exit"/>
     </spatial>
     <spatial name="middle_mcp_extensor">
       <site site="middle_mcp_extensor_origin"/>
-      <geom geom="middle_mcp_pulley" sidesite="middle_mcp_extensor_side"/>
-      <site site="middle_mcp_extensor_insertion"/>
+      <geom geom="middle_mcp_extensor_pulley" sidesite="middle_mcp_extensor_side"/>
+      <site site="middle_mcp_extensor_exit"/>
     </spatial>
     <spatial name="middle_pip_flexor">
       <site site="middle_pip_flexor_origin"/>
-      <geom geom="middle_mcp_pulley" sidesite="middle_mcp_flexor_side"/>
+      <geom geom="middle_mcp_flexor_pulley" sidesite="middle_mcp_flexor_side"/>
+      <site site="middle_mcp_flexor_exit"/>
       <site site="middle_pip_flexor_sheath"/>
-      <geom geom="middle_pip_pulley" sidesite="middle_pip_flexor_side"/>
-      <site site="middle_pip_flexor_insertion"/>
+      <geom geom="middle_pip_flexor_pulley" sidesite="middle_pip_flexor_side"/>
+      <site site="middle_pip_flexor_exit"/>
     </spatial>
     <spatial name="middle_pip_extensor">
       <site site="middle_pip_extensor_origin"/>
-      <geom geom="middle_mcp_pulley" sidesite="middle_mcp_extensor_side"/>
+      <geom geom="middle_mcp_extensor_pulley" sidesite="middle_mcp_extensor_side"/>
+      <site site="middle_mcp_extensor_exit"/>
       <site site="middle_pip_extensor_sheath"/>
-      <geom geom="middle_pip_pulley" sidesite="middle_pip_extensor_side"/>
-      <site site="middle_pip_extensor_insertion"/>
+      <geom geom="middle_pip_extensor_pulley" sidesite="middle_pip_extensor_side"/>
+      <site site="middle_pip_extensor_exit"/>
     </spatial>
     <spatial name="ring_mcp_flexor">
       <site site="ring_mcp_flexor_origin"/>
-      <geom geom="ring_mcp_pulley" sidesite="ring_mcp_flexor_side"/>
-      <site site="ring_mcp_flexor_insertion"/>
+      <geom geom="ring_mcp_flexor_pulley" sidesite="ring_mcp_flexor_side"/>
+      <site site="ring_mcp_flexor_exit"/>
     </spatial>
     <spatial name="ring_mcp_extensor">
       <site site="ring_mcp_extensor_origin"/>
-      <geom geom="ring_mcp_pulley" sidesite="ring_mcp_extensor_side"/>
-      <site site="ring_mcp_extensor_insertion"/>
+      <geom geom="ring_mcp_extensor_pulley" sidesite="ring_mcp_extensor_side"/>
+      <site site="ring_mcp_extensor_exit"/>
     </spatial>
     <spatial name="ring_pip_flexor">
       <site site="ring_pip_flexor_origin"/>
-      <geom geom="ring_mcp_pulley" sidesite="ring_mcp_flexor_side"/>
+      <geom geom="ring_mcp_flexor_pulley" sidesite="ring_mcp_flexor_side"/>
+      <site site="ring_mcp_flexor_exit"/>
       <site site="ring_pip_flexor_sheath"/>
-      <geom geom="ring_pip_pulley" sidesite="ring_pip_flexor_side"/>
-      <site site="ring_pip_flexor_insertion"/>
+      <geom geom="ring_pip_flexor_pulley" sidesite="ring_pip_flexor_side"/>
+      <site site="ring_pip_flexor_exit"/>
     </spatial>
     <spatial name="ring_pip_extensor">
       <site site="ring_pip_extensor_origin"/>
-      <geom geom="ring_mcp_pulley" sidesite="ring_mcp_extensor_side"/>
+      <geom geom="ring_mcp_extensor_pulley" sidesite="ring_mcp_extensor_side"/>
+      <site site="ring_mcp_extensor_exit"/>
       <site site="ring_pip_extensor_sheath"/>
-      <geom geom="ring_pip_pulley" sidesite="ring_pip_extensor_side"/>
-      <site site="ring_pip_extensor_insertion"/>
+      <geom geom="ring_pip_extensor_pulley" sidesite="ring_pip_extensor_side"/>
+      <site site="ring_pip_extensor_exit"/>
     </spatial>
     <spatial name="little_mcp_flexor">
       <site site="little_mcp_flexor_origin"/>
-      <geom geom="little_mcp_pulley" sidesite="little_mcp_flexor_side"/>
-      <site site="little_mcp_flexor_insertion"/>
+      <geom geom="little_mcp_flexor_pulley" sidesite="little_mcp_flexor_side"/>
+      <site site="little_mcp_flexor_exit"/>
     </spatial>
     <spatial name="little_mcp_extensor">
       <site site="little_mcp_extensor_origin"/>
-      <geom geom="little_mcp_pulley" sidesite="little_mcp_extensor_side"/>
-      <site site="little_mcp_extensor_insertion"/>
+      <geom geom="little_mcp_extensor_pulley" sidesite="little_mcp_extensor_side"/>
+      <site site="little_mcp_extensor_exit"/>
     </spatial>
     <spatial name="little_pip_flexor">
       <site site="little_pip_flexor_origin"/>
-      <geom geom="little_mcp_pulley" sidesite="little_mcp_flexor_side"/>
+      <geom geom="little_mcp_flexor_pulley" sidesite="little_mcp_flexor_side"/>
+      <site site="little_mcp_flexor_exit"/>
       <site site="little_pip_flexor_sheath"/>
-      <geom geom="little_pip_pulley" sidesite="little_pip_flexor_side"/>
-      <site site="little_pip_flexor_insertion"/>
+      <geom geom="little_pip_flexor_pulley" sidesite="little_pip_flexor_side"/>
+      <site site="little_pip_flexor_exit"/>
     </spatial>
     <spatial name="little_pip_extensor">
       <site site="little_pip_extensor_origin"/>
-      <geom geom="little_mcp_pulley" sidesite="little_mcp_extensor_side"/>
+      <geom geom="little_mcp_extensor_pulley" sidesite="little_mcp_extensor_side"/>
+      <site site="little_mcp_extensor_exit"/>
       <site site="little_pip_extensor_sheath"/>
-      <geom geom="little_pip_pulley" sidesite="little_pip_extensor_side"/>
-      <site site="little_pip_extensor_insertion"/>
+      <geom geom="little_pip_extensor_pulley" sidesite="little_pip_extensor_side"/>
+      <site site="little_pip_extensor_exit"/>
     </spatial>
   </tendon>
 </mujoco>
