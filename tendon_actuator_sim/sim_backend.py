@@ -25,6 +25,8 @@ from tendon_actuator_driver.runtime.board_law import BoardLaw
 from tendon_actuator_driver.core.plant import Plant, PlantParams
 from tendon_actuator_driver.runtime.params import ParamSpec
 
+from .realtime import RealTimeMeter
+
 
 #: The plant's sensor-noise parameters, zeroed by `sim.noise: false`.
 NOISE_FIELDS = ('load_cell_noise', 'load_cell_offset_sigma', 'hall_noise', 'current_noise')
@@ -60,6 +62,12 @@ class SimBackend(Backend):
         self._out = np.zeros(self.n)
         self._boards = False
         self._all = np.ones(self.n, dtype=bool)
+        self.meter = RealTimeMeter()
+        """Simulated seconds per wall second over the last second (diagnostics)."""
+
+    def real_time(self) -> Optional[float]:
+        """The achieved real-time factor over the last second; None until measured."""
+        return self.meter.factor()
 
     def open(self) -> None:
         self.plant = self._make_plant()
@@ -129,6 +137,7 @@ class SimBackend(Backend):
         # Duty goes to the motor at once (host mode, procedures), as a board drives it; a
         # tension setpoint reaches the board's loop at its next step (read()).
         law = self.law
+        self.meter.tick(self.plant.t)
         with self._law_lock:
             law.command_all(tension, duty, duty_mode, enable, self.plant.t)
             lim = law.duty_limit.copy()
@@ -143,8 +152,11 @@ class SimBackend(Backend):
         if self.plant is None:
             return super().diagnostics()
         p = self.plant
+        rtf = self.meter.factor()
+        rtf = 'not measured yet' if rtf is None else f'{rtf:.3f}'
         return [{'sim true tension (N)': f'{p.tension[i]:.3f}',
-                 'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}'}
+                 'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}',
+                 'sim real-time factor, last 1 s': rtf}
                 for i in range(self.n)]
 
 

@@ -28,11 +28,40 @@ DEADLINE_WARN = 0.05
 DEADLINE_ERROR = 0.5
 BEHIND_PERIODS = 50
 
+#: A simulated backend's achieved real-time factor over the last second, as a fraction of
+#: the one asked for (sim.real_time_factor): below REAL_TIME_WARN, WARN; below
+#: REAL_TIME_ERROR, ERROR.
+REAL_TIME_WARN = 0.95
+REAL_TIME_ERROR = 0.5
+
+
+def real_time_health(achieved: Optional[float], target: float) -> tuple:
+    """(level, message) of a sim that reached `achieved` x real time, asked for `target`.
+
+    `achieved` None (not measured yet) or `target` 0 (as fast as it goes): ok.
+    """
+    if achieved is None or not target > 0.0:
+        return 'ok', ''
+    share = achieved / target
+    if share < REAL_TIME_WARN:
+        level = 'error' if share < REAL_TIME_ERROR else 'warn'
+        return level, (f'simulation behind real time: {achieved:.2f}x over the last second '
+                       f'(asked {target:g}x)')
+    return 'ok', ''
+
 
 def deadline_health(loop: ControlLoop) -> tuple:
-    """(level, message, missed fraction) of the loop's recent control deadlines."""
+    """(level, message, missed fraction) of the loop's recent control deadlines.
+
+    A simulated backend catches up after a late cycle, so for it what counts is the
+    simulated time it keeps: its achieved real-time factor (`backend.real_time()`, when
+    it has one), not the cycles' lateness.
+    """
     late = loop.counters.lateness()[-DEADLINE_WINDOW:]
-    if late.size < DEADLINE_MIN_CYCLES or loop.backend.simulated:  # a sim catches up
+    if loop.backend.simulated:
+        meter = getattr(loop.backend, 'real_time', None)
+        return real_time_health(meter() if meter else None, loop.real_time_factor) + (0.0,)
+    if late.size < DEADLINE_MIN_CYCLES:
         return 'ok', '', 0.0
     period = loop.period / (loop.real_time_factor or 1.0)
     missed = float(np.mean(late > period))
