@@ -214,6 +214,16 @@ class RobotTwin:
         """The robot's 1-dof joint velocities (rad/s or m/s), in `joint_names` order."""
         return self.data.qvel[self._vadr].copy()
 
+    @property
+    def joint_efforts(self) -> np.ndarray:
+        """What the tendons' tensions apply to each 1-dof joint (N m or N), as `joint_names`.
+
+        MuJoCo's `qfrc_actuator`: each pulling actuator's force through its tendon's moment
+        arms, over the last step; the model's passive forces (joint damping, springs,
+        limits) and gravity are not in it.
+        """
+        return self.data.qfrc_actuator[self._vadr].copy()
+
     def moment_arms(self) -> np.ndarray:
         """Each driven tendon's moment arms at the present pose: -dL/dq (n x nv; m, or -)."""
         m = self.model

@@ -4,9 +4,11 @@
 robot (`robot.py`): the node, the control loop and every actuator interface are the
 same. Built by `SimBackendFactory` when `sim.model` names a model. Given the node, it
 also publishes the robot's joints on `joint_states` (sensor_msgs/JointState: the model's
-1-dof joints by their names, position in rad or m, velocity in rad/s or m/s, no effort),
-stamped on the control loop's clock like the actuators' states (the simulated time that
-/clock publishes), at `sim.joint_state_rate` of simulated time.
+1-dof joints by their names, position in rad or m, velocity in rad/s or m/s, effort the
+tendons' tensions projected on each joint, N m or N: MuJoCo's `qfrc_actuator`, no passive
+force), stamped on the control loop's clock like the actuators' states (the simulated
+time that /clock publishes), at `sim.joint_state_rate` of simulated time. With
+`sim.viewer` or `sim.record_video` it shows the robot (`video.py`).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from tendon_actuator_driver.runtime.node import STATE_QOS
 
 from .robot import RobotTwin, load_model, model_actuators, model_path
 from .sim_backend import SimBackend
+from .video import VideoRecorder, Viewer, check_display, writer_kind
 
 
 class RobotSimBackend(SimBackend):
@@ -34,7 +37,9 @@ class RobotSimBackend(SimBackend):
                  slack: Optional[Sequence[float]] = None, seed: Optional[int] = None,
                  real_time_factor: float = 1.0, publish_clock: bool = False,
                  clock_rate: float = 1000.0, node=None, joint_states_topic: str = '',
-                 joint_state_rate: float = 100.0, strip_actuators: bool = False) -> None:
+                 joint_state_rate: float = 100.0, strip_actuators: bool = False,
+                 viewer: bool = False, record_video: str = '',
+                 video_rate: float = 10.0) -> None:
         super().__init__(names, dt, params=params, slack=slack, seed=seed,
                          real_time_factor=real_time_factor, publish_clock=publish_clock,
                          clock_rate=clock_rate)
@@ -52,6 +57,17 @@ class RobotSimBackend(SimBackend):
                     f"sim.strip_actuators: dropped {self.model_path}'s own actuators "
                     f"{', '.join(own)}")
         self.twin: Optional[RobotTwin] = None
+        # Refused here, before anything is built: no display for the viewer, a video file
+        # without ffmpeg.
+        if viewer:
+            check_display()
+        if record_video:
+            writer_kind(record_video)
+        self._want_viewer, self._video_path = viewer, record_video
+        self._viewer: Optional[Viewer] = None
+        self._video: Optional[VideoRecorder] = None
+        self._video_every = max(1, int(round(1.0 / (dt * video_rate))))
+        self._viewer_every = max(1, int(round(1.0 / (dt * 60.0))))
         self._node = node
         self._topic = joint_states_topic
         self._every = max(1, int(round(1.0 / (dt * joint_state_rate))))
@@ -71,6 +87,11 @@ class RobotSimBackend(SimBackend):
     def open(self) -> None:
         super().open()  # the twin's plant, and the boards' law over it
         self._cycles = 0
+        if self._want_viewer:
+            self._viewer = Viewer(self.twin.model, self.twin.data)
+        if self._video_path:
+            self._video = VideoRecorder(self.twin.model, self._video_path,
+                                        1.0 / (self._video_every * self.dt))
         if self._node is not None and self._topic:
             self._msg = JointState(name=self.twin.joint_names)
             self._pub = self._node.create_publisher(JointState, self._topic, STATE_QOS)
@@ -90,6 +111,14 @@ class RobotSimBackend(SimBackend):
             self._node.destroy_publisher(self._pub)
             self._pub = None
         super().close()  # the motors' last period at duty 0
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        if self._video is not None:
+            said = self._video.close()
+            self._video = None
+            if self._node is not None:
+                self._node.get_logger().info(said)
         self.twin = None
 
     def _drive(self, duty: np.ndarray) -> None:
@@ -100,8 +129,13 @@ class RobotSimBackend(SimBackend):
             # Stamped on the loop's clock, as the actuators' states are.
             loop = getattr(self._node, 'loop', None)
             if loop is not None:
-                self._joints = (loop.stamp_ns, twin.joint_positions, twin.joint_velocities)
+                self._joints = (loop.stamp_ns, twin.joint_positions, twin.joint_velocities,
+                                twin.joint_efforts)
                 self._wake.set()
+        if self._video is not None and self._cycles % self._video_every == 0:
+            self._video.add(twin.data.qpos)
+        if self._viewer is not None and self._cycles % self._viewer_every == 0:
+            self._viewer.sync()
 
     def _publish_run(self) -> None:
         while self._running:
@@ -110,11 +144,12 @@ class RobotSimBackend(SimBackend):
             joints, self._joints = self._joints, None
             if joints is None or not self._running:
                 continue
-            stamp_ns, pos, vel = joints
+            stamp_ns, pos, vel, effort = joints
             msg = self._msg
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
             msg.position = pos.tolist()
             msg.velocity = vel.tolist()
+            msg.effort = effort.tolist()
             try:
                 self._pub.publish(msg)
             except _rclpy.RCLError:

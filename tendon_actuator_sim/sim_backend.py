@@ -180,6 +180,13 @@ SIM_PARAMETERS = (
               "with sim.model: the robot's joints (sensor_msgs/JointState); '': none"),
     ParamSpec('sim.joint_state_rate', 100.0,
               'with sim.model: joint state rate in simulated time (Hz)', 1.0, 1000.0),
+    ParamSpec('sim.viewer', False,
+              "with sim.model: open MuJoCo's passive viewer on the robot (needs a display)"),
+    ParamSpec('sim.record_video', '',
+              'with sim.model: render the robot offscreen to this file (.gif; .mp4 with '
+              "ffmpeg; else a directory of PNG frames); '': none"),
+    ParamSpec('sim.video_rate', 10.0,
+              'with sim.record_video: frames per simulated second', 1.0, 60.0),
     ParamSpec('sim.strip_actuators', False,
               "with sim.model: drop the model's own actuators (false: a model that has "
               'any is refused, naming them)'),
@@ -307,7 +314,8 @@ class SimBackendFactory:
                 publish_clock=get('sim.publish_clock'), clock_rate=get('sim.clock_rate'),
                 node=node, joint_states_topic=get('sim.joint_states_topic'),
                 joint_state_rate=get('sim.joint_state_rate'),
-                strip_actuators=get('sim.strip_actuators'))
+                strip_actuators=get('sim.strip_actuators'), viewer=get('sim.viewer'),
+                record_video=get('sim.record_video'), video_rate=get('sim.video_rate'))
         return SimBackend(
             names, dt=1.0 / get('control_rate'), params=params, slack=slack, seed=seed,
             real_time_factor=get('sim.real_time_factor'),

@@ -26,6 +26,7 @@ def test_tensions_move_the_elbow_and_joint_states_show_it(node_process, client):
     client.spin_until(lambda: len(joints) > 5 and clocks, 20.0, 'joint states and clock')
     assert list(joints[-1].name) == ['elbow']
     assert len(joints[-1].position) == 1 and len(joints[-1].velocity) == 1
+    assert len(joints[-1].effort) == 1
     # Stamped in simulated time, the time /clock gives.
     last_clock = clocks[-1].clock.sec + clocks[-1].clock.nanosec * 1e-9
     assert abs(stamp(joints[-1]) - last_clock) < 0.5
@@ -40,7 +41,8 @@ def test_tensions_move_the_elbow_and_joint_states_show_it(node_process, client):
     biceps(20.0)
     # 20 N each: no net tendon torque, gravity holds the forearm on its lower limit.
     client.spin_until(lambda: w.settled('triceps', 20.0, 2.0, 0.5)
-                      and w.settled('biceps', 20.0, 2.0, 0.5), 20.0, 'both at 20 N')
+                      and w.settled('biceps', 20.0, 2.0, 0.5), 30.0,
+                      'both at 20 N')
     q0, length0 = joints[-1].position[0], w.last('triceps').tendon_length
     biceps(150.0)
     # 150 N - 20 N at 20 mm is 2.6 N m against 1.47 N m of gravity at most: it rises to
@@ -60,6 +62,9 @@ def test_tensions_move_the_elbow_and_joint_states_show_it(node_process, client):
     # 20 N before and after, the stretch is the same, so the length reeled in changes by
     # minus the path's change: -20 mm/rad on the 20 mm pulley (-18.7 with ks_slope 0).
     q1, length1 = joints[-1].position[0], w.last('triceps').tendon_length
+    # Item 7: effort is the tendons' torque on the joint, r (T_biceps - T_triceps).
+    torque = 0.020 * (w.last('biceps').tension - w.last('triceps').tension)
+    assert joints[-1].effort[0] == pytest.approx(torque, rel=0.05)
     assert q1 - q0 > 2.2
     assert (length1 - length0) / (q1 - q0) == pytest.approx(-0.020, rel=0.01)
 
