@@ -7,13 +7,16 @@ a co-contraction floor and the forearm's gravity as feedforward (`joint_pd.py`);
 tension it sends is below the pretension or above the actuators' limit. It starts the sim
 with `config/elbow.yaml` (unless `--no-sim`: then it drives a sim already running), goes
 through a list of joint angles, prints how close each got, and plots joint angle,
-tensions and tendon lengths over time to a PNG.
+tensions and the lengths reeled in over time to a PNG (`--video FILE`: the sim also
+renders the robot to FILE, `sim.record_video`).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -80,8 +83,17 @@ class ElbowClient(Node):
                           *length))
 
 
-def plot(rows: np.ndarray, path: Path) -> None:
-    """Joint angle, tensions and tendon lengths against time, one panel each, to PNG."""
+#: The third panel's label. The state's `tendon_length` is the length the spool has
+#: reeled in (the observer's), which rises as the tendon's path shortens: the opposite
+#: sign of MuJoCo's tendon length (the path's), which falls as the muscle shortens.
+LENGTH_LABEL = 'reeled in (mm):\ntendon_length'
+
+
+def plot(rows: np.ndarray, path: Path) -> List[str]:
+    """Joint angle, tensions and lengths reeled in against time, one panel each, to PNG.
+
+    Returns the panels' y labels.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -97,7 +109,9 @@ def plot(rows: np.ndarray, path: Path) -> None:
     ax[1].set_ylabel('tension (N)')
     ax[2].plot(t, rows[:, 7] * 1e3, label='biceps')
     ax[2].plot(t, rows[:, 8] * 1e3, label='triceps')
-    ax[2].set_ylabel('tendon length (mm)')
+    ax[2].set_ylabel(LENGTH_LABEL)
+    ax[2].set_title('length reeled in by each spool (rises as its tendon shortens; '
+                    "MuJoCo's tendon length falls)", fontsize='small')
     ax[2].set_xlabel('simulated time (s)')
     for a in ax:
         a.grid(True, alpha=0.3)
@@ -106,7 +120,23 @@ def plot(rows: np.ndarray, path: Path) -> None:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
+    labels = [a.get_ylabel() for a in ax]
     plt.close(fig)
+    return labels
+
+
+def sim_config(video: Optional[Path]) -> Path:
+    """`config/elbow.yaml`, or a copy of it that also records a video to `video`."""
+    config = default_sim_config().parent / 'elbow.yaml'
+    if video is None:
+        return config
+    import tempfile
+    import yaml
+    doc = yaml.safe_load(config.read_text())
+    doc['/**']['ros__parameters']['sim.record_video'] = str(video.resolve())
+    out = Path(tempfile.mkdtemp(prefix='elbow_demo_')) / 'elbow.yaml'
+    out.write_text(yaml.safe_dump(doc))
+    return out
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -119,11 +149,16 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='where to write the figure')
     parser.add_argument('--no-sim', action='store_true',
                         help='drive a sim that is already running instead of starting one')
+    parser.add_argument('--video', type=Path, default=None,
+                        help="render the robot offscreen to this file (the sim's "
+                        'sim.record_video: .gif; .mp4 with ffmpeg; else PNG frames)')
     args = parser.parse_args(rclpy.utilities.remove_ros_args(argv or sys.argv)[1:])
     if not all(-1.1 <= q <= 1.1 for q in args.targets):
         parser.error('targets must lie within the elbow range, -1.1..1.1 rad')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    sim = None if args.no_sim else SimProcess(default_sim_config().parent / 'elbow.yaml')
+    if args.video is not None and args.no_sim:
+        parser.error('--video records from the sim it starts: not with --no-sim')
+    sim = None if args.no_sim else SimProcess(sim_config(args.video))
     rclpy.init()
     node = ElbowClient()
     executor = SingleThreadedExecutor()
@@ -161,7 +196,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             plot(rows, args.plot)
             print(f'\ntension commands {commands.min():.1f}..{commands.max():.1f} N '
                   f'(pretension {GAINS.pretension:g} N, limit {GAINS.max_tension:g} N)')
-            print(f'plot: {args.plot}')
+            low = int(np.argmin(rows[:, 1]))
+            print(f'plot: {args.plot}; lowest angle {np.degrees(rows[low, 1]):.1f} deg, '
+                  f'{rows[low, 0] - rows[0, 0]:.2f} s after the start')
             print('every angle reached within 0.05 rad' if ok else
                   'some angle was not reached within 0.05 rad')
             return 0 if ok else 1
@@ -170,6 +207,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
         if sim is not None:
+            if args.video is not None and sim.process.poll() is None:
+                # The sim renders what is left of the video before it exits: let it.
+                sim.process.send_signal(signal.SIGINT)
+                try:
+                    sim.process.wait(300)
+                except subprocess.TimeoutExpired:
+                    pass
+                print(f'video: {args.video}')
             sim.stop()
 
 

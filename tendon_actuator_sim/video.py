@@ -151,7 +151,11 @@ class VideoRecorder:
 
 
 def _render(model_file: str, path: str, fps: float, width: int, height: int) -> int:
+    import signal
     import mujoco
+    # Ctrl-C reaches the whole process group: the sim stops, and then closes our stdin,
+    # which is when this ends, with every frame it was given.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     model = mujoco.MjModel.from_binary_path(model_file)
     data = mujoco.MjData(model)
     renderer = mujoco.Renderer(model, height, width)

@@ -43,3 +43,13 @@ def test_the_client_publishes_only_tension_commands(client):
             '/biceps/tension_command', '/triceps/tension_command'}
     finally:
         node.destroy_node()
+
+
+def test_the_length_panel_says_it_is_the_length_reeled_in(tmp_path):
+    """Issue 25, item 8: tendon_length rises as the elbow flexes; MuJoCo's path falls."""
+    import numpy as np
+    from tendon_actuator_sim.elbow_demo import plot
+    rows = np.zeros((10, 9))
+    rows[:, 0] = np.arange(10) * 0.01
+    labels = plot(rows, tmp_path / 'p.png')
+    assert 'reeled in' in labels[2] and 'tendon_length' in labels[2]
