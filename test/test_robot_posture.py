@@ -69,8 +69,11 @@ class Robot:
 
 
 def pushed_and_back(robot, setpoint, push):
-    """Hold 1 s, push for 0.1 s, let go for 2 s: (where it was, how far the push took it,
-    where it came back to, its speed then)."""
+    """Hold 1 s, push for 0.1 s, let go for 2 s.
+
+    Returns where it was, how far the push took it, where it came back to, and its
+    speed then.
+    """
     robot.run(setpoint, 1.0)
     held = robot.twin.joint_positions
     robot.run(setpoint, 0.1, push=push)
@@ -83,8 +86,8 @@ def pushed_and_back(robot, setpoint, push):
     ('wrist', ['fcr', 'fcu', 'ecr', 'ecu'], [0.15, 0.4], 1.0),
     ('hand16', hand_model.tendon_names(), [0.7] * 8, 0.1),
 ])
-def test_constant_co_contraction_holds_a_posture_and_it_comes_back(model, tendons, posture,
-                                                                    push):
+def test_constant_co_contraction_holds_a_posture_and_it_comes_back(
+        model, tendons, posture, push):
     tension = holding_tensions(load_model(model_path(model), tendons), tendons, posture)
     assert (tension > 10.0).all()
     robot = Robot(model, tendons, posture, tension)

@@ -1,5 +1,7 @@
-"""Seeing the robot twin move: a viewer where a display is, a video where none is (issue
-25, item 7), and the joints' effort on joint_states."""
+"""Seeing the robot twin move, and the joints' effort (issue 25, item 7).
+
+A viewer where a display is, a video where none is, and effort on joint_states.
+"""
 
 import shutil
 
