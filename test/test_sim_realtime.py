@@ -2,14 +2,17 @@
 
 An injected slow step (a backend whose every cycle costs a set wall time on a clock of
 the test's own) instead of a CPU hog: the achieved real-time factor over the last second
-is in the diagnostics' values, and /diagnostics' level is WARN below 0.95 of the factor
-asked for and ERROR below 0.5, where it used to say OK for every simulated backend.
+is in the diagnostics' values, and the simulation's own status on /diagnostics
+(`<node>: simulation`) is WARN below 0.95 of the factor asked for and ERROR below 0.5,
+where nothing said a simulated backend was behind.
 """
 
 import pytest
 
 from tendon_actuator_driver.runtime.control_loop import ControlLoop
-from tendon_actuator_driver.runtime.diagnostics import deadline_health
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from tendon_actuator_driver.runtime.diagnostics import deadline_health, real_time_status
 from tendon_actuator_driver.runtime.params import default_settings
 from tendon_actuator_sim.realtime import RealTimeMeter
 from tendon_actuator_sim.sim_backend import SimBackend
@@ -41,10 +44,17 @@ def test_the_achieved_real_time_factor_sets_the_diagnostics_level(cost, level, f
     loop.activate()
     for _ in range(int(1.5 / cost)):      # 1.5 s of the test's wall clock
         loop.step()
-    got, message, _ = deadline_health(loop)
-    assert got == level, message
+    status = real_time_status('/n', loop)
+    assert status.name == '/n: simulation' and status.hardware_id == 'simulation'
+    assert status.level == {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
+                            'error': DiagnosticStatus.ERROR}[level], status.message
     if level != 'ok':
-        assert 'x over the last second (asked 1x)' in message
+        assert 'x over the last second (asked 1x)' in status.message
+    values = {kv.key: kv.value for kv in status.values}
+    assert float(values['real-time factor, last 1 s']) == pytest.approx(float(factor),
+                                                                        abs=0.003)
+    # The actuators' own statuses say their own state, not the simulation's.
+    assert deadline_health(loop)[0] == 'ok'
     value = sim.diagnostics()[0]['sim real-time factor, last 1 s']
     assert float(value) == pytest.approx(float(factor), abs=0.003)
 

@@ -50,18 +50,35 @@ def real_time_health(achieved: Optional[float], target: float) -> tuple:
     return 'ok', ''
 
 
-def deadline_health(loop: ControlLoop) -> tuple:
-    """(level, message, missed fraction) of the loop's recent control deadlines.
+def real_time_status(node_name: str, loop: ControlLoop) -> Optional[DiagnosticStatus]:
+    """The simulation's own status, `<node>: simulation`; None for hardware.
 
-    A simulated backend catches up after a late cycle, so for it what counts is the
-    simulated time it keeps: its achieved real-time factor (`backend.real_time()`, when
-    it has one), not the cycles' lateness.
+    A simulated backend catches up after a late cycle, so what counts is the simulated
+    time it keeps: its achieved real-time factor over the last second
+    (`backend.real_time()`). A status of its own, beside the actuators', since it is the
+    whole simulation that is behind, and an actuator's own state (a watchdog trip, an
+    unreferenced length) is still said in its status.
     """
+    meter = getattr(loop.backend, 'real_time', None)
+    if not loop.backend.simulated or meter is None:
+        return None
+    achieved = meter()
+    level, message = real_time_health(achieved, loop.real_time_factor)
+    values = {'real-time factor, last 1 s': 'not measured yet' if achieved is None
+              else f'{achieved:.3f}',
+              'real-time factor asked (sim.real_time_factor)': f'{loop.real_time_factor:g}'}
+    return DiagnosticStatus(
+        level=_LEVELS[level], name=f'{node_name}: simulation',
+        message=message or ('keeping real time' if loop.real_time_factor > 0 else
+                            'as fast as it goes'),
+        hardware_id='simulation',
+        values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+
+def deadline_health(loop: ControlLoop) -> tuple:
+    """(level, message, missed fraction) of the loop's recent control deadlines."""
     late = loop.counters.lateness()[-DEADLINE_WINDOW:]
-    if loop.backend.simulated:
-        meter = getattr(loop.backend, 'real_time', None)
-        return real_time_health(meter() if meter else None, loop.real_time_factor) + (0.0,)
-    if late.size < DEADLINE_MIN_CYCLES:
+    if late.size < DEADLINE_MIN_CYCLES or loop.backend.simulated:  # real_time_status
         return 'ok', '', 0.0
     period = loop.period / (loop.real_time_factor or 1.0)
     missed = float(np.mean(late > period))
@@ -136,6 +153,9 @@ def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: Con
             level=_LEVELS[level], name=f'{node_name}: {name}', message=message,
             hardware_id=name,
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
+    simulation = real_time_status(node_name, loop) if running else None
+    if simulation is not None:
+        statuses.append(simulation)   # after the actuators' (the node zips those)
     return statuses
 
 
