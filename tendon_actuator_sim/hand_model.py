@@ -43,8 +43,9 @@ M_PROX, M_DIST = 0.06, 0.04   # phalanx masses (kg)
 _ECCENTRIC = {'flexor': 0.2, 'extensor': -0.7}
 _SIDE = {'flexor': -1.0, 'extensor': 1.0}
 _SIN, _COS = math.sin(math.radians(100.0)), math.cos(math.radians(100.0))
-#: Joint damping (N m s/rad): 0.02 damps a finger's sway on its co-contraction stiffness
-#: against the tension loops within a second (0.005 let the fingers sway for seconds).
+#: Joint damping (N m s/rad): about twice critical for a whole finger about its mcp on
+#: its co-contraction stiffness at 40 N (0.1 N m/rad on ~2.5e-4 kg m^2: critical is
+#: 2 sqrt(k I) = 0.01); the first hand's 0.005 was half critical, and its fingers swayed.
 DAMPING = 0.02
 
 
