@@ -25,6 +25,8 @@ from tendon_actuator_driver.runtime.board_law import BoardLaw
 from tendon_actuator_driver.core.plant import Plant, PlantParams
 from tendon_actuator_driver.runtime.params import ParamSpec
 
+from .realtime import RealTimeMeter
+
 
 #: The plant's sensor-noise parameters, zeroed by `sim.noise: false`.
 NOISE_FIELDS = ('load_cell_noise', 'load_cell_offset_sigma', 'hall_noise', 'current_noise')
@@ -60,6 +62,12 @@ class SimBackend(Backend):
         self._out = np.zeros(self.n)
         self._boards = False
         self._all = np.ones(self.n, dtype=bool)
+        self.meter = RealTimeMeter()
+        """Simulated seconds per wall second over the last second (diagnostics)."""
+
+    def real_time(self) -> Optional[float]:
+        """The achieved real-time factor over the last second; None until measured."""
+        return self.meter.factor()
 
     def open(self) -> None:
         self.plant = self._make_plant()
@@ -129,6 +137,7 @@ class SimBackend(Backend):
         # Duty goes to the motor at once (host mode, procedures), as a board drives it; a
         # tension setpoint reaches the board's loop at its next step (read()).
         law = self.law
+        self.meter.tick(self.plant.t)
         with self._law_lock:
             law.command_all(tension, duty, duty_mode, enable, self.plant.t)
             lim = law.duty_limit.copy()
@@ -143,8 +152,11 @@ class SimBackend(Backend):
         if self.plant is None:
             return super().diagnostics()
         p = self.plant
+        rtf = self.meter.factor()
+        rtf = 'not measured yet' if rtf is None else f'{rtf:.3f}'
         return [{'sim true tension (N)': f'{p.tension[i]:.3f}',
-                 'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}'}
+                 'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}',
+                 'sim real-time factor, last 1 s': rtf}
                 for i in range(self.n)]
 
 
@@ -168,6 +180,16 @@ SIM_PARAMETERS = (
               "with sim.model: the robot's joints (sensor_msgs/JointState); '': none"),
     ParamSpec('sim.joint_state_rate', 100.0,
               'with sim.model: joint state rate in simulated time (Hz)', 1.0, 1000.0),
+    ParamSpec('sim.viewer', False,
+              "with sim.model: open MuJoCo's passive viewer on the robot (needs a display)"),
+    ParamSpec('sim.record_video', '',
+              'with sim.model: render the robot offscreen to this file (.gif; .mp4 with '
+              "ffmpeg; else a directory of PNG frames); '': none"),
+    ParamSpec('sim.video_rate', 10.0,
+              'with sim.record_video: frames per simulated second', 1.0, 60.0),
+    ParamSpec('sim.strip_actuators', False,
+              "with sim.model: drop the model's own actuators (false: a model that has "
+              'any is refused, naming them)'),
 )
 
 #: The sim's per-actuator parameters, declared as ``<actuator>.<name>``, all read-only.
@@ -291,7 +313,9 @@ class SimBackendFactory:
                 slack=slack, seed=seed, real_time_factor=get('sim.real_time_factor'),
                 publish_clock=get('sim.publish_clock'), clock_rate=get('sim.clock_rate'),
                 node=node, joint_states_topic=get('sim.joint_states_topic'),
-                joint_state_rate=get('sim.joint_state_rate'))
+                joint_state_rate=get('sim.joint_state_rate'),
+                strip_actuators=get('sim.strip_actuators'), viewer=get('sim.viewer'),
+                record_video=get('sim.record_video'), video_rate=get('sim.video_rate'))
         return SimBackend(
             names, dt=1.0 / get('control_rate'), params=params, slack=slack, seed=seed,
             real_time_factor=get('sim.real_time_factor'),
