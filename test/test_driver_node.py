@@ -224,6 +224,8 @@ repeated (the host stalled the process); this machine stalls every process for 5
 about twice a second, which the comparison has to survive."""
 TRANSIENT_STALL = 0.04
 """A gap in the driver's state stream longer than this (s) voids a transient comparison."""
+SLOW_SIM_WAIT = 40.0
+"""How long (s of wall time) to wait for seconds of a response in both nodes' clocks."""
 
 
 def test_driver_and_sim_respond_alike_to_the_same_setpoint_steps(node_process, client):
@@ -247,7 +249,7 @@ def test_driver_and_sim_respond_alike_to_the_same_setpoint_steps(node_process, c
         send[n](PRETENSION)
     try:
         client.spin_until(lambda: all(w.settled(n, PRETENSION, 3.0, 0.3) for n in names),
-                          15.0, 'both pretensioned')
+                          SLOW_SIM_WAIT, 'both pretensioned')
     except AssertionError:
         raise AssertionError(f'{w.last(names[0])}\n{w.last(names[1])}') from None
 
@@ -259,8 +261,10 @@ def test_driver_and_sim_respond_alike_to_the_same_setpoint_steps(node_process, c
         # The step's time in each node's own clock: its first state with the new command.
         t_step = {n: next(stamps([m])[0] for m in w.states[n][begin[n]:]
                           if m.tension_command == target) for n in names}
-        client.spin_until(lambda: all(newest(n) > t_step[n] + STEADY[1] for n in names), 10.0,
-                          f'{STEADY[1]} s of response to {target} N')
+        # The sim's clock is simulated time: at a load of 9 it ran at 0.3x real time, and
+        # 3 s of its response then take 10 s. A failure's wait, not a passing run's.
+        client.spin_until(lambda: all(newest(n) > t_step[n] + STEADY[1] for n in names),
+                          SLOW_SIM_WAIT, f'{STEADY[1]} s of response to {target} N')
         metrics, gap = {}, {}
         for n in names:
             msgs = w.states[n][begin[n] - 25:]
@@ -281,7 +285,7 @@ def test_driver_and_sim_respond_alike_to_the_same_setpoint_steps(node_process, c
                 for n in names:
                     send[n](previous)
                 client.spin_until(lambda: all(w.settled(n, previous, 3.0, 0.3) for n in names),
-                                  10.0, f'both back at {previous} N')
+                                  SLOW_SIM_WAIT, f'both back at {previous} N')
             metrics, stall = step(target)
             errors = [metrics[n].steady_state_error for n in names]
             d, sm = metrics['driver/a'], metrics['sim/a']
