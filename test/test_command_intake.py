@@ -22,7 +22,7 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from tendon_actuator_driver.runtime.command_intake import (  # noqa: E402
-    REORDER_WINDOW_NS, CommandIntake, _CommandStream)
+    PUBLISHERS_KEPT, CommandIntake, _CommandStream)
 
 TOPIC = '/ns/x/tension_command'
 BURST = 50  # messages
@@ -47,15 +47,24 @@ def parent(ros_domain):
 
 
 class Received:
-    """A command callback that keeps (value, sent_ns, time received) and wakes waiters."""
+    """A command callback that keeps (value, sent_ns, time received) and wakes waiters.
+
+    `times` keeps each command's `CommandTime`.
+    """
 
     def __init__(self) -> None:
         self.items = []
+        self.times = []
         self._cond = threading.Condition()
+        self.block = None  # an Event the callback waits for, once, if set
 
-    def __call__(self, msg, sent_ns: int) -> None:
+    def __call__(self, msg, when) -> None:
+        block, self.block = self.block, None
+        if block is not None:
+            block.wait(10.0)
         with self._cond:
-            self.items.append((msg.data, sent_ns, time.time_ns()))
+            self.items.append((msg.data, when.source_ns, time.time_ns()))
+            self.times.append(when)
             self._cond.notify_all()
 
     @property
@@ -240,7 +249,8 @@ def test_a_message_on_both_subscriptions_is_delivered_once(intake, client: Clien
     assert got == sorted(set(got)), 'a setpoint delivered twice or out of order'
     stream = intake.streams[0]
     assert stream.delivered == len(got)
-    assert stream.dropped > 0  # copies did come in on both, and were dropped
+    assert stream.copies > 0  # copies did come in on both, and were merged
+    assert stream.dropped == 0
 
 
 def test_sent_ns_is_the_publishers_source_timestamp(intake, client: Client):
@@ -257,21 +267,66 @@ def test_sent_ns_is_the_publishers_source_timestamp(intake, client: Client):
         assert sent_ns <= received_ns
 
 
-@pytest.mark.parametrize('case, infos, delivered', [
-    ('in order', [10, 20, 30], [10, 20, 30]),
-    ('a copy from the other subscription', [10, 10, 20, 20], [10, 20]),
-    ('overtaken on the way', [10, 30, 20, 30], [10, 30]),
-    ('a clock stepped back by more than the window',
-     [10 + REORDER_WINDOW_NS, 5], [10 + REORDER_WINDOW_NS, 5]),
-    ('no source timestamp: every message counts', [0, 0, 0], [0, 0, 0]),
+A, B = bytes(16), bytes(15) + b'\x01'  # two publishers' GIDs
+MS = 1_000_000
+
+
+def info(gid, seq, source, received=None):
+    """A sample's info as a subscription gives it."""
+    return {'publisher_gid': gid, 'publication_sequence_number': seq,
+            'source_timestamp': source,
+            'received_timestamp': source if received is None else received}
+
+
+@pytest.mark.parametrize('case, infos, delivered, copies, dropped', [
+    ('in order', [info(A, 1, 10), info(A, 2, 20)], [1, 2], 0, 0),
+    ('a copy from the other subscription',
+     [info(A, 1, 10), info(A, 1, 10), info(A, 2, 20), info(A, 2, 20)], [1, 2], 2, 0),
+    ('overtaken on the way', [info(A, 1, 10), info(A, 3, 30), info(A, 2, 20),
+                              info(A, 3, 30)], [1, 3], 1, 1),
+    # Reproduction (issue 21, 5): B's clock 50 ms ahead blocked A on the same topic.
+    ('another publisher, its clock 50 ms ahead',
+     [info(B, 1, 1000 * MS + 50 * MS, 1000 * MS), info(A, 7, 1010 * MS),
+      info(A, 7, 1010 * MS), info(B, 2, 1070 * MS, 1020 * MS), info(A, 8, 1030 * MS)],
+     [1, 7, 2, 8], 1, 0),
+    ('a clock stepped back: its sequence still rises', [info(A, 1, 500), info(A, 2, 5)],
+     [1, 2], 0, 0),
+    ('no GID (another middleware): only exact copies are merged',
+     [info(None, 1, 10), info(None, 1, 10), info(None, 2, 5), info(None, 1, 20)],
+     [1, 2, 1], 1, 0),
 ])
-def test_a_stream_delivers_each_message_once_in_order(case, infos, delivered):
-    got = []
-    stream = _CommandStream('/t', lambda msg, sent_ns: got.append(sent_ns))
-    for ns in infos:
-        stream.receive(object(), {'source_timestamp': ns, 'received_timestamp': ns})
+def test_a_stream_delivers_each_publishers_messages_once_in_order(case, infos, delivered,
+                                                                  copies, dropped):
+    got, drops = [], []
+    stream = _CommandStream('/t', lambda msg, when: got.append(msg), on_drop=drops.append)
+    for i in infos:
+        stream.receive(i['publication_sequence_number'], i)
     assert got == delivered, case
-    assert (stream.delivered, stream.dropped) == (len(delivered), len(infos) - len(delivered))
+    assert (stream.delivered, stream.copies, stream.dropped) == (
+        len(delivered), copies, dropped)
+    assert len(drops) == dropped
+    if dropped:  # the publisher is named
+        assert A.hex() in drops[0] and A.hex() in stream.last_dropped
+
+
+def test_the_operators_zero_after_a_fast_clocks_120_n_is_delivered():
+    # Reproduction (issue 21, 5): the operator's 0 N sent right after the 120 N of a
+    # publisher 50 ms ahead was dropped, and the actuator kept 120 N.
+    got = []
+    stream = _CommandStream('/t', lambda msg, when: got.append((msg, when.publisher)))
+    now = 2_000_000 * MS
+    stream.receive(120.0, info(B, 40, now + 50 * MS, now))
+    stream.receive(0.0, info(A, 3, now + 1 * MS, now + 2 * MS))
+    stream.receive(120.0, info(B, 40, now + 50 * MS, now + 3 * MS))  # its reliable copy
+    assert got == [(120.0, B.hex()), (0.0, A.hex())]
+
+
+def test_publishers_are_forgotten_beyond_the_bound():
+    stream = _CommandStream('/t', lambda msg, when: None)
+    for k in range(3 * PUBLISHERS_KEPT):
+        stream.receive(k, info(k.to_bytes(16, 'big'), 1, 10 + k))
+    assert len(stream.publishers()) == PUBLISHERS_KEPT
+    assert stream.delivered == 3 * PUBLISHERS_KEPT
 
 
 def test_memory_does_not_grow_with_the_message_count(parent, client: Client):

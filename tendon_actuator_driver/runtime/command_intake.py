@@ -6,16 +6,23 @@ that a setpoint never waits behind a service call. See `CommandIntake`.
 
 from __future__ import annotations
 
+from collections import deque, OrderedDict
+import math
 import threading
+import time
 import traceback
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Deque, Dict, List, Optional, Tuple
 
 import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import HIDDEN_NODE_PREFIX, Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from . import sample_take
+from .command_age import CommandTime
 
 
 #: Commands from reliable publishers (`ros2 topic pub`, a default-QoS publisher): only
@@ -32,42 +39,99 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.VOLATILE)
 
-#: A message at most this much older (by its source timestamp, ns) than the last one
-#: delivered on its topic is a copy or an overtaken message, and dropped. Older still, it
-#: comes from a clock that stepped back or from another publisher's clock, and counts.
-#: The two subscriptions of a topic see the same messages within a few milliseconds; a
-#: clock step back by less than this loses at most this long of commands.
-REORDER_WINDOW_NS = 100_000_000
+#: Publishers remembered per topic (the least recently heard is forgotten first): every
+#: `ros2 topic pub --once` is a publisher of its own.
+PUBLISHERS_KEPT = 64
+#: Sequence numbers remembered per publisher, to tell a copy from an overtaken message.
+_RECENT = 8
+#: A dropped command or a publisher's clock this recent (s, steady) shows in diagnostics.
+RECENT_S = 10.0
 
-#: What a command callback is given: the message, and the time the publisher sent it
-#: (its source timestamp, ns since the epoch by the system clock; 0 if unknown).
-CommandCallback = Callable[[Any, int], None]
+#: What a command callback is given: the message, and when and by whom it was sent and
+#: received (`CommandTime`).
+CommandCallback = Callable[[Any, CommandTime], None]
+
+
+class _Publisher:
+    """What the intake remembers of one publisher of a topic."""
+
+    __slots__ = ('gid', 'last', 'recent', 'offset_ns', 'heard')
+
+    def __init__(self, gid: str) -> None:
+        self.gid = gid
+        self.last = -1  # its newest sequence number delivered
+        self.recent: Deque[int] = deque(maxlen=_RECENT)
+        self.offset_ns = 0  # source timestamp - receipt, of its latest message
+        self.heard = 0.0  # steady time of its latest message
 
 
 class _CommandStream:
-    """One command topic's two subscriptions merged: each message once, in order.
+    """One command topic's two subscriptions merged: each publisher's messages once, in order.
 
-    Both subscriptions are served by the intake's one thread, so this needs no lock.
+    A sample is known by its publisher's GID and that publisher's sequence number; a
+    reliable publisher's samples come in on both subscriptions, and the second copy is
+    dropped silently (`copies`). A sample older than one already delivered from the same
+    publisher (overtaken on the other subscription) is dropped, counted (`dropped`) and
+    logged with its publisher. Publishers are never compared with one another: whatever
+    their clocks say, each one's newest message is delivered when it arrives. Both
+    subscriptions are served by the intake's one thread, so this needs no lock.
     """
 
-    def __init__(self, topic: str, callback: CommandCallback) -> None:
+    def __init__(self, topic: str, callback: CommandCallback,
+                 on_drop: Optional[Callable[[str], None]] = None) -> None:
         self.topic = topic
         self._callback = callback
-        self._last_ns: Optional[int] = None
+        self._on_drop = on_drop
+        self._publishers: 'OrderedDict[str, _Publisher]' = OrderedDict()
+        self._seen: Deque[Tuple[int, Optional[int]]] = deque(maxlen=_RECENT)  # no GID
         self.delivered = 0
-        self.dropped = 0  # copies from the other subscription, and overtaken messages
+        self.copies = 0  # the same message again, from the other subscription
+        self.dropped = 0  # older than its publisher's last delivered: overtaken
+        self.last_dropped = ''  # the publisher of the latest dropped message, and why
+        self.dropped_at = -math.inf  # steady time of the latest drop
+
+    def publishers(self):
+        """The publishers remembered, least recently heard first."""
+        return list(self._publishers.values())
 
     def receive(self, msg, info: Dict[str, Any]) -> None:
-        """A subscription's callback: rclpy passes the message and its MessageInfo dict."""
-        sent_ns = info.get('source_timestamp') or 0
-        if sent_ns:
-            last = self._last_ns
-            if last is not None and 0 <= last - sent_ns < REORDER_WINDOW_NS:
-                self.dropped += 1
+        """A subscription's callback: the message and its info (rclpy's MessageInfo dict)."""
+        source = info.get('source_timestamp') or 0
+        received = info.get('received_timestamp') or 0
+        seq = info.get('publication_sequence_number')
+        gid = info.get('publisher_gid')
+        gid = gid.hex() if gid else ''
+        if gid and seq is not None:
+            pub = self._publishers.pop(gid, None) or _Publisher(gid)
+            self._publishers[gid] = pub  # the most recently heard goes last
+            while len(self._publishers) > PUBLISHERS_KEPT:
+                self._publishers.popitem(last=False)
+            pub.heard = time.monotonic()
+            if source and received:
+                pub.offset_ns = source - received
+            if seq in pub.recent:
+                self.copies += 1
                 return
-            self._last_ns = sent_ns
+            pub.recent.append(seq)
+            if seq < pub.last:
+                self._drop(f'publisher {gid}: its message #{seq} came after its #{pub.last}')
+                return
+            pub.last = seq
+        elif source:  # no GID (another middleware): an exact copy is all it can tell
+            key = (source, seq)
+            if key in self._seen:
+                self.copies += 1
+                return
+            self._seen.append(key)
         self.delivered += 1
-        self._callback(msg, sent_ns)
+        self._callback(msg, CommandTime(source, received, gid, self.topic))
+
+    def _drop(self, why: str) -> None:
+        self.dropped += 1
+        self.last_dropped = why
+        self.dropped_at = time.monotonic()
+        if self._on_drop is not None:
+            self._on_drop(f'{self.topic}: dropped a command of {why} (overtaken)')
 
 
 class CommandIntake:
@@ -85,7 +149,9 @@ class CommandIntake:
     Each topic is subscribed twice, reliable (COMMAND_QOS_RELIABLE) and best effort
     (COMMAND_QOS), both keep last 1, so that every publisher matches and a reliable one
     gets its newest setpoint through. A message that arrives on both is delivered once:
-    see `_CommandStream`.
+    see `_CommandStream`. The subscriptions are `sample_take.InfoSubscription`s, which
+    tell each sample's publisher (GID) and log nothing for the publishers that only the
+    other subscription of the pair can take.
     """
 
     def __init__(self, parent: Node) -> None:
@@ -102,6 +168,7 @@ class CommandIntake:
         self._executor = SingleThreadedExecutor(context=parent.context)
         self._executor.add_node(self.node)
         self.streams: List[_CommandStream] = []
+        self._subscriptions: List[sample_take.InfoSubscription] = []
         # close() sets the event, then triggers the guard: its (empty) callback is work for
         # spin_once(), which then returns, and the thread sees the event. A trigger stays
         # pending until a wait takes it, so one that comes between the thread's look at
@@ -117,14 +184,26 @@ class CommandIntake:
     def subscribe(self, msg_type, topic: str, callback: CommandCallback) -> None:
         """Subscribe to the parent's `topic`, as the parent resolves it.
 
-        `callback(msg, sent_ns)` gets each message once, in order, with the publisher's
-        source timestamp (ns since the epoch, 0 if the middleware gives none).
+        `callback(msg, when)` gets each publisher's messages once, in order, with a
+        `CommandTime`: the publisher's source timestamp and GID, and when DDS received
+        the message here.
         """
         name = self._parent.resolve_topic_name(topic)
-        stream = _CommandStream(name, callback)
+        logger = self._parent.get_logger()
+        stream = _CommandStream(
+            name, callback,
+            on_drop=lambda line: logger.warning(line, throttle_duration_sec=1.0))
         self.streams.append(stream)
         for qos in (COMMAND_QOS_RELIABLE, COMMAND_QOS):
-            self.node.create_subscription(msg_type, name, stream.receive, qos)
+            if sample_take.available():
+                sub = sample_take.InfoSubscription(self.node, msg_type, name, qos,
+                                                   stream.receive)
+                self.node.add_waitable(sub)
+                self._subscriptions.append(sub)
+            else:  # no publisher GID: copies are still told apart by their timestamps
+                self.node.create_subscription(
+                    msg_type, name, stream.receive, qos,
+                    event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
     def start(self) -> None:
         """Start taking commands, once every subscription is made."""
@@ -155,8 +234,12 @@ class CommandIntake:
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
         self._executor.shutdown()
+        for sub in self._subscriptions:
+            self.node.remove_waitable(sub)
+            sub.destroy()
+        self._subscriptions.clear()
         self.node.destroy_node()
 
 
 __all__ = ['COMMAND_QOS', 'COMMAND_QOS_RELIABLE', 'CommandCallback', 'CommandIntake',
-           'REORDER_WINDOW_NS']
+           'PUBLISHERS_KEPT', 'RECENT_S']

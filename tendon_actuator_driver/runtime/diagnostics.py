@@ -7,12 +7,14 @@ carry every counter, as diagnostic_updater's example reports them.
 
 from __future__ import annotations
 
+import time
 from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
+from .command_age import CLOCK_AHEAD_LIMIT_NS
 from .control_loop import (MODE_DISABLED, MODE_NAMES, MODE_TENSION, NO_REFERENCE,
                            ControlLoop, LoopSnapshot, describe_faults)
 
@@ -48,8 +50,13 @@ def deadline_health(loop: ControlLoop) -> tuple:
 def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: ControlLoop,
                       snap: Optional[LoopSnapshot], extra: List[Dict[str, str]],
                       last_refusal: Sequence[str], states_published: int,
-                      states_dropped: int) -> List[DiagnosticStatus]:
-    """One status per actuator of `loop`; `extra`: the backend's own values per actuator."""
+                      states_dropped: int, clock_refused: Sequence[int] = ()
+                      ) -> List[DiagnosticStatus]:
+    """One status per actuator of `loop`; `extra`: the backend's own values per actuator.
+
+    `clock_refused`: per actuator, the commands refused because their publisher's
+    clock was ahead (`command_age.judge`).
+    """
     c = loop.counters
     running = loop.running
     deadlines = deadline_health(loop) if running else ('ok', '', 0.0)
@@ -83,6 +90,8 @@ def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: Con
             'faults': describe_faults(faults),
             'setpoints refused': str(int(c.setpoints_refused[i])),
             'stale commands': str(int(c.stale_commands[i])),
+            'commands refused, publisher clock ahead': str(
+                clock_refused[i] if i < len(clock_refused) else 0),
             'last refusal': last_refusal[i],
             'watchdog trips': str(int(c.watchdog_trips[i])),
             'faults latched': str(int(c.faults_latched[i])),
@@ -108,6 +117,49 @@ def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: Con
             hardware_id=name,
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
     return statuses
+
+
+#: A publisher whose latest source timestamp is this much before its receipt (ns) is
+#: reported: its clock is behind, or its messages are delayed.
+CLOCK_BEHIND_WARN_NS = 500_000_000
+
+
+def command_status(node_name: str, streams: Sequence, recent: float) -> DiagnosticStatus:
+    """The command intake's status: per topic, what it took, merged and dropped, and clocks.
+
+    `streams` are the intake's `_CommandStream`s; a drop, or a publisher heard, within
+    the last `recent` seconds counts. WARN names the topic and publisher of a recent drop
+    and of a publisher whose clock is off (its latest source timestamp more than
+    CLOCK_AHEAD_LIMIT_NS after, or CLOCK_BEHIND_WARN_NS before, its receipt).
+    """
+    now = time.monotonic()
+    values: Dict[str, str] = {}
+    notes: List[str] = []
+    for s in streams:
+        t = s.topic
+        values[f'{t}: commands taken'] = str(s.delivered)
+        values[f'{t}: copies merged'] = str(s.copies)
+        values[f'{t}: commands dropped'] = str(s.dropped)
+        values[f'{t}: last dropped'] = s.last_dropped
+        if now - s.dropped_at < recent:
+            notes.append(f'{t}: commands dropped ({s.last_dropped})')
+        heard = [p for p in s.publishers() if now - p.heard < recent]
+        values[f'{t}: publishers heard'] = str(len(heard))
+        if not heard:
+            continue
+        worst = max(heard, key=lambda p: abs(p.offset_ns))
+        values[f'{t}: largest clock offset (s)'] = f'{worst.offset_ns * 1e-9:+.3f} ({worst.gid})'
+        if worst.offset_ns > CLOCK_AHEAD_LIMIT_NS:
+            notes.append(f'{t}: publisher {worst.gid} clock '
+                         f'{worst.offset_ns * 1e-9:.3f} s ahead of this host')
+        elif worst.offset_ns < -CLOCK_BEHIND_WARN_NS:
+            notes.append(f'{t}: publisher {worst.gid} stamps '
+                         f'{-worst.offset_ns * 1e-9:.3f} s before receipt (clock behind, '
+                         'or delayed)')
+    return DiagnosticStatus(
+        level=DiagnosticStatus.WARN if notes else DiagnosticStatus.OK,
+        name=f'{node_name}: commands', hardware_id='commands', message='; '.join(notes),
+        values=[KeyValue(key=k, value=v) for k, v in values.items()])
 
 
 def bus_statuses(node_name: str, reports: List[Dict[str, str]]) -> List[DiagnosticStatus]:

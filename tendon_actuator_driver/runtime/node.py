@@ -22,6 +22,7 @@ import ctypes
 import functools
 import re
 import threading
+import time
 from typing import Any, Callable, Deque, List, Mapping, Optional, Protocol
 
 import numpy as np
@@ -40,12 +41,13 @@ from std_msgs.msg import Float64
 from tendon_actuator_msgs.msg import ActuatorState
 
 from .backend import Backend
-from .command_intake import COMMAND_QOS, CommandIntake
+from .command_age import NO_TIME, CommandTime, judge
+from .command_intake import COMMAND_QOS, RECENT_S, CommandIntake
 from . import entry
 from . import guards
 from . import length_store
 from .control_loop import NO_REFERENCE, ControlLoop, LoopSnapshot
-from .diagnostics import actuator_statuses, bus_statuses
+from .diagnostics import actuator_statuses, bus_statuses, command_status
 from ..core.errors import ConfigurationError, TendonActuatorError
 from .param_checks import CheckedDeclarations, parameter_descriptor
 from .params import ACTUATOR_PARAMS, SPECS, check_value, settings_from
@@ -203,6 +205,7 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self._encoders = [ActuatorStateEncoder(n, n) for n in self.names]
         self._last_refusal: List[str] = [''] * len(self.names)
         self._joint_commands_refused = 0
+        self._clock_refused: List[int] = [0] * len(self.names)  # publisher's clock ahead
         self._store_error = ''
         self._length_logged: List[str] = [''] * len(self.names)
         self._pending: Deque[LoopSnapshot] = collections.deque(maxlen=STATE_BACKLOG)
@@ -471,18 +474,27 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         super().destroy_node()
 
     # ------------------------------------------------------------- commands
-    def _command_callback(self, index: int, value: float, sent_ns: int = 0) -> None:
+    def _command_callback(self, index: int, value: float, when: CommandTime = NO_TIME) -> None:
         loop = self.loop  # once: cleanup may drop it from another thread
         if loop is None:
             return
-        reason = loop.command(index, value, sent_ns)  # refused when stale, by its age
+        basis_ns, reason = judge(when, loop.settings[index].command_max_age)
+        if reason is None:
+            reason = loop.command(index, value, basis_ns)  # refused when stale, by its age
+        else:
+            self._clock_refused[index] += 1
         if reason is not None:
             self._last_refusal[index] = reason
-            self.get_logger().warning(f'{self.names[index]}: refused: {reason}',
+            self.get_logger().warning(f'{self.names[index]}: refused: {reason} ({when.who()})',
                                       throttle_duration_sec=1.0)
 
-    def _joint_command_callback(self, msg: JointState, sent_ns: int = 0) -> None:
-        """Effort commands by joint name; joints that are not ours are someone else's."""
+    def _joint_command_callback(self, msg: JointState, when: CommandTime = NO_TIME) -> None:
+        """Effort commands by joint name; joints that are not ours are someone else's.
+
+        The header stamp is checked as the source timestamp is (`command_age`); 0 is
+        unstamped (the DDS timestamps alone count). On simulated time it is brought to
+        the system clock's time line first.
+        """
         if len(msg.effort) != len(msg.name):
             reason = f'joint command refused: {len(msg.name)} names but {len(msg.effort)} efforts'
             self._joint_commands_refused += 1
@@ -491,10 +503,15 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
                     self._last_refusal[self._joint_index[joint]] = reason
             self.get_logger().warning(reason, throttle_duration_sec=1.0)
             return
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        clock = self.get_clock()
+        if stamp_ns and clock.ros_time_is_active:
+            stamp_ns += time.time_ns() - clock.now().nanoseconds
+        when = when.with_stamp(stamp_ns)
         for joint, effort in zip(msg.name, msg.effort):
             index = self._joint_index.get(joint)
             if index is not None:
-                self._command_callback(index, effort, sent_ns)
+                self._command_callback(index, effort, when)
 
     # ------------------------------------------------------------- state out
     def _on_state(self, snap: LoopSnapshot) -> None:
@@ -585,7 +602,8 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             for i in range(len(self.names))]
         statuses = actuator_statuses(
             self.get_fully_qualified_name(), self.names, self._factory.kind, loop, snap,
-            extra, self._last_refusal, self._states_published, self._states_dropped)
+            extra, self._last_refusal, self._states_published, self._states_dropped,
+            self._clock_refused)
         for status, values in zip(statuses, extra):
             # The backend knows why the link is lost (a bus that never opened): say it.
             if values.get('comms fault') and 'comms timeout' in status.message:
@@ -598,6 +616,9 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         if per_bus is not None:
             arr.status.extend(bus_statuses(self.get_fully_qualified_name(), per_bus()))
         arr.status.append(guards.clock_status(self))
+        if self._intake is not None:
+            arr.status.append(command_status(self.get_fully_qualified_name(),
+                                             self._intake.streams, RECENT_S))
         pub.publish(arr)
 
     def _log_length_status(self, loop: ControlLoop) -> None:
