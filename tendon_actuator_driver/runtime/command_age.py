@@ -19,19 +19,25 @@ than the receipt (the publisher's clock is ahead of this host's) cannot say how 
 the command travelled: by up to `CLOCK_AHEAD_LIMIT_NS` it is taken on the receipt's
 word, so an age is judged at most that much short; further ahead, the command is refused
 (`judge`), since a clock 10 s ahead would otherwise make any delayed command look fresh.
+A command delayed by about as much as its publisher's clock is ahead looks in step, so
+each publisher's clock is watched (`PublisherClock`): once seen ahead, its commands are
+refused until it has been in step for `CLOCK_TRUST_AFTER_S`.
 A publisher whose clock is behind by more than ``command_max_age`` has its commands
 refused as stale, rightly so: their age cannot be told from a delay either.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Optional, Tuple
 
 #: A publisher stamp at most this much later than the command's receipt is taken as
 #: clock jitter (ns): two hosts kept in step by NTP or PTP agree to well under this.
 #: Later still, the command is refused: its age cannot be judged.
 CLOCK_AHEAD_LIMIT_NS = 50_000_000
+#: A publisher seen ahead is trusted again after this long (s, steady time here) of
+#: messages all within the limit.
+CLOCK_TRUST_AFTER_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -47,11 +53,12 @@ class CommandTime:
     topic: str = ''
     stamp_ns: int = 0
     """A header stamp, on this host's system clock's time line; 0: unstamped."""
+    ahead_seen_ns: int = 0
+    """How far ahead the publisher's clock was seen lately (`PublisherClock`); 0: not."""
 
     def with_stamp(self, stamp_ns: int) -> 'CommandTime':
         """This time with a header stamp (0 stays unstamped)."""
-        return CommandTime(self.source_ns, self.received_ns, self.publisher, self.topic,
-                           stamp_ns)
+        return replace(self, stamp_ns=stamp_ns)
 
     @property
     def basis_ns(self) -> int:
@@ -91,13 +98,50 @@ def judge(t: CommandTime, max_age: float) -> Tuple[int, Optional[str]]:
     if max_age <= 0.0:
         return 0, None
     ahead = t.ahead_ns
+    limit = f'more than {CLOCK_AHEAD_LIMIT_NS * 1e-9:g} s'
     if ahead > CLOCK_AHEAD_LIMIT_NS:
         what = 'header stamp' if t.stamp_ns and t.stamp_ns - t.received_ns == ahead \
             else 'source timestamp'
         return 0, (f"publisher's clock ahead: its {what} is {ahead * 1e-9:.3f} s later "
-                   f'than this host received the command (more than '
-                   f'{CLOCK_AHEAD_LIMIT_NS * 1e-9:g} s), so its age cannot be judged')
+                   f'than this host received the command ({limit}), so its age cannot '
+                   'be judged')
+    if t.ahead_seen_ns > CLOCK_AHEAD_LIMIT_NS:
+        return 0, (f"publisher's clock ahead: it was seen {t.ahead_seen_ns * 1e-9:.3f} s "
+                   f"ahead of this host's ({limit}) and has not been in step for "
+                   f'{CLOCK_TRUST_AFTER_S:g} s since, so its age cannot be judged')
     return t.basis_ns, None
 
 
-__all__ = ['CLOCK_AHEAD_LIMIT_NS', 'CommandTime', 'NO_TIME', 'judge']
+class PublisherClock:
+    """How far ahead of this host one publisher's clock has been seen lately.
+
+    Fed each of its messages' source timestamp and receipt (`observe`): a message more
+    than CLOCK_AHEAD_LIMIT_NS ahead makes it suspect, and it stays so until its messages
+    have all been within the limit for CLOCK_TRUST_AFTER_S. So a command it sent while
+    this process was stopped, delayed by about as much as its clock is ahead, is refused
+    with the others rather than taken as fresh.
+    """
+
+    __slots__ = ('ahead_ns', '_in_step_since')
+
+    def __init__(self) -> None:
+        self.ahead_ns = 0  # as far ahead as it was last seen; 0: in step
+        self._in_step_since: Optional[float] = None
+
+    def observe(self, source_ns: int, received_ns: int, now_s: float) -> int:
+        """Note one message (ns since the epoch; `now_s` steady time); return `ahead_ns`."""
+        if not source_ns or not received_ns:
+            return self.ahead_ns
+        ahead = source_ns - received_ns
+        if ahead > CLOCK_AHEAD_LIMIT_NS:
+            self.ahead_ns, self._in_step_since = ahead, None
+        elif self.ahead_ns:
+            if self._in_step_since is None:
+                self._in_step_since = now_s
+            elif now_s - self._in_step_since >= CLOCK_TRUST_AFTER_S:
+                self.ahead_ns, self._in_step_since = 0, None
+        return self.ahead_ns
+
+
+__all__ = ['CLOCK_AHEAD_LIMIT_NS', 'CLOCK_TRUST_AFTER_S', 'CommandTime', 'NO_TIME',
+           'PublisherClock', 'judge']

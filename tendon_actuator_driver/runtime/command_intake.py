@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from . import sample_take
-from .command_age import CommandTime
+from .command_age import CommandTime, PublisherClock
 
 
 #: Commands from reliable publishers (`ros2 topic pub`, a default-QoS publisher): only
@@ -55,7 +55,7 @@ CommandCallback = Callable[[Any, CommandTime], None]
 class _Publisher:
     """What the intake remembers of one publisher of a topic."""
 
-    __slots__ = ('gid', 'last', 'recent', 'offset_ns', 'heard')
+    __slots__ = ('gid', 'last', 'recent', 'offset_ns', 'heard', 'clock')
 
     def __init__(self, gid: str) -> None:
         self.gid = gid
@@ -63,6 +63,7 @@ class _Publisher:
         self.recent: Deque[int] = deque(maxlen=_RECENT)
         self.offset_ns = 0  # source timestamp - receipt, of its latest message
         self.heard = 0.0  # steady time of its latest message
+        self.clock = PublisherClock()
 
 
 class _CommandStream:
@@ -101,6 +102,7 @@ class _CommandStream:
         seq = info.get('publication_sequence_number')
         gid = info.get('publisher_gid')
         gid = gid.hex() if gid else ''
+        ahead_seen = 0
         if gid and seq is not None:
             pub = self._publishers.pop(gid, None) or _Publisher(gid)
             self._publishers[gid] = pub  # the most recently heard goes last
@@ -109,6 +111,7 @@ class _CommandStream:
             pub.heard = time.monotonic()
             if source and received:
                 pub.offset_ns = source - received
+            ahead_seen = pub.clock.observe(source, received, pub.heard)
             if seq in pub.recent:
                 self.copies += 1
                 return
@@ -124,7 +127,8 @@ class _CommandStream:
                 return
             self._seen.append(key)
         self.delivered += 1
-        self._callback(msg, CommandTime(source, received, gid, self.topic))
+        self._callback(msg, CommandTime(source, received, gid, self.topic,
+                                        ahead_seen_ns=ahead_seen))
 
     def _drop(self, why: str) -> None:
         self.dropped += 1
