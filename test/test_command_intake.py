@@ -267,6 +267,41 @@ def test_sent_ns_is_the_publishers_source_timestamp(intake, client: Client):
         assert sent_ns <= received_ns
 
 
+def test_received_ns_is_when_dds_received_it_not_when_the_callback_ran(intake,
+                                                                      client: Client):
+    # A command that arrived while the intake's thread was held up is as old as its
+    # receipt says, not as fresh as the moment it is handled (issue 21, 4: the node's
+    # own stall). The first callback waits; the second message arrives meanwhile.
+    pub = client.node.create_publisher(Float64, TOPIC, RELIABLE)
+    wait_matched(pub, 2)
+    gate = threading.Event()
+    intake.received.block = gate
+    pub.publish(Float64(data=1.0))
+    time.sleep(0.3)  # the callback of 1.0 is waiting (or about to)
+    sent = time.time_ns()
+    pub.publish(Float64(data=2.0))
+    time.sleep(0.5)
+    opened = time.time_ns()
+    gate.set()
+    assert intake.received.wait_for(2.0, 5.0)
+    when = intake.received.times[-1]
+    assert sent <= when.source_ns <= when.received_ns < opened
+    assert when.publisher and when.topic == TOPIC
+
+
+def test_each_publisher_is_named_by_its_gid(intake, client: Client):
+    pubs = [client.node.create_publisher(Float64, TOPIC, RELIABLE) for _ in range(2)]
+    for pub in pubs:
+        wait_matched(pub, 2)
+    for k, pub in enumerate(pubs):
+        pub.publish(Float64(data=float(k)))
+        assert intake.received.wait_for(float(k), 5.0)
+    first, second = intake.received.times[-2:]
+    assert len(first.publisher) == 32 and first.publisher != second.publisher
+    assert {p.gid for p in intake.streams[0].publishers()} == {first.publisher,
+                                                                second.publisher}
+
+
 A, B = bytes(16), bytes(15) + b'\x01'  # two publishers' GIDs
 MS = 1_000_000
 
