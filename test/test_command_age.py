@@ -20,8 +20,8 @@ MS = 1_000_000
 T0 = 1_800_000_000 * S  # an epoch time, this host's clock
 
 
-def age(when: CommandTime, max_age: float, now_ns: int):
-    """The age (s) the control loop checks, or the refusal: as ControlLoop.command does."""
+def judged_age(when: CommandTime, max_age: float, now_ns: int):
+    """Return the age (s) the control loop checks, or the refusal (as ControlLoop.command)."""
     basis, reason = judge(when, max_age)
     if reason is not None:
         return reason
@@ -29,7 +29,7 @@ def age(when: CommandTime, max_age: float, now_ns: int):
 
 
 def taken(when: CommandTime, max_age: float, now_ns: int) -> bool:
-    a = age(when, max_age, now_ns)
+    a = judged_age(when, max_age, now_ns)
     return not isinstance(a, str) and not a > max_age
 
 
@@ -37,14 +37,14 @@ def test_a_publisher_10_s_ahead_sending_during_a_2_s_stall_is_refused():
     # Sent at T0 (by this host's clock) while the node was stopped; DDS here receives it
     # on resume, 2 s later. Before: age = now - source = -8 s, applied.
     when = CommandTime(source_ns=T0 + 10 * S, received_ns=T0 + 2 * S, publisher='ab')
-    reason = age(when, 0.5, T0 + 2 * S + MS)
+    reason = judged_age(when, 0.5, T0 + 2 * S + MS)
     assert isinstance(reason, str) and "clock ahead" in reason and '8.000 s' in reason
 
 
 def test_a_publisher_ahead_within_the_limit_sending_during_a_stall_is_stale():
     # The board/host case: a 0.35 s stall, command_max_age 0.1 s, the publisher 30 ms ahead.
     when = CommandTime(source_ns=T0 + 30 * MS, received_ns=T0 + 350 * MS)
-    assert age(when, 0.1, T0 + 351 * MS) == pytest.approx(0.321)
+    assert judged_age(when, 0.1, T0 + 351 * MS) == pytest.approx(0.321)
     assert not taken(when, 0.1, T0 + 351 * MS)
 
 
@@ -53,7 +53,7 @@ def test_a_command_received_before_the_nodes_stall_is_stale_after_it():
     # its receipt says how long it waited here, even from a clock 40 ms ahead.
     for offset in (0, 40 * MS):
         when = CommandTime(source_ns=T0 + offset, received_ns=T0 + MS // 2)
-        assert age(when, 0.5, T0 + 2 * S) == pytest.approx(2.0, abs=0.001)
+        assert judged_age(when, 0.5, T0 + 2 * S) == pytest.approx(2.0, abs=0.001)
 
 
 def test_a_fresh_command_is_taken_from_a_clock_in_step_or_slightly_ahead():
@@ -64,7 +64,7 @@ def test_a_fresh_command_is_taken_from_a_clock_in_step_or_slightly_ahead():
 
 def test_a_publisher_2_s_behind_has_every_command_refused_as_stale():
     when = CommandTime(source_ns=T0 - 2 * S, received_ns=T0)
-    assert age(when, 0.5, T0 + MS) == pytest.approx(2.001)
+    assert judged_age(when, 0.5, T0 + MS) == pytest.approx(2.001)
 
 
 @pytest.mark.parametrize('stamp, refused', [
@@ -77,7 +77,7 @@ def test_a_publisher_2_s_behind_has_every_command_refused_as_stale():
 def test_joint_state_header_stamps_are_checked(stamp, refused):
     # Reproduction: stamps of now - 1e6 s, now + 1 h and 0 were all taken before.
     when = CommandTime(source_ns=T0, received_ns=T0 + MS // 10).with_stamp(stamp)
-    a = age(when, 0.5, T0 + MS)
+    a = judged_age(when, 0.5, T0 + MS)
     if refused is None:
         assert a < 0.5
     elif refused == 'stale':
@@ -98,7 +98,7 @@ def test_a_command_delayed_as_much_as_its_clock_is_ahead_is_refused():
     assert clock.observe(T0 - S + 2 * S, T0 - S, now_s=100.0) == 2 * S
     seen = clock.observe(T0 + 2 * S, T0 + 2 * S, now_s=103.0)
     when = CommandTime(source_ns=T0 + 2 * S, received_ns=T0 + 2 * S, ahead_seen_ns=seen)
-    reason = age(when, 0.5, T0 + 2 * S + MS)
+    reason = judged_age(when, 0.5, T0 + 2 * S + MS)
     assert isinstance(reason, str) and 'seen 2.000 s ahead' in reason
 
 
@@ -115,8 +115,8 @@ def test_a_publisher_is_trusted_again_after_its_clock_kept_in_step():
 @given(offset=st.integers(-5 * S, 20 * S), delay=st.integers(0, 5 * S),
        waited=st.integers(0, 3 * S), max_age=st.sampled_from([0.05, 0.1, 0.5, 2.0]),
        earlier_delay=st.integers(0, 2 * MS))
-def test_no_command_older_than_max_age_plus_the_limit_is_taken(offset, delay, waited,
-                                                                max_age, earlier_delay):
+def test_no_command_older_than_max_age_plus_the_limit_is_taken(
+        offset, delay, waited, max_age, earlier_delay):
     # The publisher's clock is `offset` from this host's. It sent a command 1 s before
     # (received `earlier_delay` later), then this one at T0 (by this host's clock),
     # received by DDS here `delay` later (in transit, or while this process was

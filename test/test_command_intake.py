@@ -267,8 +267,8 @@ def test_sent_ns_is_the_publishers_source_timestamp(intake, client: Client):
         assert sent_ns <= received_ns
 
 
-def test_received_ns_is_when_dds_received_it_not_when_the_callback_ran(intake,
-                                                                      client: Client):
+def test_received_ns_is_when_dds_received_it_not_when_the_callback_ran(
+        intake, client: Client):
     # A command that arrived while the intake's thread was held up is as old as its
     # receipt says, not as fresh as the moment it is handled (issue 21, 4: the node's
     # own stall). The first callback waits; the second message arrives meanwhile.
@@ -298,8 +298,8 @@ def test_each_publisher_is_named_by_its_gid(intake, client: Client):
         assert intake.received.wait_for(float(k), 5.0)
     first, second = intake.received.times[-2:]
     assert len(first.publisher) == 32 and first.publisher != second.publisher
-    assert {p.gid for p in intake.streams[0].publishers()} == {first.publisher,
-                                                                second.publisher}
+    gids = {p.gid for p in intake.streams[0].publishers()}
+    assert gids == {first.publisher, second.publisher}
 
 
 A, B = bytes(16), bytes(15) + b'\x01'  # two publishers' GIDs
