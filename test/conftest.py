@@ -103,6 +103,29 @@ def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT,
     return proc.returncode
 
 
+class LineProcess:
+    """A helper process told what to do a line at a time on stdin, answering each on stdout.
+
+    It must print 'ready' once started; `send(line)` returns once it answered `answer`.
+    """
+
+    def __init__(self, cmd: List[str], answer: str, env: Optional[Dict] = None) -> None:
+        self.answer = answer
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     text=True, env=env or os.environ.copy())
+        assert self.proc.stdout.readline().strip() == 'ready', f'{cmd[:3]} did not start'
+
+    def send(self, line: str) -> None:
+        self.proc.stdin.write(line + '\n')
+        self.proc.stdin.flush()
+        got = self.proc.stdout.readline().strip()
+        assert got == self.answer, f'{line!r}: {got or "the process ended"}'
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        stop_process(self.proc, timeout=5.0)
+
+
 def ros_value(value) -> str:
     """A Python value as a `-p name:=value` argument spells it."""
     if isinstance(value, bool):

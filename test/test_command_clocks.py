@@ -25,7 +25,7 @@ import sys
 import time
 
 import pytest
-from conftest import commander, StateWatcher, stop_process
+from conftest import commander, LineProcess, StateWatcher
 
 rclpy = pytest.importorskip('rclpy')
 from builtin_interfaces.msg import Time  # noqa: E402
@@ -74,11 +74,12 @@ for line in sys.stdin:
         topic, value = args
         if topic not in pubs:
             pubs[topic] = node.create_publisher(Float64, topic, 10)
-            deadline = time.monotonic() + 10.0
-            while pubs[topic].get_subscription_count() < 2:
-                if time.monotonic() > deadline:
-                    sys.exit('the node did not match in 10 s')
-                time.sleep(0.01)
+        deadline = time.monotonic() + 30.0
+        while pubs[topic].get_subscription_count() < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if pubs[topic].get_subscription_count() < 2:
+            print('the node did not match in 30 s', flush=True)
+            continue
         pubs[topic].publish(Float64(data=float(value)))
     print('ok', flush=True)
 """
@@ -101,18 +102,10 @@ def shim(tmp_path_factory):
 @pytest.fixture
 def skewed(shim, ros_domain):
     """The PUBLISHER process: `send(line)` returns once it answered."""
-    env = dict(os.environ, LD_PRELOAD=str(shim))
-    proc = subprocess.Popen([sys.executable, '-c', PUBLISHER, str(shim)], env=env,
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-
-    def send(line: str) -> None:
-        proc.stdin.write(line + '\n')
-        proc.stdin.flush()
-        assert proc.stdout.readline().strip() == 'ok', 'the skewed publisher failed'
-    assert proc.stdout.readline().strip() == 'ready', 'the skewed publisher did not start'
-    yield send
-    proc.stdin.close()
-    stop_process(proc, timeout=5.0)
+    proc = LineProcess([sys.executable, '-c', PUBLISHER, str(shim)], 'ok',
+                       env=dict(os.environ, LD_PRELOAD=str(shim)))
+    yield proc.send
+    proc.close()
 
 
 def commands_status(w):

@@ -16,7 +16,7 @@ import time
 import tracemalloc
 
 import pytest
-from conftest import Client, stop_process
+from conftest import Client, LineProcess, stop_process
 
 rclpy = pytest.importorskip('rclpy')
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -187,18 +187,9 @@ rclpy.try_shutdown()
 def publisher_process(ros_domain):
     """The PUBLISHER process on `TOPIC`: `send(line)` returns once it answered."""
     # The intake's two subscriptions: the burst's publisher waits for both to match.
-    proc = subprocess.Popen([sys.executable, '-c', PUBLISHER, TOPIC, '2', str(BURST)],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                            env=os.environ.copy())
-
-    def send(line: str) -> None:
-        proc.stdin.write(line + '\n')
-        proc.stdin.flush()
-        assert proc.stdout.readline().strip() == 'sent', 'the publisher process failed'
-    assert proc.stdout.readline().strip() == 'ready', 'the publisher process did not start'
-    yield send
-    proc.stdin.close()
-    stop_process(proc, timeout=5.0)
+    proc = LineProcess([sys.executable, '-c', PUBLISHER, TOPIC, '2', str(BURST)], 'sent')
+    yield proc.send
+    proc.close()
 
 
 def test_every_one_shot_reliable_setpoint_arrives_under_cpu_load(intake, publisher_process,

@@ -138,6 +138,18 @@ class _CommandStream:
             self._on_drop(f'{self.topic}: dropped a command of {why} (overtaken)')
 
 
+def stamp_ns(stamp, clock) -> int:
+    """A header stamp (builtin_interfaces/Time) in ns on the system clock's time line.
+
+    `clock` is the node's: on simulated time the stamp is moved by the system clock's
+    lead over it. 0 stays 0 (unstamped).
+    """
+    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+    if ns and clock.ros_time_is_active:
+        ns += time.time_ns() - clock.now().nanoseconds
+    return ns
+
+
 class CommandIntake:
     """The tension commands' own small node, spun by its own executor thread.
 
@@ -246,4 +258,4 @@ class CommandIntake:
 
 
 __all__ = ['COMMAND_QOS', 'COMMAND_QOS_RELIABLE', 'CommandCallback', 'CommandIntake',
-           'PUBLISHERS_KEPT', 'RECENT_S']
+           'PUBLISHERS_KEPT', 'RECENT_S', 'stamp_ns']

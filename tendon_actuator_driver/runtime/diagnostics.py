@@ -127,7 +127,8 @@ CLOCK_BEHIND_WARN_NS = 500_000_000
 def command_status(node_name: str, streams: Sequence, recent: float) -> DiagnosticStatus:
     """The command intake's status: per topic, what it took, merged and dropped, and clocks.
 
-    `streams` are the intake's `_CommandStream`s; a drop, or a publisher heard, within
+    `streams` are the intake's `_CommandStream`s (those that had a message); a drop, or
+    a publisher heard, within
     the last `recent` seconds counts. WARN names the topic and publisher of a recent drop
     and of a publisher whose clock is off (its latest source timestamp more than
     CLOCK_AHEAD_LIMIT_NS after, or CLOCK_BEHIND_WARN_NS before, its receipt).
@@ -137,6 +138,8 @@ def command_status(node_name: str, streams: Sequence, recent: float) -> Diagnost
     notes: List[str] = []
     for s in streams:
         t = s.topic
+        if not (s.delivered or s.copies or s.dropped):
+            continue  # a topic nobody has sent to: nothing to say (a robot has many)
         values[f'{t}: commands taken'] = str(s.delivered)
         values[f'{t}: copies merged'] = str(s.copies)
         values[f'{t}: commands dropped'] = str(s.dropped)

@@ -22,7 +22,6 @@ import ctypes
 import functools
 import re
 import threading
-import time
 from typing import Any, Callable, Deque, List, Mapping, Optional, Protocol
 
 import numpy as np
@@ -42,7 +41,7 @@ from tendon_actuator_msgs.msg import ActuatorState
 
 from .backend import Backend
 from .command_age import NO_TIME, CommandTime, judge
-from .command_intake import COMMAND_QOS, RECENT_S, CommandIntake
+from .command_intake import COMMAND_QOS, RECENT_S, CommandIntake, stamp_ns
 from . import entry
 from . import guards
 from . import length_store
@@ -492,8 +491,7 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         """Effort commands by joint name; joints that are not ours are someone else's.
 
         The header stamp is checked as the source timestamp is (`command_age`); 0 is
-        unstamped (the DDS timestamps alone count). On simulated time it is brought to
-        the system clock's time line first.
+        unstamped (the DDS timestamps alone count).
         """
         if len(msg.effort) != len(msg.name):
             reason = f'joint command refused: {len(msg.name)} names but {len(msg.effort)} efforts'
@@ -503,11 +501,7 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
                     self._last_refusal[self._joint_index[joint]] = reason
             self.get_logger().warning(reason, throttle_duration_sec=1.0)
             return
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        clock = self.get_clock()
-        if stamp_ns and clock.ros_time_is_active:
-            stamp_ns += time.time_ns() - clock.now().nanoseconds
-        when = when.with_stamp(stamp_ns)
+        when = when.with_stamp(stamp_ns(msg.header.stamp, self.get_clock()))
         for joint, effort in zip(msg.name, msg.effort):
             index = self._joint_index.get(joint)
             if index is not None:

@@ -96,7 +96,8 @@ class InfoSubscription(Waitable):
     def __init__(self, node, msg_type, topic: str, qos, callback: InfoCallback) -> None:
         super().__init__(node.default_callback_group)
         check_is_valid_msg_type(msg_type)
-        assert available()
+        if not available():
+            raise RuntimeError('rcl_take_serialized_message cannot be reached here')
         self._lib = _lib
         self.msg_type = msg_type
         self.callback = callback
