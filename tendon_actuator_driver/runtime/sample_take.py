@@ -15,6 +15,7 @@ every publisher between them; see `command_intake`).
 from __future__ import annotations
 
 import ctypes
+import threading
 from typing import Any, Callable, Dict, Optional, Tuple
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -106,6 +107,10 @@ class InfoSubscription(Waitable):
                                                qos.get_c_qos_profile())
         self._index: Optional[int] = None
         self._ready = False
+        # The buffer is freed by destroy(), perhaps while a thread that did not stop in
+        # time still takes: the take and the freeing are each done under the lock.
+        self._lock = threading.Lock()
+        self._destroyed = False
         self._info = _MessageInfo()
         self._bytes = _Bytes()
         allocator = self._lib.rcutils.rcutils_get_default_allocator()
@@ -136,9 +141,13 @@ class InfoSubscription(Waitable):
             return None
         self._ready = False
         info = self._info
-        with self._handle:
-            ret = self._lib.rcl.rcl_take_serialized_message(
-                self._handle.pointer, ctypes.byref(self._bytes), ctypes.byref(info), None)
+        with self._lock:
+            if self._destroyed:
+                return None
+            with self._handle:
+                ret = self._lib.rcl.rcl_take_serialized_message(
+                    self._handle.pointer, ctypes.byref(self._bytes), ctypes.byref(info),
+                    None)
             if ret != _RCL_RET_OK:  # taken by nobody else: nothing there after all
                 return None
             raw = ctypes.string_at(self._bytes.buffer, self._bytes.buffer_length)
@@ -155,8 +164,11 @@ class InfoSubscription(Waitable):
 
     def destroy(self) -> None:
         """Release the subscription (once no wait uses it) and the buffer."""
-        self._handle.destroy_when_not_in_use()
-        if self._bytes.buffer:
+        with self._lock:
+            if self._destroyed:
+                return
+            self._destroyed = True
+            self._handle.destroy_when_not_in_use()
             self._lib.rcutils.rcutils_uint8_array_fini(ctypes.byref(self._bytes))
 
 
