@@ -293,6 +293,21 @@ def test_each_publisher_is_named_by_its_gid(intake, client: Client):
     assert gids == {first.publisher, second.publisher}
 
 
+def test_a_header_stamp_on_simulated_time_is_read_on_the_nodes_clock():
+    from builtin_interfaces.msg import Time as TimeMsg
+    from rclpy.clock import ROSClock
+    from rclpy.time import Time
+    from tendon_actuator_driver.runtime.command_intake import stamp_ns
+    clock = ROSClock()
+    assert stamp_ns(TimeMsg(sec=12, nanosec=5), clock) == 12 * 10**9 + 5  # system time
+    clock._set_ros_time_is_active(True)  # as use_sim_time does, /clock at 12.5 s
+    clock.set_ros_time_override(Time(seconds=12.5))
+    before = time.time_ns()
+    got = stamp_ns(TimeMsg(sec=12, nanosec=0), clock)  # 0.5 s before the node's now
+    assert before - 500_000_000 <= got <= time.time_ns() - 500_000_000
+    assert stamp_ns(TimeMsg(), clock) == 0  # unstamped stays so
+
+
 A, B = bytes(16), bytes(15) + b'\x01'  # two publishers' GIDs
 MS = 1_000_000
 
