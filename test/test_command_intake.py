@@ -293,6 +293,28 @@ def test_each_publisher_is_named_by_its_gid(intake, client: Client):
     assert gids == {first.publisher, second.publisher}
 
 
+def test_without_rcls_take_copies_are_still_merged(parent, client: Client, monkeypatch):
+    # Where rcl_take_serialized_message cannot be reached, rclpy's own subscriptions
+    # (no GID) take over: exact copies are merged by timestamp and sequence number.
+    from tendon_actuator_driver.runtime import sample_take
+    monkeypatch.setattr(sample_take, 'available', lambda: False)
+    received = Received()
+    intake = CommandIntake(parent)
+    intake.subscribe(Float64, 'x/tension_command', received)
+    intake.start()
+    try:
+        pub = client.node.create_publisher(Float64, TOPIC, RELIABLE)
+        wait_matched(pub, 2)
+        for k in range(50):
+            pub.publish(Float64(data=float(k)))
+            time.sleep(0.002)
+        assert received.wait_for(49.0, 5.0)
+    finally:
+        intake.close()
+    assert received.values == sorted(set(received.values))
+    assert intake.streams[0].copies > 0 and received.times[-1].publisher == ''
+
+
 def test_a_header_stamp_on_simulated_time_is_read_on_the_nodes_clock():
     from builtin_interfaces.msg import Time as TimeMsg
     from rclpy.clock import ROSClock
