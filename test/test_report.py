@@ -349,3 +349,24 @@ def test_length_figure_says_when_the_length_was_unreferenced(tmp_path, paper_run
     s.length_referenced[:] = True
     plots.plot_length([[plots.traces_for('sim', s, T0_NS, [])]], tmp_path / 'ok.svg')
     assert 'unreferenced' not in (tmp_path / 'ok.svg').read_text()
+
+
+@pytest.mark.parametrize('fmt', plots.FORMATS)
+def test_the_same_report_gives_the_same_file(tmp_path, paper_run, monkeypatch, fmt):
+    """Byte-identical figures from two runs, whatever the date (SOURCE_DATE_EPOCH too)."""
+    t, r, y = paper_run
+    s = series(t, r, y, length=np.full(t.size, 0.1), length_referenced=t > 4.0)
+    panels = [[plots.traces_for('sim', s, T0_NS, report.analyze_steps(s, T0_NS).steps)]]
+    files = []
+    for run, epoch in enumerate(('1000000000', None)):
+        if epoch is None:
+            monkeypatch.delenv('SOURCE_DATE_EPOCH', raising=False)
+        else:
+            monkeypatch.setenv('SOURCE_DATE_EPOCH', epoch)
+        for plot in (plots.plot_tension, plots.plot_steps, plots.plot_length):
+            path = tmp_path / f'{run}' / f'{plot.__name__}.{fmt}'
+            path.parent.mkdir(exist_ok=True)
+            plot(panels, path)
+            files.append(path.read_bytes())
+    assert files[:3] == files[3:]
+    assert b'CreationDate' not in files[0] and b'<dc:date>' not in files[0]

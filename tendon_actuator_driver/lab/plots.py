@@ -104,13 +104,20 @@ def _figure(n_panels: int, height: float = 2.6):
     return plt, fig, [a[0] for a in axes]
 
 
+# What a figure file would otherwise carry that is not its data: the date it was written
+# (PDF `CreationDate`, SVG `Date`; matplotlib takes SOURCE_DATE_EPOCH for it when set)
+# and, in SVG, ids hashed with a random salt. Without them the same bag gives the same
+# file, byte for byte, in every format.
+_NO_DATE = {'png': None, 'svg': {'Date': None}, 'pdf': {'CreationDate': None}}
+
+
 def _save(plt, fig, path: PathLike, dpi: float) -> None:
     fig.tight_layout()
-    vector = os.fspath(path).lower().endswith(('.svg', '.pdf'))
-    # SVG text stays text (editable, searchable); no creation date in SVG and PDF, so
-    # the same data gives the same file.
-    with plt.rc_context({'svg.fonttype': 'none', 'pdf.fonttype': 42}):
-        fig.savefig(path, dpi=dpi, metadata={'Date': None} if vector else None)
+    extension = os.path.splitext(os.fspath(path))[1].lstrip('.').lower()
+    # SVG text stays text (editable, searchable).
+    with plt.rc_context({'svg.fonttype': 'none', 'pdf.fonttype': 42,
+                         'svg.hashsalt': 'tendon_actuator'}):
+        fig.savefig(path, dpi=dpi, metadata=_NO_DATE[extension])
     plt.close(fig)
 
 
