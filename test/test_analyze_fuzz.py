@@ -9,13 +9,19 @@ process; whatever it meets, it must return 0 (a report), 1 (no step) or 2 (one l
 
 from __future__ import annotations
 
+import io
 import random
 import shutil
 import struct
 from pathlib import Path
 
-import pytest
 from bag_order import assert_bags_in_log_time_order
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+import pytest
+import yaml
 
 pytest.importorskip('rclpy')
 msgs = pytest.importorskip('tendon_actuator_msgs.msg')
@@ -146,3 +152,116 @@ def test_a_bag_directory_with_damaged_metadata(good_bag, tmp_path, capsys):
     (target / 'metadata.yaml').write_bytes(b'\xff\xfe: [')
     code, err = run_analyze(target, tmp_path / 'out', capsys)
     assert code == 2 and 'metadata' in err
+
+
+# --- a damaged chunk costs its own messages, not the rest --------------------------------
+
+
+def chunks_of(mcap: Path) -> list:
+    """(offset, length, messages) of each chunk, from mcap's own reader of the intact file."""
+    data = mcap.read_bytes()
+    with open(mcap, 'rb') as f:
+        indexes = make_reader(f).get_summary().chunk_indexes
+    chunks = []
+    for i in indexes:
+        stream = StreamReader(io.BytesIO(
+            data[i.chunk_start_offset:i.chunk_start_offset + i.chunk_length]), skip_magic=True)
+        chunks.append((i.chunk_start_offset, i.chunk_length,
+                       sum(isinstance(r, Message) for r in _until_end(stream.records))))
+    return chunks
+
+
+def _until_end(records) -> list:
+    """The records of a StreamReader over one record's bytes (it raises at their end)."""
+    found = []
+    try:
+        for record in records:
+            found.append(record)
+    except EndOfFile:
+        pass
+    return found
+
+
+def data_section_end(mcap: Path) -> int:
+    """Where the last chunk's message indexes end: a recording killed after its last chunk."""
+    with open(mcap, 'rb') as f:
+        last = make_reader(f).get_summary().chunk_indexes[-1]
+    return last.chunk_start_offset + last.chunk_length + last.message_index_length
+
+
+@pytest.mark.parametrize('damage', ['20 bytes flipped', 'length field'])
+@pytest.mark.parametrize('summary', ['intact', 'cut off'])
+def test_a_damaged_chunk_costs_only_its_own_messages(good_bag, tmp_path, capsys, damage,
+                                                     summary):
+    source = next(good_bag.glob('*.mcap'))
+    total = analyze.read_bag(good_bag).message_counts
+    chunks = chunks_of(source)
+    offset, length, lost = chunks[len(chunks) // 3]
+    data = bytearray(source.read_bytes())
+    if damage == 'length field':
+        data[offset + 1:offset + 9] = b'\xff' * 8
+    else:
+        data[offset + length // 2:offset + length // 2 + 20] = bytes(
+            b ^ 0xff for b in data[offset + length // 2:offset + length // 2 + 20])
+    if summary == 'cut off':
+        data = data[:data_section_end(source)]
+    target = tmp_path / 'damaged'
+    shutil.copytree(good_bag, target)
+    next(target.glob('*.mcap')).write_bytes(bytes(data))
+    if damage == 'length field' and summary == 'intact':
+        lost = 0  # the index has the chunk's length: mcap reads it too
+    else:
+        with pytest.raises(Exception):  # the mcap library stops at the damaged chunk
+            with open(next(target.glob('*.mcap')), 'rb') as f:
+                list(make_reader(f, validate_crcs=True).iter_messages())
+    got = analyze.read_bag(target)
+    assert sum(got.message_counts.values()) == sum(total.values()) - lost
+    if not lost:
+        assert not got.damage
+        return
+    assert len(got.series['a']) > 0.9 * total['/a/state']
+    [note] = got.damage
+    assert f'at byte {offset} ' in note and 'left out' in note, note
+    if summary == 'intact':  # the index says when and what
+        assert f'{lost} messages' in note and 'log time' in note, note
+    if damage != 'length field':
+        assert 'CRC mismatch' in note, note
+    code, err = run_analyze(target, tmp_path / 'out', capsys)
+    assert code == 0, err
+    assert f'at byte {offset} ' in (tmp_path / 'out' / 'report.md').read_text()
+
+
+def test_a_bag_killed_inside_a_chunk_keeps_every_chunk_before(good_bag, tmp_path):
+    source = next(good_bag.glob('*.mcap'))
+    offset, length, _ = chunks_of(source)[-2]
+    target = tmp_path / 'cut.mcap'
+    target.write_bytes(source.read_bytes()[:offset + length // 2])
+    got = analyze.read_bag(target)
+    kept = sum(n for o, _, n in chunks_of(source) if o < offset)
+    assert sum(got.message_counts.values()) == kept
+    [note] = got.damage
+    assert 'cut short' in note and f'at byte {offset} ' in note, note
+
+
+# --- bags without any state message say why ----------------------------------------------
+
+
+def test_a_state_topic_without_messages_is_named(tmp_path, capsys):
+    state_type = 'tendon_actuator_msgs/msg/ActuatorState'
+    with bag.Rosbag2Writer(tmp_path / 'empty') as writer:
+        writer.add_topic('/x/state', state_type, bag.message_definition(state_type))
+    code, err = run_analyze(tmp_path / 'empty', tmp_path / 'out', capsys)
+    assert code == 2 and 'topic /x/state' in err and 'has no messages' in err, err
+    code, err = run_analyze(next((tmp_path / 'empty').glob('*.mcap')), tmp_path / 'out', capsys)
+    assert code == 2 and 'topic /x/state' in err and 'has no messages' in err, err
+
+
+def test_an_mcap_cut_to_its_magic_says_what_metadata_yaml_claims(good_bag, tmp_path, capsys):
+    target = tmp_path / 'bag'
+    shutil.copytree(good_bag, target)
+    claimed = yaml.safe_load((target / 'metadata.yaml').read_text())[
+        'rosbag2_bagfile_information']['message_count']
+    next(target.glob('*.mcap')).write_bytes(bag.MCAP_MAGIC)
+    code, err = run_analyze(target, tmp_path / 'out', capsys)
+    assert code == 2 and 'cut short' in err and f'metadata.yaml says {claimed} messages' in err
+    assert '/a/state: 600' in err, err

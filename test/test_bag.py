@@ -461,3 +461,38 @@ def test_recover_puts_an_older_recorders_bag_in_log_time_order(tmp_path):
                for c, t, d in reader.messages()]
     assert [t for _, t, _ in got] == reordered
     assert all(value == t - BASE_NS for _, t, value in got)
+
+
+def test_topics_without_messages_are_in_the_data_section(tmp_path):
+    """Schema and Channel records before DataEnd too, not in the summary alone (mcap doctor).
+
+    One topic gets messages and a late one never does; front to back, as a reader without
+    the summary goes, every schema and channel of the summary is met, with the same
+    content, before DataEnd.
+    """
+    from mcap.records import Channel, DataEnd, Schema
+    from mcap.stream_reader import StreamReader
+    path = tmp_path / 'bag'
+    with Rosbag2Writer(path, chunk_size=512) as writer:
+        add(writer, '/a/tension_command', 'std_msgs/msg/Float64')
+        for i in range(50):
+            writer.write('/a/tension_command', float64_cdr(i), BASE_NS + i)
+        writer.flush()  # no chunk after this one: the late topics get no message
+        add(writer, '/a/state', 'tendon_actuator_msgs/msg/ActuatorState')
+        add(writer, '/b/state', 'tendon_actuator_msgs/msg/ActuatorState')
+    mcap_path = next(path.glob('*.mcap'))
+    seen: Dict[tuple, Any] = {}
+    with open(mcap_path, 'rb') as f:
+        for record in StreamReader(f).records:
+            if isinstance(record, DataEnd):
+                break
+            if isinstance(record, (Schema, Channel)):
+                seen.setdefault((type(record).__name__, record.id), record)
+    with open(mcap_path, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    expected = {('Schema', i): s for i, s in summary.schemas.items()}
+    expected.update({('Channel', i): c for i, c in summary.channels.items()})
+    assert seen == expected and len(summary.channels) == 3
+    with Reader(path) as reader:
+        assert {c.topic: c.msgcount for c in reader.connections} == {
+            '/a/tension_command': 50, '/a/state': 0, '/b/state': 0}

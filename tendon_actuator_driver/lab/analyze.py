@@ -27,16 +27,14 @@ import argparse
 from dataclasses import dataclass, field
 import importlib
 from pathlib import Path
-import struct
 import sys
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
-from mcap.exceptions import McapError
-from mcap.reader import make_reader, NonSeekingReader
 import numpy as np
 import yaml
 
 from . import plots, report, tables
+from .mcap_salvage import McapContents, read_mcap
 
 STATE_TYPE = 'tendon_actuator_msgs/msg/ActuatorState'
 COMMAND_TYPE = 'std_msgs/msg/Float64'
@@ -63,8 +61,8 @@ class BagData:
     """Earliest log time (ns)."""
     end_ns: int = 0
     """Latest log time (ns)."""
-    truncated: List[str] = field(default_factory=list)
-    """Files cut short (a recording killed) or damaged; read up to their last intact record."""
+    damage: List[str] = field(default_factory=list)
+    """What was left out of files cut short (a recording killed) or damaged, one line each."""
     undecodable: Dict[str, int] = field(default_factory=dict)
     """Messages per topic whose bytes did not deserialize, left out."""
 
@@ -99,65 +97,96 @@ def bag_files(path: Path) -> List[Path]:
     return files
 
 
-def metadata_types(path: Path) -> Dict[str, str]:
-    """Topic -> type from a bag directory's metadata.yaml (empty without one)."""
+def _metadata(path: Path) -> Dict[str, Any]:
+    """rosbag2_bagfile_information of a bag directory's metadata.yaml ({} without one)."""
     metadata = (path.parent if path.is_file() else path) / 'metadata.yaml'
     if not metadata.exists():
         return {}
     try:
         info = yaml.safe_load(metadata.read_text(encoding='utf-8'))
-        return {t['topic_metadata']['name']: t['topic_metadata']['type']
-                for t in info['rosbag2_bagfile_information']['topics_with_message_count']}
+        info = info['rosbag2_bagfile_information']
+        return info if isinstance(info, dict) else {}
     except (yaml.YAMLError, OSError, ValueError, KeyError, TypeError, AttributeError):
         return {}
 
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'
-
-# What the mcap library and the file system raise on a damaged file: a record cut in
-# half, a CRC mismatch, a length or offset that points past the end or beyond any
-# integer, a string that is not UTF-8, a chunk that does not decompress.
-_DAMAGE = (McapError, EOFError, OSError, struct.error, ValueError, RuntimeError,
-           OverflowError, MemoryError, KeyError, IndexError, TypeError)
-
-
-def _check_magic(path: Path) -> None:
+def _metadata_topics(path: Path) -> Dict[str, Tuple[str, int]]:
+    """Topic -> (type, message count) from a bag directory's metadata.yaml."""
     try:
-        with open(path, 'rb') as stream:
-            head = stream.read(len(MCAP_MAGIC))
+        return {t['topic_metadata']['name']: (t['topic_metadata']['type'],
+                                              int(t.get('message_count', 0)))
+                for t in _metadata(path).get('topics_with_message_count') or []}
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return {}
+
+
+def metadata_types(path: Path) -> Dict[str, str]:
+    """Topic -> type from a bag directory's metadata.yaml (empty without one)."""
+    return {topic: type_name for topic, (type_name, _) in _metadata_topics(path).items()}
+
+
+def _read_file(path: Path) -> McapContents:
+    """Every intact record of one MCAP file (`mcap_salvage`); BagError if it is not MCAP."""
+    try:
+        return read_mcap(path)
     except OSError as e:
         raise BagError(f'{path}: cannot be read ({e.strerror or e})') from None
-    if head != MCAP_MAGIC:
-        what = 'empty' if not head else 'it does not begin with the MCAP magic'
-        raise BagError(f'{path}: not an MCAP file ({what})')
-
-
-def _records(path: Path, truncated: List[str]) -> List[Tuple[Any, Any, Any]]:
-    """Return (schema, channel, message) of one MCAP file, also one cut short or damaged.
-
-    Through the summary's index when the file has an intact one; otherwise, or when a
-    chunk turns out damaged, front to back up to the last intact record (noted in
-    `truncated`). Chunk CRCs are checked, so damaged bytes are never decoded.
-    """
-    _check_magic(path)
-    try:
+    except ValueError:
         with open(path, 'rb') as stream:
-            reader = make_reader(stream, validate_crcs=True)
-            if reader.get_summary() is not None:
-                return list(reader.iter_messages(log_time_order=False))
-    except _DAMAGE:
-        pass  # no summary or a damaged one: read the records in file order instead
-    records: List[Tuple[Any, Any, Any]] = []
-    with open(path, 'rb') as stream:
-        try:
-            for item in NonSeekingReader(stream, validate_crcs=True).iter_messages(
-                    log_time_order=False):
-                records.append(item)
-        except _DAMAGE:
-            truncated.append(str(path))
-    if not records and not truncated:
-        truncated.append(str(path))  # no footer either
-    return records
+            empty = not stream.read(1)
+        what = 'empty' if empty else 'it does not begin with the MCAP magic'
+        raise BagError(f'{path}: not an MCAP file ({what})') from None
+
+
+def _seconds(ns: Optional[int], origin: Optional[int]) -> str:
+    return f'{(ns - origin) * 1e-9:.2f} s' if ns is not None and origin is not None else '?'
+
+
+def _damage_notes(path: Path, contents: McapContents, origin: Optional[int]) -> List[str]:
+    """One line per part of a file left out: where, when, how many messages, why."""
+    notes = []
+    topic_of = {c.id: c.topic for c in contents.channels.values()}
+    for part in contents.skipped:
+        if part.start_ns is not None:  # from the summary's chunk index
+            when = f'log time {_seconds(part.start_ns, origin)} to {_seconds(part.end_ns, origin)}'
+        else:
+            before = part.messages_before or 0
+            after = contents.messages[before].log_time if before < len(contents.messages) \
+                else None
+            last = contents.messages[before - 1].log_time if before else None
+            when = (f'after log time {_seconds(last, origin)}' if after is None else
+                    f'between log times {_seconds(last, origin)} and {_seconds(after, origin)}')
+        held = ''
+        if part.messages:
+            per_topic = ', '.join(f'{topic_of.get(c, f"channel {c}")}: {n}'
+                                  for c, n in sorted(part.messages.items()))
+            held = f', {sum(part.messages.values())} messages ({per_topic})'
+        what = 'cut short' if part.reason == 'cut short' else f'damaged ({part.reason})'
+        notes.append(f'{path}: {part.length} bytes at byte {part.offset} ({when}{held}) '
+                     f'{what}, left out; every intact chunk before and after it was read')
+    return notes
+
+
+def _no_state_message(path: Path, files: List[Path], contents: List[McapContents],
+                      topics: Dict[str, str], counts: Dict[str, int]) -> str:
+    """Why a bag gave no actuator state, as exactly as the files and metadata.yaml tell."""
+    empty = sorted(t for t, ty in topics.items() if ty == STATE_TYPE and not counts.get(t))
+    if empty:
+        return (f'{path}: topic{"s" if len(empty) > 1 else ""} {", ".join(empty)} '
+                f'(type {STATE_TYPE}) {"have" if len(empty) > 1 else "has"} no messages')
+    if not any(c.messages for c in contents) and not all(c.complete for c in contents):
+        claimed = _metadata(path).get('message_count')
+        listed = _metadata_topics(path)
+        cut = ', '.join(f'{f.name} ({c.size} bytes)' for f, c in zip(files, contents))
+        said = ''
+        if claimed:
+            said = f'; metadata.yaml says {claimed} messages'
+            if listed:
+                said += f' ({", ".join(f"{t}: {n}" for t, (_, n) in listed.items())})'
+        return (f'{path}: the MCAP file is cut short or damaged, no message in it is intact: '
+                f'{cut}{said}')
+    return (f'{path}: no topic of type {STATE_TYPE} '
+            f'(topics: {", ".join(sorted(topics)) or "none"})')
 
 
 def _message_class(type_name: str):
@@ -209,23 +238,36 @@ def read_bag(path, actuators: Sequence[str] = ()) -> BagData:
     topics: Dict[str, str] = {}
     counts: Dict[str, int] = {}
     raw: Dict[str, List[Tuple[int, bytes]]] = {}
-    truncated: List[str] = []
+    damage: List[str] = []
     undecodable: Dict[str, int] = {}
-    start = end = None
-    for f in files:
-        for schema, channel, message in _records(f, truncated):
+    contents = [_read_file(f) for f in files]
+    times = [m.log_time for c in contents for m in c.messages]
+    start, end = (min(times), max(times)) if times else (None, None)
+    for f, found in zip(files, contents):
+        for channel in found.channels.values():
+            schema = found.schemas.get(channel.schema_id)
             type_name = schema.name if schema is not None and schema.name else \
                 known.get(channel.topic, '')
             topics.setdefault(channel.topic, type_name)
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            start = message.log_time if start is None else min(start, message.log_time)
-            end = message.log_time if end is None else max(end, message.log_time)
-            if type_name in (STATE_TYPE, COMMAND_TYPE):
+            counts.setdefault(channel.topic, 0)
+        orphans = 0
+        for message in found.messages:
+            channel = found.channels.get(message.channel_id)
+            if channel is None:
+                orphans += 1
+                continue
+            counts[channel.topic] += 1
+            if topics[channel.topic] in (STATE_TYPE, COMMAND_TYPE):
                 raw.setdefault(channel.topic, []).append((message.log_time, message.data))
-    state_topics = [t for t, ty in topics.items() if ty == STATE_TYPE]
+        damage += _damage_notes(f, found, start)
+        if orphans:
+            damage.append(f'{f}: {orphans} intact messages of channels whose definition was '
+                          'in a damaged part, left out')
+    state_topics = [t for t, ty in topics.items() if ty == STATE_TYPE and counts[t]]
     if not state_topics:
-        raise BagError(f'{path}: no topic of type {STATE_TYPE} '
-                       f'(topics: {", ".join(sorted(topics)) or "none"})')
+        raise BagError(_no_state_message(path, files, contents, topics, counts))
+    damage += [f'{t}: no messages' for t, ty in sorted(topics.items())
+               if ty == STATE_TYPE and not counts[t]]
     state_cls = _message_class(STATE_TYPE)
     command_cls = _message_class(COMMAND_TYPE)
     series: Dict[str, report.ActuatorSeries] = {}
@@ -244,7 +286,7 @@ def read_bag(path, actuators: Sequence[str] = ()) -> BagData:
         series[name] = series_from_states(
             name, msgs, [t for t, _ in rows], topic, [t for t, _ in commands],
             [m.data for m in command_msgs])
-    return BagData(path, files, topics, counts, series, start or 0, end or 0, truncated,
+    return BagData(path, files, topics, counts, series, start or 0, end or 0, damage,
                    undecodable)
 
 
@@ -296,8 +338,7 @@ def run_report(bag: BagData, label: str, options: argparse.Namespace) -> tables.
                              + ('every sample' if unreferenced == 1.0
                                 else f'{unreferenced:.0%} of the samples')
                              + ' (relative to where the spool was, not to the tendon)')
-    notes += [f'{f}: cut short (recording killed?) or damaged; read up to its last intact'
-              ' record' for f in bag.truncated]
+    notes += bag.damage
     notes += [f'{topic}: {n} messages that do not deserialize, left out'
               for topic, n in bag.undecodable.items()]
     duration = (bag.end_ns - bag.start_ns) * 1e-9

@@ -42,17 +42,16 @@ import datetime
 import heapq
 import os
 from pathlib import Path
-import struct
 import time
-from typing import (Any, BinaryIO, Callable, Dict, Iterable, List, Mapping, Optional, Sequence,
+from typing import (Any, BinaryIO, Callable, Dict, List, Mapping, Optional, Sequence,
                     Tuple, Union)
 
-from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import RecordBuilder
+from mcap.records import Channel, Schema
 from mcap.writer import CompressionType, Writer
 import yaml
 
+from .mcap_salvage import read_mcap
 from .interfaces import (ament_prefixes, DEFINITION_DELIMITER, message_definition,
                          type_description_hash)
 
@@ -262,6 +261,7 @@ class Rosbag2Writer:
             raise ValueError(f'type name must read pkg/msg/Type, got {type_name!r}')
         profiles = _check_qos_profiles(name, offered_qos_profiles)
         schema_id = self._schema_ids.get(type_name)
+        records = RecordBuilder()
         if schema_id is None:
             if message_definition.startswith(DEFINITION_DELIMITER + 'IDL: '):
                 encoding = 'ros2idl'
@@ -272,12 +272,22 @@ class Rosbag2Writer:
             schema_id = self._mcap.register_schema(
                 name=type_name, encoding=encoding, data=message_definition.encode())
             self._schema_ids[type_name] = schema_id
+            Schema(id=schema_id, name=type_name, encoding=encoding,
+                   data=message_definition.encode()).write(records)
+        metadata = {'offered_qos_profiles': dump_qos_profiles(profiles),
+                    'topic_type_hash': type_description_hash}
         channel_id = self._mcap.register_channel(
             topic=name, message_encoding=serialization_format, schema_id=schema_id,
-            metadata={
-                'offered_qos_profiles': dump_qos_profiles(profiles),
-                'topic_type_hash': type_description_hash,
-            })
+            metadata=metadata)
+        # mcap's writer puts the two records only into the next chunk, which a topic that
+        # never gets a message never reaches: they would be in the summary alone, which
+        # `mcap doctor` refuses. So they also go into the data section at once, outside
+        # any chunk (the MCAP spec allows repeating them), where a reader scanning a
+        # damaged file also finds them when that chunk is lost.
+        Channel(id=channel_id, schema_id=schema_id, topic=name,
+                message_encoding=serialization_format, metadata=metadata).write(records)
+        self._stream.write(records.end())
+        self._stream.flush()
         self._topics[name] = _Topic(
             name, type_name, channel_id, profiles, type_description_hash, serialization_format)
 
@@ -506,21 +516,12 @@ def is_complete_mcap(path: Union[str, 'os.PathLike[str]']) -> bool:
     return tail[:9] == _FOOTER_PREFIX and tail[-8:] == MCAP_MAGIC
 
 
-def _iter_intact_records(stream: BinaryIO) -> Iterable[Any]:
-    """Yield the records of an MCAP stream up to where it was cut short."""
-    try:
-        yield from StreamReader(stream, validate_crcs=True).records
-    except (McapError, EOFError, ValueError, RuntimeError, struct.error):
-        # mcap raises EndOfFile (an McapError) at a record cut in half, and a CRC or
-        # decompression error at a chunk whose bytes never fully reached the disk.
-        return
-
-
 def recover(path: Union[str, 'os.PathLike[str]']) -> bool:
     """Make a bag whose recording was killed complete again, like `ros2 bag reindex`.
 
-    Every message of the MCAP file up to its last intact chunk is rewritten, in log-time
-    order, into a new file with summary and footer, which then replaces the old one, and
+    Every message of every intact chunk of the MCAP file (`mcap_salvage.read_mcap`: a
+    damaged chunk costs itself, not the rest) is rewritten, in log-time order, into a new
+    file with summary and footer, which then replaces the old one, and
     metadata.yaml is rewritten to match. Returns False, changing nothing, if the file was
     already complete.
     """
@@ -542,33 +543,23 @@ def recover(path: Union[str, 'os.PathLike[str]']) -> bool:
         for leftover in staging.iterdir():
             leftover.unlink()
         staging.rmdir()
-    schemas: Dict[int, Schema] = {}
-    topic_of_channel: Dict[int, str] = {}
-    messages: List[Message] = []  # all in memory: a recovered file is written in order
-    with open(source, 'rb') as stream, Rosbag2Writer(
-            staging, file_name=source.name, flush_interval=None) as writer:
-        for record in _iter_intact_records(stream):
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel) and record.id not in topic_of_channel:
-                schema = schemas.get(record.schema_id)
-                profiles = _load_yaml(record.metadata.get('offered_qos_profiles', '') or '[]')
-                writer.add_topic(
-                    record.topic,
-                    schema.name if schema else '',
-                    schema.data.decode() if schema else '',
-                    profiles or (),
-                    record.metadata.get('topic_type_hash', ''),
-                    serialization_format=record.message_encoding)
-                topic_of_channel[record.id] = record.topic
-            elif isinstance(record, Message) and record.channel_id in topic_of_channel:
-                messages.append(record)
-            elif isinstance(record, Metadata):
-                pass  # a rosbag2 record only exists in complete files; rewritten on close
+    found = read_mcap(source)
+    with Rosbag2Writer(staging, file_name=source.name, flush_interval=None) as writer:
+        for channel in sorted(found.channels.values(), key=lambda c: c.id):
+            schema = found.schemas.get(channel.schema_id)
+            profiles = _load_yaml(channel.metadata.get('offered_qos_profiles', '') or '[]')
+            writer.add_topic(
+                channel.topic,
+                schema.name if schema else '',
+                schema.data.decode() if schema else '',
+                profiles or (),
+                channel.metadata.get('topic_type_hash', ''),
+                serialization_format=channel.message_encoding)
+        topic_of_channel = {c.id: c.topic for c in found.channels.values()}
         # Bags of older recorders hold their messages out of log-time order; the stable
         # sort keeps file order among equal log times.
-        messages.sort(key=lambda m: m.log_time)
-        for record in messages:
+        for record in sorted((m for m in found.messages if m.channel_id in topic_of_channel),
+                             key=lambda m: m.log_time):
             writer.write(topic_of_channel[record.channel_id], record.data, record.log_time,
                          record.publish_time, record.sequence)
     os.replace(staging / source.name, source)
