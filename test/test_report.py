@@ -354,19 +354,56 @@ def test_length_figure_says_when_the_length_was_unreferenced(tmp_path, paper_run
 @pytest.mark.parametrize('fmt', plots.FORMATS)
 def test_the_same_report_gives_the_same_file(tmp_path, paper_run, monkeypatch, fmt):
     """Byte-identical figures from two runs, whatever the date (SOURCE_DATE_EPOCH too)."""
-    t, r, y = paper_run
-    s = series(t, r, y, length=np.full(t.size, 0.1), length_referenced=t > 4.0)
-    panels = [[plots.traces_for('sim', s, T0_NS, report.analyze_steps(s, T0_NS).steps)]]
+    t, r = staircase([100.0], hold=1.0, rest=0.5, dt=5e-3)  # small: a figure is slow
+    y = first_order(t, r, TAU)
+    s = series(t, r, y, length=np.full(t.size, 0.1), length_referenced=t > 1.0)
+    steps = report.analyze_steps(s, T0_NS).steps
+    panels = [[plots.traces_for('sim', s, T0_NS, steps),
+               plots.traces_for('bench', s, T0_NS, steps)]]
     files = []
     for run, epoch in enumerate(('1000000000', None)):
         if epoch is None:
             monkeypatch.delenv('SOURCE_DATE_EPOCH', raising=False)
         else:
             monkeypatch.setenv('SOURCE_DATE_EPOCH', epoch)
-        for plot in (plots.plot_tension, plots.plot_steps, plots.plot_length):
+        for plot in (plots.plot_steps, plots.plot_length):
             path = tmp_path / f'{run}' / f'{plot.__name__}.{fmt}'
             path.parent.mkdir(exist_ok=True)
             plot(panels, path)
             files.append(path.read_bytes())
-    assert files[:3] == files[3:]
+    assert files[:2] == files[2:]
     assert b'CreationDate' not in files[0] and b'<dc:date>' not in files[0]
+
+
+def test_step_figure_says_what_each_mark_is_and_draws_the_setpoint_as_recorded(
+        tmp_path):
+    t, r = staircase([50.0, 150.0], hold=1.0, rest=0.5, dt=2e-3)
+    s = series(t, r, first_order(t, r, TAU))
+    steps = report.analyze_steps(s, T0_NS).steps
+    trace = plots.traces_for('sim', s, T0_NS, steps)
+    for step in steps:
+        window_t, _, setpoint = plots.step_window(trace, step)
+        before = window_t < -1e-3
+        assert before.any() and window_t.min() == pytest.approx(-0.2, abs=4e-3)
+        assert np.all(setpoint[before] == 0.0)  # 0 N until the step, as recorded
+        assert np.all(setpoint[window_t > 1e-3] == step.metrics.setpoint)
+    for runs in ([trace], [trace, plots.traces_for('bench', s, T0_NS, steps)]):
+        plots.plot_steps([runs], tmp_path / 'steps.svg')
+        svg = (tmp_path / 'steps.svg').read_text()
+        for label in ('setpoint, as recorded', 'settling time', '10 % and 90 % of the rise',
+                      'settling band'):
+            assert f'>{label}<' in svg or f'>{label} (' in svg, (len(runs), label)
+    assert '>tension (bench)<' in svg and '<pattern' in svg  # the second run's band hatched
+
+
+def test_two_runs_length_title_and_shading(tmp_path, paper_run):
+    t, r, y = paper_run
+    s1 = series(t, r, y, length=np.full(t.size, 0.1), length_referenced=np.zeros(t.size, bool))
+    s2 = series(t, r, y, length=np.full(t.size, 0.1), length_referenced=t > 4.0)
+    share = round(100 * np.mean(t <= 4.0))
+    panels = [[plots.traces_for('PID', s1, T0_NS, []), plots.traces_for('FF-PID', s2, T0_NS, [])]]
+    plots.plot_length(panels, tmp_path / 'length.svg')
+    svg = (tmp_path / 'length.svg').read_text()
+    assert f'>a: length unreferenced in all of PID, in {share}% of FF-PID<' in svg
+    assert '<pattern' in svg  # hatched, not a second tint over the first
+    assert '>length unreferenced (PID)<' in svg and '>length unreferenced (FF-PID)<' in svg

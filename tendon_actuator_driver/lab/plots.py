@@ -24,6 +24,7 @@ __all__ = [
     'plot_steps',
     'plot_tension',
     'rise_points',
+    'step_window',
     'Trace',
     'traces_for',
     'unreferenced_fraction',
@@ -111,8 +112,9 @@ def _figure(n_panels: int, height: float = 2.6):
 _NO_DATE = {'png': None, 'svg': {'Date': None}, 'pdf': {'CreationDate': None}}
 
 
-def _save(plt, fig, path: PathLike, dpi: float) -> None:
-    fig.tight_layout()
+def _save(plt, fig, path: PathLike, dpi: float, layout: bool = True) -> None:
+    if layout:
+        fig.tight_layout()
     extension = os.path.splitext(os.fspath(path))[1].lstrip('.').lower()
     # SVG text stays text (editable, searchable).
     with plt.rc_context({'svg.fonttype': 'none', 'pdf.fonttype': 42,
@@ -124,6 +126,16 @@ def _save(plt, fig, path: PathLike, dpi: float) -> None:
 _LEGEND = {'loc': 'center left', 'bbox_to_anchor': (1.01, 0.5), 'fontsize': 'small'}
 _RUN_STYLE = ({'color': 'C0', 'linestyle': '-'}, {'color': 'C3', 'linestyle': '--'})
 _SETPOINT_STYLE = ({'color': 'k', 'linestyle': '--'}, {'color': '0.5', 'linestyle': ':'})
+
+
+def _shade(k: int) -> Dict[str, object]:
+    """How run k shades a region: the first filled, the second hatched, so that two
+    overlapping regions stay apart instead of mixing into a third colour."""
+    colour = _RUN_STYLE[k % 2]['color']
+    if k % 2 == 0:
+        return {'facecolor': colour, 'alpha': 0.15, 'linewidth': 0}
+    return {'facecolor': 'none', 'edgecolor': colour, 'hatch': '///', 'alpha': 0.5,
+            'linewidth': 0}
 
 
 def _panel_title(panel: Sequence[Trace]) -> str:
@@ -196,12 +208,14 @@ def plot_length(panels: Sequence[Sequence[Trace]], path: PathLike,
             if fraction:
                 label = 'length unreferenced' + (f' ({tr.run})' if several else '')
                 for start, end in _spans(tr.t, ~tr.length_referenced):
-                    ax.axvspan(start, end, color=_RUN_STYLE[k % 2]['color'], alpha=0.12,
-                               linewidth=0, label=label)
+                    ax.axvspan(start, end, label=label, **_shade(k))
                     label = None
-                notes.append(('throughout' if fraction == 1.0 else f'in {fraction:.0%}')
-                             + (f' of {tr.run}' if several else
-                                '' if fraction == 1.0 else ' of the run'))
+                if several:
+                    notes.append(f'in {"all" if fraction == 1.0 else f"{fraction:.0%}"} of '
+                                 f'{tr.run}')
+                else:
+                    notes.append('throughout' if fraction == 1.0
+                                 else f'in {fraction:.0%} of the run')
         title = _panel_title(panel)
         if notes:
             title += ': length unreferenced ' + ', '.join(notes)
@@ -244,34 +258,57 @@ def plot_steps(panels: Sequence[Sequence[Trace]], path: PathLike,
             positions[cell] = (row + k // columns, k % columns)
         row += math.ceil(len(mine) / columns)
     rows = max(row, 1)
-    fig, grid = plt.subplots(rows, columns, figsize=(3.6 * columns + 0.6, 0.6 + 2.6 * rows),
+    several = max((len(p) for p in panels), default=0) > 1
+    runs = [tr.run for tr in max(panels, key=len)] if panels else []
+    handles = _step_legend(runs if several else runs[:1], several)
+    legend_columns = min(len(handles), 4 if columns > 1 else 2)
+    legend_height = 0.25 + 0.22 * math.ceil(len(handles) / legend_columns)  # in
+    height = 0.6 + 2.6 * rows + legend_height
+    fig, grid = plt.subplots(rows, columns, figsize=(3.6 * columns + 0.6, height),
                              squeeze=False)
     used = set(positions.values())
     for r in range(rows):
         for c in range(columns):
             if (r, c) not in used:
                 grid[r][c].set_visible(False)
-    several = max((len(p) for p in panels), default=0) > 1
     for (i, setpoint), (r, c) in positions.items():
         ax = grid[r][c]
         for k, tr in enumerate(panels[i]):
-            style = _RUN_STYLE[k % 2]
             mine = [s for s in tr.steps if round(s.metrics.setpoint, 1) == setpoint]
-            for n, s in enumerate(mine):
-                _draw_step(ax, tr, s, style, tr.run if (several and n == 0) else None)
+            for s in mine:
+                _draw_step(ax, tr, s, k)
         ax.set_title(f'{_panel_title(panels[i])}: {setpoint:g} N', fontsize='medium')
         ax.grid(True, alpha=0.3)
         if c == 0:
             ax.set_ylabel('tension (N)')
         ax.set_xlabel('time from the step (s)')
-        if several:
-            ax.legend(fontsize='x-small', loc='lower right')
     if not positions:
         grid[0][0].set_visible(True)
         grid[0][0].set_title('no step')
+    fig.legend(handles=handles, loc='lower center', ncol=legend_columns, fontsize='small',
+               frameon=False)
     fig.suptitle('Steps: rise 10-90 % (markers) and settling band (shaded) around the '
                  'reached steady state', fontsize='medium')
-    _save(plt, fig, path, dpi)
+    fig.tight_layout(rect=(0, legend_height / height, 1, 1))
+    _save(plt, fig, path, dpi, layout=False)
+
+
+def _step_legend(runs: Sequence[str], several: bool) -> list:
+    """Legend entries of the step figure: each run's tension and band, the marks."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    suffix = [f' ({run})' if several else '' for run in runs]
+    handles = [Line2D([], [], linewidth=1.0, label=f'tension{suffix[k]}', **_RUN_STYLE[k % 2])
+               for k in range(len(runs))]
+    handles += [
+        Line2D([], [], color='k', linestyle=':', linewidth=0.8, label='setpoint, as recorded'),
+        Line2D([], [], linestyle='none', marker='o', markersize=4, markerfacecolor='none',
+               color='k', label='10 % and 90 % of the rise'),
+        Line2D([], [], color='k', linestyle='-.', linewidth=0.7, label='settling time'),
+    ]
+    handles += [Patch(label=f'settling band{suffix[k]}', **_shade(k))
+                for k in range(len(runs))]
+    return handles
 
 
 def rise_points(step: StepResult) -> List[Tuple[float, float]]:
@@ -286,21 +323,30 @@ def rise_points(step: StepResult) -> List[Tuple[float, float]]:
     return [(m.delay, m.initial + 0.1 * span), (m.delay + m.rise_time, m.initial + 0.9 * span)]
 
 
-def _draw_step(ax, tr: Trace, s: StepResult, style: Dict[str, str],
-               label: Optional[str]) -> None:
+def step_window(tr: Trace, s: StepResult) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the step figure draws of one step: (s from the step, tension, setpoint).
+
+    From 0.2 s before the step to the next change; the setpoint as recorded.
+    """
+    t_step = s.metrics.start_time - tr.offset
+    sel = (tr.t >= t_step - 0.2) & (tr.t < s.end_time - tr.offset)
+    return tr.t[sel] - t_step, tr.tension[sel], tr.setpoint[sel]
+
+
+def _draw_step(ax, tr: Trace, s: StepResult, k: int) -> None:
     m = s.metrics
-    t_step = m.start_time - tr.offset
-    duration = s.end_time - m.start_time
-    sel = (tr.t >= t_step - 0.2) & (tr.t <= s.end_time - tr.offset)
+    t, tension, setpoint = step_window(tr, s)
+    style = _RUN_STYLE[k % 2]
     colour = style['color']
-    ax.plot(tr.t[sel] - t_step, tr.tension[sel], color=colour, linewidth=1.0,
-            linestyle=style['linestyle'], label=label)
-    ax.hlines(m.setpoint, -0.2, duration, colors='k', linestyles=':', linewidth=0.8)
+    ax.plot(t, tension, color=colour, linewidth=1.0, linestyle=style['linestyle'])
+    # The setpoint as the states recorded it, held from sample to sample: before the
+    # step it was still the previous value.
+    ax.plot(t, setpoint, drawstyle='steps-post', linewidth=0.8, linestyle=':',
+            color='k' if k % 2 == 0 else '0.45')
     size = abs(m.steady_state - m.initial)
     if math.isfinite(m.steady_state) and math.isfinite(m.settling_band):
         half = m.settling_band * size
-        ax.axhspan(m.steady_state - half, m.steady_state + half, color=colour, alpha=0.12,
-                   linewidth=0)
+        ax.axhspan(m.steady_state - half, m.steady_state + half, **_shade(k))
     points = rise_points(s)
     if points:
         ax.plot([p[0] for p in points], [p[1] for p in points], linestyle='none',
