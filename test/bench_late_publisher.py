@@ -1,4 +1,4 @@
-"""Benchmark: does the recorder catch a publisher that comes late and lives briefly?
+"""Benchmark: how much the recorder catches of a publisher that comes late, lives briefly.
 
     ROS_DOMAIN_ID=18 tools/setup.sh python test/bench_late_publisher.py [RUNS] [LIFE]
 

@@ -129,8 +129,10 @@ _SETPOINT_STYLE = ({'color': 'k', 'linestyle': '--'}, {'color': '0.5', 'linestyl
 
 
 def _shade(k: int) -> Dict[str, object]:
-    """How run k shades a region: the first filled, the second hatched, so that two
-    overlapping regions stay apart instead of mixing into a third colour."""
+    """Return how run k shades a region: the first filled, the second hatched.
+
+    So two overlapping regions stay apart instead of mixing into a third colour.
+    """
     colour = _RUN_STYLE[k % 2]['color']
     if k % 2 == 0:
         return {'facecolor': colour, 'alpha': 0.15, 'linewidth': 0}
