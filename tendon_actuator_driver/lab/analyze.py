@@ -16,8 +16,10 @@ against setpoint), steps.png (each step from its start, with its rise and settli
 marked) and length.png (tendon length), or .svg/.pdf with --plot-format, into --out.
 With two bags: one comparison table, BAG against BAG2, and overlaid plots.
 
-Messages are decoded with the installed message classes (rclpy.serialization); the
-pure work is in tendon_actuator_driver.lab.report. Exit status: 0 on a report, 1 when
+Files are read with `mcap_salvage`: a damaged or cut file costs only its chunks that do
+not read back, and the report says which were left out. Messages are decoded with the
+installed message classes (rclpy.serialization); the pure work is in
+tendon_actuator_driver.lab.report. Exit status: 0 on a report, 1 when
 no step or sweep was found, 2 when a bag cannot be read.
 """
 
