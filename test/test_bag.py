@@ -496,3 +496,31 @@ def test_topics_without_messages_are_in_the_data_section(tmp_path):
     with Reader(path) as reader:
         assert {c.topic: c.msgcount for c in reader.connections} == {
             '/a/tension_command': 50, '/a/state': 0, '/b/state': 0}
+
+
+def test_recover_keeps_every_intact_chunk_after_a_damaged_one(tmp_path):
+    """A killed bag with a damaged chunk in the middle: recover keeps all the others."""
+    path = tmp_path / 'bag'
+    with Rosbag2Writer(path, chunk_size=1024) as writer:
+        add(writer, '/a/tension_command', 'std_msgs/msg/Float64')
+        for i in range(400):
+            writer.write('/a/tension_command', float64_cdr(i), BASE_NS + i * 1000)
+    mcap_path = next(path.glob('*.mcap'))
+    with open(mcap_path, 'rb') as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    middle, last = chunks[len(chunks) // 2], chunks[-1]
+    data = bytearray(mcap_path.read_bytes())[
+        :last.chunk_start_offset + last.chunk_length + last.message_index_length]
+    at = middle.chunk_start_offset + middle.chunk_length // 2
+    data[at:at + 20] = bytes(b ^ 0xff for b in data[at:at + 20])  # and no summary: killed
+    mcap_path.write_bytes(bytes(data))
+    left_out: List[Any] = []
+    assert bag.recover(path, left_out)
+    with Reader(path) as reader:
+        values = [struct.unpack('<d', bytes(d)[4:])[0] for _, _, d in reader.messages()]
+    lost = [v for v in range(400) if v not in values]
+    assert lost and len(lost) < 40, lost  # the damaged chunk's messages alone
+    assert lost == list(range(int(lost[0]), int(lost[-1]) + 1))
+    assert max(values) == 399 and load_metadata(path)['message_count'] == len(values)
+    assert [p.reason for p in left_out] == ['CRC mismatch']
+    assert left_out[0].offset == middle.chunk_start_offset

@@ -516,7 +516,7 @@ def is_complete_mcap(path: Union[str, 'os.PathLike[str]']) -> bool:
     return tail[:9] == _FOOTER_PREFIX and tail[-8:] == MCAP_MAGIC
 
 
-def recover(path: Union[str, 'os.PathLike[str]']) -> bool:
+def recover(path: Union[str, 'os.PathLike[str]'], left_out: Optional[list] = None) -> bool:
     """Make a bag whose recording was killed complete again, like `ros2 bag reindex`.
 
     Every message of every intact chunk of the MCAP file (`mcap_salvage.read_mcap`: a
@@ -524,6 +524,9 @@ def recover(path: Union[str, 'os.PathLike[str]']) -> bool:
     file with summary and footer, which then replaces the old one, and
     metadata.yaml is rewritten to match. Returns False, changing nothing, if the file was
     already complete.
+
+    :param left_out: if given, gets a `mcap_salvage.Skipped` for each part of the file
+        that did not read back (a damaged chunk, the cut).
     """
     bag = Path(path)
     names: List[str] = []
@@ -544,6 +547,8 @@ def recover(path: Union[str, 'os.PathLike[str]']) -> bool:
             leftover.unlink()
         staging.rmdir()
     found = read_mcap(source)
+    if left_out is not None:
+        left_out.extend(found.skipped)
     with Rosbag2Writer(staging, file_name=source.name, flush_interval=None) as writer:
         for channel in sorted(found.channels.values(), key=lambda c: c.id):
             schema = found.schemas.get(channel.schema_id)

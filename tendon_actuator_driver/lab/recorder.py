@@ -513,8 +513,11 @@ def main(argv: Optional[List[str]] = None) -> None:
     argv = list(sys.argv if argv is None else argv)
     options = parse_args(remove_ros_args(argv)[1:])
     if options.recover:
-        changed = recover(options.recover)
-        print(f'{options.recover}: {"recovered" if changed else "already complete"}')
+        left_out: List[Any] = []
+        changed = recover(options.recover, left_out)
+        print(f'{options.recover}: {"recovered" if changed else "already complete"}'
+              + ''.join(f'; left out {p.length} bytes at byte {p.offset} ({p.reason})'
+                        for p in left_out))
         return
     stop = _StopSignals()
     try:
