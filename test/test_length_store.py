@@ -44,7 +44,7 @@ def test_tampered_store_is_refused(tmp_path, tamper):
 def test_garbage_is_refused(tmp_path):
     path = tmp_path / 'store.json'
     path.write_text('{"format": "tendon_actuator/length_store", "version": 1, ')
-    with pytest.raises(StoreError, match='unreadable'):
+    with pytest.raises(length_store.StoreFormatError, match='not JSON'):
         length_store.load(path)
 
 
@@ -122,3 +122,46 @@ def test_default_paths_follow_the_resolved_name_and_the_backend(monkeypatch):
                                         ('none', True), ('/tmp/x.json', False)])
 def test_off_words(value, off):
     assert length_store.is_off(value) is off
+
+
+#: Files that are not JSON, each someone else's (issue 21.10): refused, never written over.
+NOT_JSON = {
+    'passwd': b'root:x:0:0:root:/root:/bin/bash\ndaemon:x:1:1::/usr/sbin:/sbin/nologin\n',
+    'yaml config': b'/**:\n  ros__parameters:\n    actuators: [biceps]\n',
+    'empty': b'',
+    '0xff bytes': b'\xff' * 64,
+}
+
+
+@pytest.mark.parametrize('content', list(NOT_JSON.values()), ids=list(NOT_JSON))
+def test_a_file_that_is_not_json_is_someone_elses(tmp_path, content):
+    path = tmp_path / 'store.json'
+    path.write_bytes(content)
+    with pytest.raises(length_store.StoreFormatError, match='not a length store'):
+        length_store.check_format(path)
+    with pytest.raises(length_store.StoreFormatError):
+        length_store.load(path)
+    assert path.read_bytes() == content
+
+
+@pytest.mark.parametrize('special', ['/dev/zero', '/dev/null', 'directory', 'fifo'])
+def test_only_a_regular_file_is_read(tmp_path, special):
+    """`/dev/zero` was read forever (8 GB resident in a minute); a FIFO would block."""
+    import os
+    if special == 'directory':
+        special = str(tmp_path)
+    elif special == 'fifo':
+        special = str(tmp_path / 'fifo')
+        os.mkfifo(special)
+    with pytest.raises(length_store.StoreFormatError, match='not a regular file'):
+        length_store.check_format(special)
+    with pytest.raises(length_store.StoreFormatError, match='not a regular file'):
+        length_store.load(special)
+
+
+def test_what_is_read_is_bounded(tmp_path, monkeypatch):
+    path = tmp_path / 'store.json'
+    length_store.save(path, {'a': StoredLength(1.0, 1.0, 0.1)})
+    monkeypatch.setattr(length_store, 'MAX_BYTES', path.stat().st_size - 1)
+    with pytest.raises(length_store.StoreFormatError, match='larger than'):
+        length_store.check_format(path)

@@ -19,6 +19,7 @@ import hashlib
 import json
 import math
 import os
+import stat
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -30,6 +31,9 @@ from ..core.errors import TendonActuatorError
 FORMAT = 'tendon_actuator/length_store'
 VERSION = 1
 TWO_PI = 2.0 * math.pi
+#: The largest store read (bytes): an entry takes about 150 bytes, so 1 MiB holds over
+#: 6000 actuators, far beyond MAX_ACTUATORS; a bigger file is not a store of ours.
+MAX_BYTES = 1 << 20
 
 
 class StoreError(TendonActuatorError):
@@ -37,7 +41,8 @@ class StoreError(TendonActuatorError):
 
 
 class StoreFormatError(StoreError):
-    """The file is JSON but not a length store of this version: someone else's file."""
+    """The file is not a length store of this version (not a regular file, not JSON, or JSON
+    of another shape): someone else's file, never written over."""
 
 
 @dataclass(frozen=True)
@@ -86,16 +91,13 @@ def save(path: Path, entries: Dict[str, StoredLength]) -> None:
 def load(path: Path) -> Dict[str, StoredLength]:
     """Read the store; {} if there is none. Raises StoreError if it cannot be trusted.
 
-    StoreFormatError (a StoreError) when the file is valid JSON but not a store of ours:
+    StoreFormatError (a StoreError) when the file is not a store of ours (`check_format`):
     the node then refuses to start rather than write over someone else's file.
     """
     path = Path(path)
     if not path.exists():
         return {}
-    try:
-        document = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise StoreError(f'{path}: unreadable ({e})') from None
+    document = _read(path)
     entries = _structure(path, document)
     checksum = document.pop('sha256', None)
     if checksum != _digest(document):
@@ -132,17 +134,43 @@ def _structure(path: Path, document) -> Dict[str, StoredLength]:
 
 
 def check_format(path: Path) -> None:
-    """Raise StoreFormatError if `path` exists, is JSON, and is not shaped like a store.
+    """Raise StoreFormatError if `path` exists and is not shaped like a store.
 
-    A file that is unreadable or fails its checksum passes here: that is a damaged store,
-    refused at configure with the lengths unreferenced (load).
+    Not a regular file, unreadable, not JSON, or JSON of another shape: someone else's
+    file. A store that fails its checksum passes here: that is a damaged store, refused at
+    configure with the lengths unreferenced (load).
     """
     path = Path(path)
+    if os.path.lexists(path):
+        _structure(path, _read(path))
+
+
+def _read(path: Path):
+    """The parsed JSON of an existing store file; StoreFormatError if it cannot be one.
+
+    Only a regular file is read (never a device, a FIFO or a directory: `/dev/zero` would
+    be read forever), at most MAX_BYTES of it, and it must be UTF-8 JSON: any other file
+    (a copy of /etc/passwd, a YAML file, an empty file) is someone else's, never written
+    over. A store of ours is always complete JSON, since it is written atomically.
+    """
     try:
-        document = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return
-    _structure(path, document)
+        mode = os.stat(path).st_mode
+    except OSError as e:
+        raise StoreFormatError(f'{path}: cannot read it ({e.strerror or e})') from None
+    if not stat.S_ISREG(mode):
+        raise StoreFormatError(f'{path}: not a regular file')
+    try:
+        with open(path, 'rb') as f:
+            data = f.read(MAX_BYTES + 1)
+    except OSError as e:
+        raise StoreFormatError(f'{path}: cannot read it ({e.strerror or e})') from None
+    if len(data) > MAX_BYTES:
+        raise StoreFormatError(f'{path}: larger than {MAX_BYTES} bytes, not a length store')
+    try:
+        return json.loads(data.decode('utf-8'))
+    except (UnicodeDecodeError, ValueError, RecursionError) as e:
+        what = 'empty' if not data.strip() else f'not JSON ({str(e).splitlines()[0][:80]})'
+        raise StoreFormatError(f'{path}: {what}, not a length store') from None
 
 
 def angle_offset(saved: float, reading: float) -> float:
