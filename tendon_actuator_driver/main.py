@@ -32,17 +32,20 @@ class CanBackendFactory:
         for spec in can_parameters.BUS_PARAMETERS:
             self._declare(node, spec.name, spec)
         # The named buses come first: their own parameters are declared from the list.
-        declared = node.declare_parameter(
+        # Unset, it holds [] (readable: `ros2 param dump` gets every listed name at once).
+        declared = node.declare_list(
             can_parameters.BUSES_PARAMETER, Parameter.Type.STRING_ARRAY,
             parameter_descriptor(can_parameters.BUSES_DESCRIPTION, read_only=True))
-        given = getattr(declared, 'value', None)
-        self.buses = can_parameters.check_bus_names(list(given or []))
+        self.buses = can_parameters.check_bus_names(list(declared.value))
         for bus in self.buses:
             for spec in can_parameters.BUS_KEYS:
                 self._declare(node, f'can.{bus}.{spec.name}', spec)
         for name in names:
             for spec in can_parameters.ACTUATOR_PARAMETERS:
                 self._declare(node, f'{name}.{spec.name}', spec)
+        # What configure would refuse (two boards with one node id), refused now: exit 2.
+        can_parameters.check_parameters(names, lambda n: node.get_parameter(n).value,
+                                        self.buses)
 
     @staticmethod
     def parameter_names(names: List[str], buses: Sequence[str] = ()) -> List[str]:

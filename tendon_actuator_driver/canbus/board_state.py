@@ -251,7 +251,7 @@ def answer_config(b: EmulatedBoard, w: p.ConfigWrite, now: float,
         return [p.make_config_ack(node, key, p.ConfigResult.UNKNOWN_KEY, math.nan)], None
     lo, hi, _ = ranges[key]
     result = p.check_config_value(key, w.value)
-    if result == p.ConfigResult.OK and not (lo <= w.value <= hi):
+    if result == p.ConfigResult.OK and not (p.to_float32(lo) <= w.value <= p.to_float32(hi)):
         result = p.ConfigResult.OUT_OF_RANGE
     if result == p.ConfigResult.OK:
         b.staged[key] = w.value

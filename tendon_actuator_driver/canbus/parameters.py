@@ -46,10 +46,11 @@ ACTUATOR_PARAMETERS = (
     ParamSpec("node_id", 0, "CAN node id of this actuator's board (1..63); "
               "0: its position in 'actuators' plus one", 0, p.MAX_NODE_ID),
     ParamSpec("board_watchdog_timeout", 0.0,
-              "the board cuts the motor when duty commands stop this long (s); "
+              "the board cuts the motor when duty commands stop this long (s), 0.002 to 1; "
               "0: 0.1, or 0.5 when emulating", 0.0, 1.0),
     ParamSpec("board_current_limit", DEFAULT_SETTINGS["current_limit"],
-              "the board latches OVERCURRENT above this motor current (A)", 0.1, 30.0),
+              "the board latches OVERCURRENT above this motor current (A)",
+              *p.CONFIG_RANGES[p.ConfigKey.CURRENT_LIMIT_A][:2]),
     ParamSpec("bus", "", "the CAN bus of this actuator's board, one of can.buses; "
               "'': the can.* bus"),
 )
@@ -83,6 +84,22 @@ DEFAULT_BUS = ""
 """The ``<actuator>.bus`` of an actuator on the ``can.*`` bus."""
 
 _BUS_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+
+WATCHDOG_MIN = p.CONFIG_RANGES[p.ConfigKey.WATCHDOG_TIMEOUT_MS][0] / 1e3
+"""The shortest board watchdog (s) a board takes; ``board_watchdog_timeout`` 0: default."""
+
+
+def check_parameters(names: Sequence[str], get: Callable[[str], Any],
+                     buses: Sequence[str] = ()) -> None:
+    """Raise ConfigurationError for values configure would refuse: said at start-up.
+
+    Builds the unopened backend (`from_parameters`) and drops it: node ids distinct on each
+    bus, each bus's budget, every board setting within what the board takes. Nothing is
+    opened. The driver calls it once every parameter is declared, so that such an error
+    exits 2 with one line rather than failing configure (exit 1).
+    """
+    from_parameters(names, get, buses)
 
 
 def check_bus_names(buses: Sequence[str]) -> List[str]:
@@ -126,6 +143,14 @@ def from_parameters(names: Sequence[str], get: Callable[[str], Any],
             raise ConfigurationError(f"actuator {a!r}: bus {b!r} is not one of can.buses "
                                      f"({known})")
     ids = [int(get(f"{a}.node_id")) or i + 1 for i, a in enumerate(names)]
+    first: Dict[tuple, str] = {}
+    for a, b, k in zip(names, on, ids):
+        other = first.setdefault((b, k), a)
+        if other != a:
+            raise ConfigurationError(
+                f"parameters '{other}.node_id' and '{a}.node_id': both actuators are board "
+                f"{k} on bus {b or 'can'!r} (0 stands for the position in 'actuators' plus "
+                "one); node ids must be distinct on a bus")
     per_bus = dict(per_bus or {})
     if all(b == DEFAULT_BUS for b in on):
         return _one_bus(list(names), ids, get, None, **dict(extra, **per_bus.get("", {})))
@@ -184,6 +209,10 @@ def from_parameters_one(names: Sequence[str], ids: Sequence[int], get: Callable[
         settings = {"current_limit": float(get(f"{a}.board_current_limit")),
                     "duty_limit": min(abs(float(get(f"{a}.max_duty"))), 1.0)}
         watchdog = float(get(f"{a}.board_watchdog_timeout"))
+        if 0.0 < watchdog < WATCHDOG_MIN:
+            raise ConfigurationError(
+                f"parameter '{a}.board_watchdog_timeout' = {watchdog} is out of range: "
+                f"allowed 0 (the default) or {WATCHDOG_MIN} to 1.0, what the board takes")
         if watchdog > 0.0:
             settings["watchdog_timeout"] = watchdog
         be.configure_actuator(i, settings)

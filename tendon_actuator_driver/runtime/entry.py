@@ -13,13 +13,31 @@ import faulthandler
 import os
 import re
 import signal
+import stat
 import sys
 from typing import Callable, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import yaml
 
+from ..core.errors import ConfigurationError
+
 #: The exit code of every configuration error (as argparse uses for usage errors).
 EXIT_CONFIGURATION = 2
+
+#: The most actuators one node takes. The sim node runs 64 in real time at 1 kHz on
+#: about half of one core of the reference machine and falls behind at 96 (README,
+#: Performance); the driver holds 32 on four buses. 128 is a whole core's worth at best:
+#: beyond it no node keeps its rate, and configuring 1000 took 100 s and 1.1 GB.
+MAX_ACTUATORS = 128
+
+#: The longest fully qualified ROS topic or service name (rmw's RMW_TOPIC_MAX_NAME_LENGTH:
+#: 255 less 8 reserved for the DDS prefixes), and the longest of an actuator's own names.
+MAX_ROS_NAME = 247
+LONGEST_INTERFACE = 'calibrate_feedforward'
+ACTUATOR_NAME = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
+
+#: The largest parameters file read (bytes): ours are a few kB; /dev/zero never ends.
+MAX_PARAMS_FILE = 4 << 20
 
 _WHAT = {
     'sim': 'the tendon actuator node over the plant model (no hardware)',
@@ -142,18 +160,85 @@ def node_name(argv: Sequence[str], default: str = 'tendon_actuator') -> str:
     return name
 
 
-def check_params_file(path: str) -> Optional[str]:
-    """Why `path` cannot be a ROS parameters file, in one line; None if it can."""
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a key given twice in one mapping.
+
+    PyYAML keeps the last of two equal keys and rcl does the same, silently: a second
+    `biceps:` section would replace the first whole. Merge keys (`<<`) are left alone.
+    """
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = set()
+            for key_node, _ in node.value:
+                if key_node.tag == 'tag:yaml.org,2002:merge':
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    duplicate = key in seen
+                except TypeError:  # an unhashable key: the constructor says so itself
+                    break
+                if duplicate:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f'duplicate key {key!r} (given twice in one mapping)',
+                        key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+class FileRefused(Exception):
+    """A parameters file that cannot be read as one; the message is one line."""
+
+
+def read_params_file(path: str):
+    """The YAML document of a parameters file; FileRefused saying why, in one line.
+
+    Only a regular file of at most MAX_PARAMS_FILE bytes, in UTF-8 (rcl reads nothing
+    else), with no key twice in one mapping; nesting Python cannot follow is refused too.
+    """
     try:
-        with open(path) as f:
-            document = yaml.safe_load(f)
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise FileRefused(f'parameters file {path}: not a regular file')
+        with open(path, 'rb') as f:
+            data = f.read(MAX_PARAMS_FILE + 1)
     except OSError as e:
-        return f'parameters file {path}: cannot read it ({e.strerror or e})'
+        raise FileRefused(f'parameters file {path}: cannot read it ({e.strerror or e})'
+                          ) from None
+    if len(data) > MAX_PARAMS_FILE:
+        raise FileRefused(f'parameters file {path}: larger than {MAX_PARAMS_FILE} bytes')
+    try:
+        text = data.decode('utf-8')
+    except UnicodeDecodeError as e:
+        raise FileRefused(f'parameters file {path}: {_not_utf8(data, e.start)}') from None
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as e:
         mark = getattr(e, 'problem_mark', None)
         where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
         problem = getattr(e, 'problem', None) or str(e).splitlines()[0]
-        return f'parameters file {path}: not valid YAML{where}: {problem}'
+        raise FileRefused(f'parameters file {path}: not valid YAML{where}: {problem}'
+                          ) from None
+    except RecursionError:
+        raise FileRefused(f'parameters file {path}: nested too deeply to read (a parameters '
+                          'file is a few levels deep)') from None
+
+
+def _not_utf8(data: bytes, at: int) -> str:
+    """Where and how `data` stops being UTF-8, in words."""
+    if data.startswith((b'\xff\xfe', b'\xfe\xff')):
+        return 'UTF-16 (it starts with a UTF-16 byte-order mark): save it as UTF-8'
+    line = data.count(b'\n', 0, at) + 1
+    column = at - (data.rfind(b'\n', 0, at) + 1) + 1
+    return (f'not UTF-8 at line {line}, column {column} (byte 0x{data[at]:02x}): save it '
+            'as UTF-8')
+
+
+def check_params_file(path: str) -> Optional[str]:
+    """Why `path` cannot be a ROS parameters file, in one line; None if it can."""
+    try:
+        document = read_params_file(path)
+    except FileRefused as e:
+        return str(e)
     if not isinstance(document, dict) or not document:
         return (f'parameters file {path}: expected node names, each with ros__parameters '
                 "(e.g. '/**: {ros__parameters: {actuators: [biceps]}}')")
@@ -186,15 +271,48 @@ def source_of(parameter: str, argv: Sequence[str], node_name: str) -> Optional[s
         return '-p'
     for path in reversed(params_files(argv)):  # the last file given wins, as in rcl
         try:
-            with open(path) as f:
-                document = yaml.safe_load(f)
-        except (OSError, yaml.YAMLError):
+            document = read_params_file(path)
+        except FileRefused:
             continue
         for section, body in (document or {}).items():
             if isinstance(body, dict) and _section_applies(section, node_name) and \
                     parameter in _flatten(body.get('ros__parameters') or {}):
                 return path
     return None
+
+
+def check_actuator_names(names: Optional[Sequence[str]], namespace: str = '/') -> List[str]:
+    """The actuator names of parameter 'actuators'; ConfigurationError saying what is wrong.
+
+    At least one and at most MAX_ACTUATORS, distinct, each a letter then letters, digits
+    or '_', and short enough that its topics and services in `namespace` stay within ROS's
+    MAX_ROS_NAME characters.
+    """
+    if not names:
+        unset = 'empty' if names is not None else 'not set (or empty)'
+        raise ConfigurationError(
+            f"parameter 'actuators' is {unset}: "
+            'a list of at least one name is required, from a parameters file '
+            "(actuators: [biceps, triceps]) or -p 'actuators:=[biceps]' (see --help)")
+    names = list(names)
+    if len(names) > MAX_ACTUATORS:
+        raise ConfigurationError(
+            f"parameter 'actuators' lists {len(names)} actuators: one node takes at most "
+            f'{MAX_ACTUATORS} (README, Parameters); run several nodes')
+    room = MAX_ROS_NAME - len(f"{namespace.rstrip('/')}//{LONGEST_INTERFACE}")
+    for n in names:
+        if not ACTUATOR_NAME.match(n):
+            raise ConfigurationError(
+                f"actuator name '{n}' must start with a letter and hold only letters, "
+                'digits and underscores (it becomes part of topic and parameter names)')
+        if len(n) > room:
+            raise ConfigurationError(
+                f"actuator name '{n[:20]}...' has {len(n)} characters: at most {room} here "
+                f"(ROS names are at most {MAX_ROS_NAME} characters, and "
+                f"'{namespace.rstrip('/')}/<name>/{LONGEST_INTERFACE}' is one)")
+    if len(set(names)) != len(names):
+        raise ConfigurationError(f'actuator names must be unique: {names}')
+    return names
 
 
 _NAMED = re.compile(r"parameters? '([^']+)'")
@@ -293,6 +411,7 @@ def make_main(factory_builder: Callable[[], object]) -> Callable[[], int]:
     return main
 
 
-__all__ = ['EXIT_CONFIGURATION', 'check_params_file', 'command_line_params', 'config_dir',
+__all__ = ['EXIT_CONFIGURATION', 'FileRefused', 'MAX_ACTUATORS', 'check_actuator_names',
+           'check_params_file', 'read_params_file', 'command_line_params', 'config_dir',
            'locate', 'make_main', 'node_name', 'params_files', 'run', 'source_of',
            'split_ros_args', 'usage', 'wants_help']

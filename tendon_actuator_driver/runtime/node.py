@@ -20,7 +20,6 @@ from __future__ import annotations
 import collections
 import ctypes
 import functools
-import re
 import threading
 from typing import Any, Callable, Deque, List, Mapping, Optional, Protocol
 
@@ -68,7 +67,6 @@ NO_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 
 #: Snapshots waiting for the state publisher: 0.25 s at a 1 kHz loop.
 STATE_BACKLOG = 250
-NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 
 
 def _find_malloc_trim() -> Optional[Callable[[int], int]]:
@@ -219,22 +217,8 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self.context.on_shutdown(functools.partial(ActuatorNode._stop_driving, self))
 
     # ------------------------------------------------------------- configuration
-    @staticmethod
-    def _check_names(names: Optional[List[str]]) -> List[str]:
-        if not names:
-            unset = 'empty' if names is not None else 'not set (or empty)'
-            raise ConfigurationError(
-                f"parameter 'actuators' is {unset}: "
-                'a list of at least one name is required, from a parameters file '
-                "(actuators: [biceps, triceps]) or -p 'actuators:=[biceps]' (see --help)")
-        for n in names:
-            if not NAME_RE.match(n):
-                raise ConfigurationError(
-                    f"actuator name '{n}' must start with a letter and hold only letters, "
-                    'digits and underscores (it becomes part of topic and parameter names)')
-        if len(set(names)) != len(names):
-            raise ConfigurationError(f'actuator names must be unique: {names}')
-        return names
+    def _check_names(self, names: Optional[List[str]]) -> List[str]:
+        return entry.check_actuator_names(names, self.get_namespace())
 
     @staticmethod
     def _check_store(path: str) -> None:

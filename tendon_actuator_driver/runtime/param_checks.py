@@ -149,6 +149,19 @@ class CheckedDeclarations:
                 raise ConfigurationError(self._describe_refusal(namespace, item, e)) from None
         return declared
 
+    def declare_list(self, name: str, type_: Parameter.Type, descriptor) -> Parameter:
+        """Declare an array parameter of `type_` that holds [] when nothing sets it.
+
+        rclpy cannot infer an array's type from an empty default, and one declared by type
+        alone is listed but unreadable: a GetParameters of every listed name (what
+        `ros2 param dump` and rqt ask) then answers nothing at all.
+        """
+        declared = self.declare_parameter(name, type_, descriptor)
+        if declared.value is None:
+            declared = Parameter(name, type_, [])
+            self._parameters[name] = declared
+        return declared
+
     def _integers_as_doubles_callback(self, params: List[Parameter]) -> List[Parameter]:
         """`ros2 param set /node a.kp 1`: the integer 1 for a double parameter is 1.0."""
         doubles = {p.name for p in params if p.name in self._descriptors and

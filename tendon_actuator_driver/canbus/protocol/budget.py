@@ -12,7 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
-from .wire import (BITRATE, DLC, FD_DLC, fd_group_of, group_of, SLOTS_PER_GROUP)
+from .wire import (BITRATE, CONFIG_RANGES, ConfigKey, DLC, FD_DLC, fd_group_of, group_of,
+                   SLOTS_PER_GROUP)
 
 __all__ = [
     'budget_table',
@@ -175,15 +176,20 @@ class BusBudget:
         return sum(f * self.time_of(k) for k, f in self.frames_per_s.items())
 
 
+#: The status rates a board takes (Hz), from the range of its STATUS_PERIOD_US (us).
+STATUS_RATE_RANGE = tuple(1e6 / CONFIG_RANGES[ConfigKey.STATUS_PERIOD_US][i] for i in (1, 0))
+
+
 def status_rate(location: str, state_rate_hz: float, control_rate_hz: float) -> float:
     """Return the status rate a board is configured with (Hz).
 
     The control rate when the host closes the loop, else the actuator's state rate (never
-    above the control rate).
+    above the control rate), within what the board's STATUS_PERIOD_US takes: 10 Hz to
+    4 kHz (a board-mode state_rate of 1 Hz still has the board report at 10 Hz, inside the
+    driver's status timeout; a 5 kHz host loop reads statuses at 4 kHz).
     """
-    if location == HOST:
-        return control_rate_hz
-    return min(state_rate_hz, control_rate_hz)
+    rate = control_rate_hz if location == HOST else min(state_rate_hz, control_rate_hz)
+    return min(max(rate, STATUS_RATE_RANGE[0]), STATUS_RATE_RANGE[1])
 
 
 def bus_budget(actuators: Sequence[ActuatorTraffic], control_rate_hz: float,

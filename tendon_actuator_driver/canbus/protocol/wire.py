@@ -523,7 +523,9 @@ def check_config_value(key: int, value: float) -> ConfigResult:
         lo, hi, _ = CONFIG_RANGES[ConfigKey(key)]
     except (ValueError, KeyError):
         return ConfigResult.UNKNOWN_KEY
-    if not (lo <= value <= hi):  # also rejects NaN
+    # The board holds its bounds as float32, as it holds the values: float32(0.1) is in
+    # kff's range [0, 0.1] (it is 0.10000000149 as a double).
+    if not (to_float32(lo) <= value <= to_float32(hi)):  # also rejects NaN
         return ConfigResult.OUT_OF_RANGE
     if key == ConfigKey.SP_ACTION and value not in (0.0, 1.0):
         return ConfigResult.OUT_OF_RANGE
@@ -588,7 +590,7 @@ def setting_to_wire(name: str, value: float) -> Tuple[ConfigKey, float]:
         raise ConfigurationError(f"setting {name!r} must be a number, got {value!r}") from None
     wire = to_float32(wire)  # what the board will actually hold
     lo, hi, _ = CONFIG_RANGES[key]
-    if not (lo <= wire <= hi):
+    if not (to_float32(lo) <= wire <= to_float32(hi)):  # as the board compares them
         raise ConfigurationError(
             f"setting {name!r} = {value!r} out of range [{lo / scale:g}, {hi / scale:g}]")
     return key, wire
