@@ -48,6 +48,18 @@ class CanBackendFactory:
                                         self.buses)
 
     @staticmethod
+    def enables_on_activate(given) -> bool:
+        """The default of ``enable_on_activate``: only with emulated boards, never on hardware.
+
+        A drive restarted (after a crash, a SIGKILL, a power cut of the host) must not pull
+        again on its own: with enable on activate, a command stream still running drove
+        the actuator back to 150 N within 3 s of the restart. As on an industrial drive,
+        the operator enables. Emulated boards move no motor: they keep the sim's default.
+        `given`: the parameter overrides (name -> value).
+        """
+        return given.get('can.emulate') is True
+
+    @staticmethod
     def parameter_names(names: List[str], buses: Sequence[str] = ()) -> List[str]:
         """Every parameter this factory declares for actuators `names` on named `buses`.
 

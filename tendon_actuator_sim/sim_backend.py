@@ -241,6 +241,13 @@ class SimBackendFactory:
             f'{n}.{s.name}' for n in names for s in SIM_ACTUATOR_PARAMETERS]
 
     @staticmethod
+    def topics(node) -> List[tuple]:
+        """(what, topic) of the twin's own topic: its joints, with sim.model only."""
+        topic = node.get_parameter('sim.joint_states_topic').value
+        on = node.get_parameter('sim.model').value and topic
+        return [("parameter 'sim.joint_states_topic'", topic)] if on else []
+
+    @staticmethod
     def foreign_parameters(names: List[str],
                            given: Optional[Dict[str, Any]] = None) -> List[str]:
         """The driver's parameters, by name: one YAML file drives both, so the sim ignores them.
@@ -285,13 +292,18 @@ class SimBackendFactory:
                 from .robot_backend import RobotSimBackend
             except ImportError as e:
                 raise ConfigurationError(f'sim.model needs the mujoco package ({e})') from None
-            return RobotSimBackend(
+            backend = RobotSimBackend(
                 names, dt=1.0 / get('control_rate'), model=get('sim.model'),
                 tendons=[get(f'{n}.sim.tendon') or n for n in names], params=params,
                 slack=slack, seed=seed, real_time_factor=get('sim.real_time_factor'),
                 publish_clock=get('sim.publish_clock'), clock_rate=get('sim.clock_rate'),
                 node=node, joint_states_topic=get('sim.joint_states_topic'),
                 joint_state_rate=get('sim.joint_state_rate'))
+            pulls = ', '.join(f'{n} pulls {t}' for n, t in zip(names, backend.tendons))
+            node.get_logger().info(f"sim.model '{get('sim.model')}': {backend.model_path}; "
+                                   f'tendons: {pulls}')
+            return backend
+        node.get_logger().info("sim.model '': the bench (one spool and spring per actuator)")
         return SimBackend(
             names, dt=1.0 / get('control_rate'), params=params, slack=slack, seed=seed,
             real_time_factor=get('sim.real_time_factor'),

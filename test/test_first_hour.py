@@ -99,6 +99,38 @@ def test_a_bad_configuration_file_stops_with_one_line(tmp_path, exe, case, conte
         assert path in line, line
 
 
+#: (executable, case, the file's bytes or None, more arguments, words of the refusal):
+#: each a traceback, exit 1 or no refusal before (issue 21.11, 21.12, 25.2); the other
+#: cases of each are checked on entry's functions alone (test_config_files).
+FILE_RUNS = [
+    ('sim', 'a Latin-1 comment', b'# r\xe9glage\n' + yaml.safe_dump(
+        {'/**': {'ros__parameters': GOOD}}).encode(), [], ['not UTF-8', 'line 1', '0xe9']),
+    ('driver', 'one node id twice', None, ['-p', 'actuators:=[a,b]', '-p', 'a.node_id:=2'],
+     ["'a.node_id' and 'b.node_id'", 'board 2']),
+    ('sim', 'the twin and joint_states_topic on one topic', None,
+     ['-p', 'actuators:=[biceps]', '-p', 'sim.model:=elbow', '-p',
+      'joint_states_topic:=joint_states'],
+     ["'joint_states_topic' and parameter 'sim.joint_states_topic'", '/joint_states']),
+    ('sim', 'length_store:=/dev/zero', None, ['-p', 'actuators:=[a]', '-p',
+                                              'length_store:=/dev/zero'],
+     ["'length_store'", 'not a regular file']),
+]
+
+
+@pytest.mark.parametrize('exe, case, content, args, words', FILE_RUNS,
+                         ids=[f'{r[0]}: {r[1]}' for r in FILE_RUNS])
+def test_files_names_and_topics_that_cannot_be_one_line_each(tmp_path, exe, case, content,
+                                                             args, words):
+    path = tmp_path / 'given'
+    if content is not None:
+        path.write_bytes(content)
+        args = ['--params-file', str(path)] + args
+    code, out = run(exe, '--ros-args', *args, timeout=30)
+    one_line_refusal(code, out, *words)
+    if content is not None:
+        assert path.read_bytes() == content  # never written over
+
+
 def test_no_parameters_at_all_says_what_is_needed():
     code, out = run('sim', timeout=30)
     one_line_refusal(code, out, "'actuators'", 'not set', '--help')

@@ -273,15 +273,26 @@ def test_each_factory_names_exactly_what_it_declares(factory):
     cls = {'sim': SimBackendFactory, 'driver': CanBackendFactory}[factory]
     buses = ['arm', 'hand']
 
+    from tendon_actuator_driver.runtime.params import SPECS
+
     class Declarations:
-        """A node given can.buses [arm, hand]."""
+        """A node given can.buses [arm, hand]; every other parameter at its default."""
 
         def __init__(self):
             self.names = []
+            self.values = {'control_rate': 1000.0}
 
-        def declare_parameter(self, name, *args):
+        def declare_parameter(self, name, default=None, *args):
             self.names.append(name)
-            return SimpleNamespace(value=buses if name == 'can.buses' else None)
+            self.values[name] = buses if name == 'can.buses' else default
+            return SimpleNamespace(value=self.values[name])
+
+        declare_list = declare_parameter
+
+        def get_parameter(self, name):
+            key = name.partition('.')[2]
+            return SimpleNamespace(value=self.values.get(name, getattr(
+                SPECS.get(key), 'default', None)))
     node = Declarations()
     cls().declare_parameters(node, ['a', 'b'])
     # The sim knows the driver's parameters by name, can.<bus>.* of the buses given too;

@@ -38,6 +38,8 @@ ACTUATOR_NAME = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 
 #: The largest parameters file read (bytes): ours are a few kB; /dev/zero never ends.
 MAX_PARAMS_FILE = 4 << 20
+#: The deepest nesting read: a ROS parameters file is four or five levels deep.
+MAX_NESTING = 32
 
 _WHAT = {
     'sim': 'the tendon actuator node over the plant model (no hardware)',
@@ -46,7 +48,9 @@ _WHAT = {
 _EXE = {'sim': 'sim', 'can': 'driver'}
 _BACKEND_LINES = {
     'sim': (
-        '  sim.real_time_factor (0: as fast as possible), sim.seed, sim.noise,\n'
+        '  sim.model (a robot: elbow, wrist, hand16 or an MJCF file; each actuator pulls\n'
+        "  the model's tendon <a>.sim.tendon, its name by default; '': the bench's\n"
+        '  springs), sim.real_time_factor (0: as fast as possible), sim.seed, sim.noise,\n'
         '  sim.publish_clock, <a>.sim.slack (m), <a>.sim.spring_stiffness (N/m); the\n'
         "  driver's can.* and <a>.node_id keys are accepted and ignored (one file, both)."),
     'can': (
@@ -167,6 +171,24 @@ class _UniqueKeyLoader(yaml.SafeLoader):
     `biceps:` section would replace the first whole. Merge keys (`<<`) are left alone.
     """
 
+    _depth = 0
+
+    def compose_node(self, parent, index):
+        """Compose as PyYAML does, refusing nesting beyond MAX_NESTING at once.
+
+        PyYAML recurses per level (20,000 levels: RecursionError) and its scanner's cost
+        grows with the depth of every token: a bound keeps both short.
+        """
+        if self._depth >= MAX_NESTING:
+            raise yaml.composer.ComposerError(
+                None, None, f'nested deeper than {MAX_NESTING} levels', self.peek_event()
+                .start_mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
     def construct_mapping(self, node, deep=False):
         if isinstance(node, yaml.MappingNode):
             seen = set()
@@ -218,9 +240,8 @@ def read_params_file(path: str):
         problem = getattr(e, 'problem', None) or str(e).splitlines()[0]
         raise FileRefused(f'parameters file {path}: not valid YAML{where}: {problem}'
                           ) from None
-    except RecursionError:
-        raise FileRefused(f'parameters file {path}: nested too deeply to read (a parameters '
-                          'file is a few levels deep)') from None
+    except RecursionError:  # not reached while MAX_NESTING is far below Python's limit
+        raise FileRefused(f'parameters file {path}: nested too deeply') from None
 
 
 def _not_utf8(data: bytes, at: int) -> str:
@@ -313,6 +334,21 @@ def check_actuator_names(names: Optional[Sequence[str]], namespace: str = '/') -
     if len(set(names)) != len(names):
         raise ConfigurationError(f'actuator names must be unique: {names}')
     return names
+
+
+def topic_clash(topics: Sequence[Tuple[str, str]]) -> Optional[str]:
+    """Why two of a node's own topics clash, in one line; None when every name is its own.
+
+    `topics`: (what names it, e.g. "parameter 'joint_states_topic'", the resolved name),
+    in the order to blame: the first of two on one name is named first.
+    """
+    seen: Dict[str, str] = {}
+    for what, name in topics:
+        if name in seen:
+            return (f'{seen[name]} and {what} are both the topic {name}: one node may not '
+                    'publish or take two streams on one topic; give one another name')
+        seen[name] = what
+    return None
 
 
 _NAMED = re.compile(r"parameters? '([^']+)'")
@@ -412,6 +448,6 @@ def make_main(factory_builder: Callable[[], object]) -> Callable[[], int]:
 
 
 __all__ = ['EXIT_CONFIGURATION', 'FileRefused', 'MAX_ACTUATORS', 'check_actuator_names',
-           'check_params_file', 'read_params_file', 'command_line_params', 'config_dir',
-           'locate', 'make_main', 'node_name', 'params_files', 'run', 'source_of',
-           'split_ros_args', 'usage', 'wants_help']
+           'check_params_file', 'command_line_params', 'config_dir', 'locate', 'make_main',
+           'node_name', 'params_files', 'read_params_file', 'run', 'source_of',
+           'split_ros_args', 'topic_clash', 'usage', 'wants_help']

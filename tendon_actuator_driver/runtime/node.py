@@ -138,8 +138,14 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             '0: never', 0.0, 60.0, read_only=True))
         self.declare_parameter('diagnostics_rate', 1.0, parameter_descriptor(
             '/diagnostics publication rate (Hz)', 0.1, 50.0, read_only=True))
-        self.declare_parameter('enable_on_activate', True, parameter_descriptor(
-            'enable tension control of every actuator when the node activates'))
+        # Off on hardware (after a restart nothing drives before an explicit enable), on
+        # in the sim and with emulated boards: the factory says which (README: Safety).
+        overrides = {k: p.value for k, p in self._parameter_overrides.items()}
+        self.declare_parameter('enable_on_activate', bool(getattr(
+            factory, 'enables_on_activate', lambda given: True)(overrides)),
+            parameter_descriptor('enable tension control of every actuator when the node '
+                                 'activates (default: true in the sim and with emulated '
+                                 'boards, false on hardware)'))
         self.declare_parameter('autostart', True, parameter_descriptor(
             'configure and activate at start-up, without a lifecycle manager',
             read_only=True))
@@ -185,6 +191,7 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         foreign_namespaces = getattr(factory, 'foreign_namespaces', lambda names: [])
         given = {k: p.value for k, p in self._parameter_overrides.items()}
         self.refuse_unknown_overrides(foreign(self.names, given), foreign_namespaces(self.names))
+        self._refuse_topic_clash(getattr(factory, 'topics', lambda node: [])(self))
         self.add_post_set_parameters_callback(self._apply_parameters_callback)
 
         self.loop: Optional[ControlLoop] = None
@@ -230,6 +237,32 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             raise ConfigurationError(
                 f"parameter 'length_store' = '{path}' refused: {e}; allowed: a length "
                 "store written by this node, a file that does not exist yet, or 'off'") from None
+
+    def _refuse_topic_clash(self, backend_topics) -> None:
+        """ConfigurationError when two of this node's topics resolve to one name.
+
+        `joint_states_topic:=joint_states` beside the twin's own /joint_states gave two
+        different JointState streams on one topic. `backend_topics`: (what, topic) of the
+        backend's own (the factory's optional `topics(node)`).
+        """
+        topics = [(f"parameter '{p}'", self.get_parameter(p).value)
+                  for p in ('joint_states_topic', 'joint_commands_topic')]
+        topics += list(backend_topics) + [('/diagnostics', '/diagnostics')] + [
+            (f'{n}/{leaf}', f'{n}/{leaf}') for n in self.names
+            for leaf in ('state', 'tension_command')]
+        resolved = []
+        for what, topic in topics:
+            if not topic:
+                continue
+            try:
+                resolved.append((what, self.resolve_topic_name(topic)))
+            except _rclpy.RCLError as e:
+                raise ConfigurationError(f'{what} = {topic!r} refused: not a valid topic name '
+                                         f"({str(e).split(': ', 1)[-1].split(', at ')[0]})"
+                                         ) from None
+        clash = entry.topic_clash(resolved)
+        if clash is not None:
+            raise ConfigurationError(clash)
 
     def _split(self, full: str):
         name, _, key = full.partition('.')

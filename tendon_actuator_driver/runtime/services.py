@@ -291,6 +291,8 @@ class ActuatorServices:
         log = self._node.get_logger()
         settings = loop.settings[index]
         try:
+            if not settings.max_tension > 0.0:  # SweepGuard needs a positive limit
+                raise Refused('max_tension is 0 N: no step may pull; raise it first')
             if int(loop.faults[index]):
                 raise Refused('a fault is latched: clear_fault first')
             duties, hold, min_r2 = self.check_sweep(request, settings.max_duty)
