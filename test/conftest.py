@@ -84,6 +84,20 @@ def one_line_refusal(code, out, *words):
     return lines[0]
 
 
+#: Paths that are not regular files, as `not_a_regular_file` makes them.
+SPECIAL_FILES = ['/dev/zero', '/dev/null', 'directory', 'fifo']
+
+
+def not_a_regular_file(tmp_path: Path, special: str) -> str:
+    """A path of SPECIAL_FILES: a device as named, or a directory or a FIFO in tmp_path."""
+    if special == 'directory':
+        return str(tmp_path)
+    if special == 'fifo':
+        os.mkfifo(tmp_path / 'fifo')
+        return str(tmp_path / 'fifo')
+    return special
+
+
 def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT,
                  timeout: float = 10.0) -> int:
     """Signal a process and wait for it (SIGKILL after `timeout` s); its exit code.

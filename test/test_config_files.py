@@ -9,10 +9,10 @@ few of them through the executables (exit 2, one line).
 
 from __future__ import annotations
 
-import os
 import random
 
 import pytest
+from conftest import SPECIAL_FILES, not_a_regular_file
 
 from tendon_actuator_driver.core.errors import ConfigurationError
 from tendon_actuator_driver.runtime import entry
@@ -66,14 +66,10 @@ def test_anchors_and_merge_keys_are_not_duplicates(tmp_path):
     assert entry.check_params_file(str(path)) is None
 
 
-@pytest.mark.parametrize('special', ['/dev/zero', 'directory', 'fifo'])
+@pytest.mark.parametrize('special', SPECIAL_FILES)
 def test_only_a_regular_file_is_read(tmp_path, special):
-    if special == 'directory':
-        special = str(tmp_path)
-    elif special == 'fifo':
-        special = str(tmp_path / 'fifo')
-        os.mkfifo(special)
-    assert 'not a regular file' in entry.check_params_file(special)
+    path = not_a_regular_file(tmp_path, special)
+    assert 'not a regular file' in entry.check_params_file(path)
 
 
 def test_the_good_file_passes(tmp_path):

@@ -6,6 +6,7 @@ import json
 import math
 
 import pytest
+from conftest import SPECIAL_FILES, not_a_regular_file
 
 from tendon_actuator_driver.runtime import length_store
 from tendon_actuator_driver.runtime.length_store import StoredLength, StoreError, check
@@ -144,15 +145,10 @@ def test_a_file_that_is_not_json_is_someone_elses(tmp_path, content):
     assert path.read_bytes() == content
 
 
-@pytest.mark.parametrize('special', ['/dev/zero', '/dev/null', 'directory', 'fifo'])
+@pytest.mark.parametrize('special', SPECIAL_FILES)
 def test_only_a_regular_file_is_read(tmp_path, special):
     """`/dev/zero` was read forever (8 GB resident in a minute); a FIFO would block."""
-    import os
-    if special == 'directory':
-        special = str(tmp_path)
-    elif special == 'fifo':
-        special = str(tmp_path / 'fifo')
-        os.mkfifo(special)
+    special = not_a_regular_file(tmp_path, special)
     with pytest.raises(length_store.StoreFormatError, match='not a regular file'):
         length_store.check_format(special)
     with pytest.raises(length_store.StoreFormatError, match='not a regular file'):

@@ -206,7 +206,10 @@ class BoardsApart:
         self.buses = list(dict.fromkeys(layout))
         self.tmp = Path(f'/tmp/bench_boards_{os.getpid()}')
         self.tmp.mkdir(exist_ok=True)
-        self.params: dict = {'can.emulate': False, 'can.status_timeout': 0.5}
+        # Boards on a real (multicast) bus: the driver then enables on activation only if
+        # told to (README: Safety, after a restart), as the bench needs.
+        self.params: dict = {'can.emulate': False, 'can.status_timeout': 0.5,
+                             'enable_on_activate': True}
         bus_kwargs = {}
         self.procs = []
         for i in range(len(layout)):

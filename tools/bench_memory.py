@@ -2,6 +2,7 @@
 """Measure the sim node's memory while commands stream in, and over lifecycle cycles.
 
     tools/setup.sh python tools/bench_memory.py [--minutes 30] [--part stream|lifecycle|both]
+        [--backend sim|board|host]
 
 (a) stream: the sim node in its own process with 8 actuators; a publisher process sends
     a tension command to every actuator at 1 kHz (actuators 0-3 from reliable
@@ -10,9 +11,10 @@
     (VmRSS, /proc) is sampled every few seconds; after a warm-up (1 min) it prints the
     RSS at start and end, the growth, and the slope of a straight line fitted to the
     samples (MB/h). Goal: < 2 MB growth over 30 min.
-(b) lifecycle: the sim node started unconfigured (autostart false); 100 configure /
-    cleanup cycles through /tendon_actuator/change_state; RSS before and after (after a
-    few warm-up cycles). Goal: < 1 MB.
+(b) lifecycle: the node started unconfigured (autostart false): the sim, or with
+    --backend board|host the driver on emulated boards; 100 configure / cleanup cycles
+    through /tendon_actuator/change_state; RSS before and after (after a few warm-up
+    cycles). Goal: < 1 MB.
 
 A script that prints its figures, not a test: (a) takes --minutes plus the warm-up.
 """
@@ -57,10 +59,25 @@ def names(actuators: int) -> List[str]:
     return [f'a{i}' for i in range(actuators)]
 
 
-def start_node(actuators: int, extra: List[str], log: Path) -> subprocess.Popen:
-    """The sim node in its own process (`python -m tendon_actuator_sim.main`)."""
-    cmd = [sys.executable, '-m', 'tendon_actuator_sim.main', '--ros-args',
-           '-p', f"actuators:=[{','.join(names(actuators))}]", '--log-level', 'warn'] + extra
+#: `--backend`: the executable's module and its parameters. `board`, `host`: the driver
+#: on emulated boards, every actuator's tension loop on the board or in the node.
+BACKENDS = {
+    'sim': ('tendon_actuator_sim.main', []),
+    'board': ('tendon_actuator_driver.main', ['-p', 'can.emulate:=true']),
+    'host': ('tendon_actuator_driver.main', ['-p', 'can.emulate:=true']),
+}
+
+
+def start_node(actuators: int, extra: List[str], log: Path,
+               backend: str = 'sim') -> subprocess.Popen:
+    """The node of `backend` in its own process (`python -m <module>`)."""
+    module, params = BACKENDS[backend]
+    if backend in ('board', 'host'):
+        params = params + [a for n in names(actuators)
+                           for a in ('-p', f'{n}.control_location:={backend}')]
+    cmd = [sys.executable, '-m', module, '--ros-args',
+           '-p', f"actuators:=[{','.join(names(actuators))}]", '--log-level', 'warn'] + (
+               params + extra)
     return subprocess.Popen(cmd, cwd=str(ROOT), stdout=log.open('w'),
                             stderr=subprocess.STDOUT)
 
@@ -208,11 +225,11 @@ def lifecycle(args: argparse.Namespace, workdir: Path) -> bool:
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState, GetState
 
-    print(f'(b) lifecycle: {args.cycles} configure/cleanup cycles of the sim node '
-          f'({args.actuators} actuators), after {args.warmup_cycles} warm-up cycles',
+    print(f'(b) lifecycle: {args.cycles} configure/cleanup cycles of the {args.backend} '
+          f'node ({args.actuators} actuators), after {args.warmup_cycles} warm-up cycles',
           flush=True)
     node_proc = start_node(args.actuators, ['-p', 'autostart:=false'],
-                           workdir / 'lifecycle-node.log')
+                           workdir / 'lifecycle-node.log', args.backend)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_memory_lifecycle', context=context)
@@ -288,6 +305,9 @@ def main() -> int:
     parser.add_argument('--actuators', type=int, default=8)
     parser.add_argument('--cycles', type=int, default=100, help='(b) configure/cleanup cycles')
     parser.add_argument('--warmup-cycles', type=int, default=5)
+    parser.add_argument('--backend', choices=sorted(BACKENDS), default='sim',
+                        help="(b) the node cycled: the sim, or the driver on emulated boards "
+                        "with the loop on the 'board' or the 'host'")
     parser.add_argument('--publisher', nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.publisher:
