@@ -98,8 +98,23 @@ def test_one_node_takes_at_most_max_actuators():
 
 
 def test_two_of_a_nodes_topics_on_one_name_clash_naming_both():
-    mine = [("parameter 'joint_states_topic'", '/joint_states'), ('a/state', '/a/state')]
-    assert entry.topic_clash(mine) is None
-    clash = entry.topic_clash(mine + [("parameter 'sim.joint_states_topic'", '/joint_states')])
+    def resolve(topic):
+        return topic if topic.startswith('/') else f'/arm/{topic}'
+    mine = [("parameter 'joint_states_topic'", 'joint_states'), ('unset', '')]
+    assert entry.topic_clash(mine, ['a', 'b'], resolve) is None
+    clash = entry.topic_clash(mine + [("parameter 'sim.joint_states_topic'", 'joint_states')],
+                              ['a'], resolve)
     assert clash.startswith("parameter 'joint_states_topic' and parameter "
-                            "'sim.joint_states_topic' are both the topic /joint_states"), clash
+                            "'sim.joint_states_topic' are both the topic /arm/joint_states"), clash
+    clash = entry.topic_clash([("parameter 'joint_commands_topic'", 'b/state')], ['b'], resolve)
+    assert clash.startswith("parameter 'joint_commands_topic' and b/state are both"), clash
+
+
+def test_a_topic_name_ros_refuses_is_one_line():
+    def resolve(topic):
+        raise RuntimeError('failed to resolve name: topic name must not contain characters '
+                           "other than alphanumerics, at /project/src/rcl/expand_topic_name.c:73")
+    clash = entry.topic_clash([("parameter 'joint_states_topic'", 'joint states')], [], resolve)
+    assert clash == ("parameter 'joint_states_topic' = 'joint states' refused: not a valid "
+                     'topic name (topic name must not contain characters other than '
+                     'alphanumerics)'), clash

@@ -336,14 +336,27 @@ def check_actuator_names(names: Optional[Sequence[str]], namespace: str = '/') -
     return names
 
 
-def topic_clash(topics: Sequence[Tuple[str, str]]) -> Optional[str]:
+def topic_clash(topics: Sequence[Tuple[str, str]], names: Sequence[str] = (),
+                resolve: Callable[[str], str] = str) -> Optional[str]:
     """Why two of a node's own topics clash, in one line; None when every name is its own.
 
-    `topics`: (what names it, e.g. "parameter 'joint_states_topic'", the resolved name),
-    in the order to blame: the first of two on one name is named first.
+    `topics`: (what names it, e.g. "parameter 'joint_states_topic'", the topic; '': none),
+    in the order to blame, then the node's own /diagnostics and each of `names`' state
+    and command topics. `resolve` gives a topic's fully qualified name after remapping
+    (the node's `resolve_topic_name`). `joint_states_topic:=joint_states` beside the
+    twin's own /joint_states gave two different JointState streams on one topic.
     """
+    topics = list(topics) + [('/diagnostics', '/diagnostics')] + [
+        (f'{n}/{leaf}', f'{n}/{leaf}') for n in names for leaf in ('state', 'tension_command')]
     seen: Dict[str, str] = {}
-    for what, name in topics:
+    for what, topic in topics:
+        if not topic:
+            continue
+        try:
+            name = resolve(topic)
+        except RuntimeError as e:  # rclpy's RCLError: not a valid topic name
+            why = str(e).split(': ', 1)[-1].split(', at ')[0]
+            return f'{what} = {topic!r} refused: not a valid topic name ({why})'
         if name in seen:
             return (f'{seen[name]} and {what} are both the topic {name}: one node may not '
                     'publish or take two streams on one topic; give one another name')

@@ -41,8 +41,10 @@ class StoreError(TendonActuatorError):
 
 
 class StoreFormatError(StoreError):
-    """The file is not a length store of this version (not a regular file, not JSON, or JSON
-    of another shape): someone else's file, never written over."""
+    """The file is not a length store of this version: someone else's, never written over.
+
+    Not a regular file, not UTF-8 JSON, or JSON of another shape.
+    """
 
 
 @dataclass(frozen=True)

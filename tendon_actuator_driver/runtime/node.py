@@ -239,28 +239,11 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
                 "store written by this node, a file that does not exist yet, or 'off'") from None
 
     def _refuse_topic_clash(self, backend_topics) -> None:
-        """ConfigurationError when two of this node's topics resolve to one name.
-
-        `joint_states_topic:=joint_states` beside the twin's own /joint_states gave two
-        different JointState streams on one topic. `backend_topics`: (what, topic) of the
-        backend's own (the factory's optional `topics(node)`).
-        """
+        """Refuse two of this node's topics on one name (see `entry.topic_clash`)."""
         topics = [(f"parameter '{p}'", self.get_parameter(p).value)
                   for p in ('joint_states_topic', 'joint_commands_topic')]
-        topics += list(backend_topics) + [('/diagnostics', '/diagnostics')] + [
-            (f'{n}/{leaf}', f'{n}/{leaf}') for n in self.names
-            for leaf in ('state', 'tension_command')]
-        resolved = []
-        for what, topic in topics:
-            if not topic:
-                continue
-            try:
-                resolved.append((what, self.resolve_topic_name(topic)))
-            except _rclpy.RCLError as e:
-                raise ConfigurationError(f'{what} = {topic!r} refused: not a valid topic name '
-                                         f"({str(e).split(': ', 1)[-1].split(', at ')[0]})"
-                                         ) from None
-        clash = entry.topic_clash(resolved)
+        clash = entry.topic_clash(topics + list(backend_topics), self.names,
+                                  self.resolve_topic_name)
         if clash is not None:
             raise ConfigurationError(clash)
 
