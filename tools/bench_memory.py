@@ -60,7 +60,8 @@ def names(actuators: int) -> List[str]:
 
 
 #: `--backend`: the executable's module and its parameters. `board`, `host`: the driver
-#: on emulated boards, every actuator's tension loop on the board or in the node.
+#: on emulated boards, every actuator's tension loop on the board or in the node (host:
+#: four actuators per emulated bus, as the bus budget allows).
 BACKENDS = {
     'sim': ('tendon_actuator_sim.main', []),
     'board': ('tendon_actuator_driver.main', ['-p', 'can.emulate:=true']),
@@ -75,6 +76,11 @@ def start_node(actuators: int, extra: List[str], log: Path,
     if backend in ('board', 'host'):
         params = params + [a for n in names(actuators)
                            for a in ('-p', f'{n}.control_location:={backend}')]
+    if backend == 'host':  # four host-mode actuators fill a bus (68 % at 1 kHz): a bus each
+        buses = [f'b{k}' for k in range((actuators + 3) // 4)]
+        params += ['-p', f"can.buses:=[{','.join(buses)}]"] + [
+            a for b in buses for a in ('-p', f'can.{b}.interface:=virtual')] + [
+            a for i, n in enumerate(names(actuators)) for a in ('-p', f'{n}.bus:=b{i // 4}')]
     cmd = [sys.executable, '-m', module, '--ros-args',
            '-p', f"actuators:=[{','.join(names(actuators))}]", '--log-level', 'warn'] + (
                params + extra)
