@@ -47,6 +47,8 @@ def test_every_executable_answers_help(exe):
     if exe in ('sim', 'driver'):  # the nodes: what they run, the config, examples
         for words in ('actuators', '--params-file', 'Examples:', f'tendon_actuator {exe}'):
             assert words in out, out
+    if exe == 'sim':  # the robot twin's parameter (issue 25.3)
+        assert 'sim.model' in out and 'elbow, wrist, hand16' in out, out
 
 
 def params_file(tmp_path, values, name='params.yaml') -> str:
