@@ -56,7 +56,9 @@ _BACKEND_LINES = {
     'can': (
         '  can.interface (socketcan, pcan, slcan, gs_usb, virtual, ...), can.channel,\n'
         '  can.bitrate, can.emulate (true: emulated boards on a private virtual bus, no\n'
-        "  hardware), <a>.node_id (board id 1-63); the sim's sim.* keys are ignored."),
+        "  hardware), <a>.node_id (board id 1-63); the sim's sim.* keys are ignored.\n"
+        '  On hardware the actuators stay disabled after activation until <a>/enable\n'
+        '  (enable_on_activate defaults to false unless can.emulate is true).'),
 }
 
 
