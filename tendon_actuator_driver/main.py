@@ -32,17 +32,32 @@ class CanBackendFactory:
         for spec in can_parameters.BUS_PARAMETERS:
             self._declare(node, spec.name, spec)
         # The named buses come first: their own parameters are declared from the list.
-        declared = node.declare_parameter(
+        # Unset, it holds [] (readable: `ros2 param dump` gets every listed name at once).
+        declared = node.declare_list(
             can_parameters.BUSES_PARAMETER, Parameter.Type.STRING_ARRAY,
             parameter_descriptor(can_parameters.BUSES_DESCRIPTION, read_only=True))
-        given = getattr(declared, 'value', None)
-        self.buses = can_parameters.check_bus_names(list(given or []))
+        self.buses = can_parameters.check_bus_names(list(declared.value))
         for bus in self.buses:
             for spec in can_parameters.BUS_KEYS:
                 self._declare(node, f'can.{bus}.{spec.name}', spec)
         for name in names:
             for spec in can_parameters.ACTUATOR_PARAMETERS:
                 self._declare(node, f'{name}.{spec.name}', spec)
+        # What configure would refuse (two boards with one node id), refused now: exit 2.
+        can_parameters.check_parameters(names, lambda n: node.get_parameter(n).value,
+                                        self.buses)
+
+    @staticmethod
+    def enables_on_activate(given) -> bool:
+        """The default of ``enable_on_activate``: only with emulated boards, never on hardware.
+
+        A drive restarted (after a crash, a SIGKILL, a power cut of the host) must not pull
+        again on its own: with enable on activate, a command stream still running drove
+        the actuator back to 150 N within 3 s of the restart. As on an industrial drive,
+        the operator enables. Emulated boards move no motor: they keep the sim's default.
+        `given`: the parameter overrides (name -> value).
+        """
+        return given.get('can.emulate') is True
 
     @staticmethod
     def parameter_names(names: List[str], buses: Sequence[str] = ()) -> List[str]:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import collections
 import ctypes
 import functools
-import re
 import threading
 from typing import Any, Callable, Deque, List, Mapping, Optional, Protocol
 
@@ -69,7 +68,6 @@ NO_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 
 #: Snapshots waiting for the state publisher: 0.25 s at a 1 kHz loop.
 STATE_BACKLOG = 250
-NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 
 
 def _find_malloc_trim() -> Optional[Callable[[int], int]]:
@@ -141,8 +139,14 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             '0: never', 0.0, 60.0, read_only=True))
         self.declare_parameter('diagnostics_rate', 1.0, parameter_descriptor(
             '/diagnostics publication rate (Hz)', 0.1, 50.0, read_only=True))
-        self.declare_parameter('enable_on_activate', True, parameter_descriptor(
-            'enable tension control of every actuator when the node activates'))
+        # Off on hardware (after a restart nothing drives before an explicit enable), on
+        # in the sim and with emulated boards: the factory says which (README: Safety).
+        overrides = {k: p.value for k, p in self._parameter_overrides.items()}
+        self.declare_parameter('enable_on_activate', bool(getattr(
+            factory, 'enables_on_activate', lambda given: True)(overrides)),
+            parameter_descriptor('enable tension control of every actuator when the node '
+                                 'activates (default: true in the sim and with emulated '
+                                 'boards, false on hardware)'))
         self.declare_parameter('autostart', True, parameter_descriptor(
             'configure and activate at start-up, without a lifecycle manager',
             read_only=True))
@@ -188,6 +192,7 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         foreign_namespaces = getattr(factory, 'foreign_namespaces', lambda names: [])
         given = {k: p.value for k, p in self._parameter_overrides.items()}
         self.refuse_unknown_overrides(foreign(self.names, given), foreign_namespaces(self.names))
+        self._refuse_topic_clash(getattr(factory, 'topics', lambda node: [])(self))
         self.add_post_set_parameters_callback(self._apply_parameters_callback)
 
         self.loop: Optional[ControlLoop] = None
@@ -221,22 +226,8 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self.context.on_shutdown(functools.partial(ActuatorNode._stop_driving, self))
 
     # ------------------------------------------------------------- configuration
-    @staticmethod
-    def _check_names(names: Optional[List[str]]) -> List[str]:
-        if not names:
-            unset = 'empty' if names is not None else 'not set (or empty)'
-            raise ConfigurationError(
-                f"parameter 'actuators' is {unset}: "
-                'a list of at least one name is required, from a parameters file '
-                "(actuators: [biceps, triceps]) or -p 'actuators:=[biceps]' (see --help)")
-        for n in names:
-            if not NAME_RE.match(n):
-                raise ConfigurationError(
-                    f"actuator name '{n}' must start with a letter and hold only letters, "
-                    'digits and underscores (it becomes part of topic and parameter names)')
-        if len(set(names)) != len(names):
-            raise ConfigurationError(f'actuator names must be unique: {names}')
-        return names
+    def _check_names(self, names: Optional[List[str]]) -> List[str]:
+        return entry.check_actuator_names(names, self.get_namespace())
 
     @staticmethod
     def _check_store(path: str) -> None:
@@ -248,6 +239,15 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
             raise ConfigurationError(
                 f"parameter 'length_store' = '{path}' refused: {e}; allowed: a length "
                 "store written by this node, a file that does not exist yet, or 'off'") from None
+
+    def _refuse_topic_clash(self, backend_topics) -> None:
+        """Refuse two of this node's topics on one name (see `entry.topic_clash`)."""
+        topics = [(f"parameter '{p}'", self.get_parameter(p).value)
+                  for p in ('joint_states_topic', 'joint_commands_topic')]
+        clash = entry.topic_clash(topics + list(backend_topics), self.names,
+                                  self.resolve_topic_name)
+        if clash is not None:
+            raise ConfigurationError(clash)
 
     def _split(self, full: str):
         name, _, key = full.partition('.')
