@@ -51,8 +51,11 @@ _BACKEND_LINES = {
         '  sim.model (a robot: elbow, wrist, hand16 or an MJCF file; each actuator pulls\n'
         "  the model's tendon <a>.sim.tendon, its name by default; '': the bench's\n"
         '  springs), sim.real_time_factor (0: as fast as possible), sim.seed, sim.noise,\n'
-        '  sim.publish_clock, <a>.sim.slack (m), <a>.sim.spring_stiffness (N/m); the\n'
-        "  driver's can.* and <a>.node_id keys are accepted and ignored (one file, both)."),
+        '  sim.publish_clock, <a>.sim.slack (m), <a>.sim.spring_stiffness (N/m); with a\n'
+        '  model: sim.viewer (MuJoCo\'s viewer, needs a display), sim.record_video (FILE:\n'
+        '  .gif, .mp4 with ffmpeg, else a folder of PNGs), sim.strip_actuators (drop the\n'
+        "  model's own actuators); the driver's can.* and <a>.node_id keys are accepted\n"
+        '  and ignored (one file, both).'),
     'can': (
         '  can.interface (socketcan, pcan, slcan, gs_usb, virtual, ...), can.channel,\n'
         '  can.bitrate, can.emulate (true: emulated boards on a private virtual bus, no\n'
