@@ -20,6 +20,11 @@ Rules, each enforced here and nowhere else:
   deactivation) ends the running procedure at once: its ticket goes stale, and the
   procedure's next action is refused with the reason. A stale ticket can never drive.
 * `clear_fault` leaves the actuator DISABLED: driving again needs a new `enable`.
+* A request is bound to the stops of its actuator as they were when it arrived (`stops`,
+  passed back as `since`): a stop between its arrival and its start refuses it with what
+  stopped it, however long it was queued. Enabling on activation is such a request,
+  bound to the stops seen when activation began: an operator's `enable false` answered
+  meanwhile wins.
 
 The machine holds no time and does no I/O: the control loop feeds it events under its
 lock and asks it who may drive.
@@ -102,6 +107,8 @@ class SafetyStateMachine:
         """Counts the stops of each actuator: a ticket of an older epoch is stale."""
         self.stop_reason = ['not enabled'] * n
         """What ended driving or the last procedure, for refusals and diagnostics."""
+        self.stops = np.zeros(n, dtype=np.int64)
+        """Counts the stops of each actuator alone (not procedure starts and ends)."""
 
     # ------------------------------------------------------------- queries
     def driving(self) -> np.ndarray:
@@ -113,6 +120,12 @@ class SafetyStateMachine:
         i = ticket.index
         return (self.active and int(self.epoch[i]) == ticket.epoch
                 and int(self.mode[i]) == PROCEDURES[ticket.kind])
+
+    def stopped_since(self, i: int, since: Optional[int]) -> Optional[str]:
+        """What stopped actuator `i` after its stop count was `since`, or None."""
+        if since is None or int(self.stops[i]) == since:
+            return None
+        return f'cancelled before it started: {self.stop_reason[i]}'
 
     def check(self, ticket: Ticket) -> None:
         """Raise Refused, with what stopped it, unless `ticket` is still valid."""
@@ -130,8 +143,13 @@ class SafetyStateMachine:
         for i in range(self.n):
             self._stop(i, reason)
 
-    def enable(self, i: int, measured: bool) -> None:
-        """Enter closed-loop tension control; Refused unless DISABLED and ready."""
+    def enable(self, i: int, measured: bool, since: Optional[int] = None) -> None:
+        """Enter closed-loop tension control; Refused unless DISABLED and ready.
+
+        `since`: the stop count the request was bound to (see `stops`); a stop after it
+        refuses the request.
+        """
+        self.admit(i, since)
         mode = int(self.mode[i])
         if mode == MODE_TENSION:
             return
@@ -158,8 +176,9 @@ class SafetyStateMachine:
             self._stop(i, f'fault: {describe_faults(int(self.faults[i]))}')
         return bool(new)
 
-    def clear_fault(self, i: int, still: int = 0) -> None:
+    def clear_fault(self, i: int, still: int = 0, since: Optional[int] = None) -> None:
         """Clear the latched faults, into DISABLED; Refused while a cause persists."""
+        self.admit(i, since)
         if not self.faults[i]:
             return
         if still:
@@ -173,8 +192,9 @@ class SafetyStateMachine:
         if self.mode[i] == MODE_TENSION:
             self._stop(i, 'command watchdog: no tension command within command_timeout')
 
-    def begin(self, i: int, kind: str) -> Ticket:
-        """Start procedure `kind`; Refused unless its preconditions hold."""
+    def begin(self, i: int, kind: str, since: Optional[int] = None) -> Ticket:
+        """Start procedure `kind`; Refused unless its preconditions hold (`since`: enable)."""
+        self.admit(i, since)
         mode = int(self.mode[i])
         if not self.active:
             raise Refused('the node is not active: activate it first')
@@ -200,7 +220,14 @@ class SafetyStateMachine:
         self.stop_reason[i] = reason or f'{ticket.kind} finished'
 
     # ------------------------------------------------------------- inside
+    def admit(self, i: int, since: Optional[int]) -> None:
+        """Refused with what stopped actuator `i` if it stopped after `since`."""
+        reason = self.stopped_since(i, since)
+        if reason is not None:
+            raise Refused(reason)
+
     def _stop(self, i: int, reason: str) -> None:
+        self.stops[i] += 1
         self.epoch[i] += 1
         self.stop_reason[i] = reason
         self.mode[i] = MODE_FAULT if self.faults[i] else MODE_DISABLED

@@ -229,11 +229,11 @@ class ControlLoop(Procedures):
         with self._lock:
             self.safety.activate()
 
-    def enable(self, index: int, on: bool) -> Optional[str]:
+    def enable(self, index: int, on: bool, since: Optional[int] = None) -> Optional[str]:
         """Enable or disable closed-loop tension control; returns why not, if refused.
 
-        Enabling never resumes an old command: nothing moves until told to. Disabling
-        ends any procedure at once.
+        Enabling never resumes an old command, nor follows a stop after `since` (the
+        request's stop count, `stops()`). Disabling ends any procedure at once.
         """
         with self._lock:
             if not on:
@@ -246,9 +246,9 @@ class ControlLoop(Procedures):
                      and self._tension[index] < self.settings[index].pretension_tension)
             try:
                 if slack:
-                    self._begin_pretension(index)
+                    self._begin_pretension(index, since)
                 else:
-                    self.safety.enable(index, bool(self._measured[index]))
+                    self.safety.enable(index, bool(self._measured[index]), since)
             except Refused as e:
                 return str(e)
             if was != MODE_TENSION:
@@ -267,11 +267,12 @@ class ControlLoop(Procedures):
                 self._latch(i, FAULT_EMERGENCY_STOP)
             self._cancel_captures()
 
-    def clear_fault(self, index: int, seen: Optional[int] = None) -> Optional[str]:
+    def clear_fault(self, index: int, seen: Optional[int] = None,
+                    since: Optional[int] = None) -> Optional[str]:
         """Clear latched faults into disabled; refused while the cause is still there.
 
         `seen`: the fault bits the operator saw when asking (default: those latched now);
-        a fault latched since then is not cleared with them, and the request is refused.
+        a fault latched since then is not cleared with them, nor after a stop since `since`.
         """
         with self._lock:
             bits = int(self._faults[index])
@@ -279,7 +280,7 @@ class ControlLoop(Procedures):
                 return (f'a new fault was latched meanwhile: {describe_faults(bits & ~seen)}; '
                         'clear_fault again to clear it too')
             try:
-                self.safety.clear_fault(index, self._fault_causes(index))
+                self.safety.clear_fault(index, self._fault_causes(index), since)
             except Refused as e:
                 return str(e)
         return None

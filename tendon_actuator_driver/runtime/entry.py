@@ -226,6 +226,7 @@ def run(factory, args: Optional[List[str]] = None) -> int:
     from ..core.errors import ConfigurationError
     from .discovery import use_discovery_profile
     from .node import ActuatorNode
+    from .requests import executor_threads
     from .signals import ignore_signals, stop_on_signal
     # The control loop thread must get the interpreter promptly after each sleep, even
     # while the executor or the state publisher is busy: hand the GIL over every 0.1 ms.
@@ -264,10 +265,9 @@ def run(factory, args: Optional[List[str]] = None) -> int:
                 if node.loop is None:
                     return 1
                 node.trigger_activate()
-            # A thread per actuator for its slow services, and three more: the default
-            # group (lifecycle, parameters, timers), and enable and the stops (two may
-            # run at once).
-            executor = MultiThreadedExecutor(num_threads=3 + len(node.names))
+            # Threads for each actuator's running and waiting slow requests, the default
+            # group, and enable and the stops (requests.executor_threads).
+            executor = MultiThreadedExecutor(num_threads=executor_threads(len(node.names)))
             executor.add_node(node)
             executor.spin()
     finally:

@@ -44,6 +44,7 @@ from .command_intake import COMMAND_QOS, CommandIntake
 from . import entry
 from . import guards
 from . import length_store
+from . import requests
 from .control_loop import NO_REFERENCE, ControlLoop, LoopSnapshot
 from .diagnostics import actuator_statuses, bus_statuses
 from ..core.errors import ConfigurationError, TendonActuatorError
@@ -347,9 +348,11 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         self._publisher_thread = threading.Thread(target=self._publisher_run,
                                                   name='state_publisher', daemon=True)
         self._publisher_thread.start()
+        since = [self.loop.stops(i) for i in range(len(self.names))]  # see requests
         self.loop.start()
         if self.get_parameter('enable_on_activate').value:
-            self._enable_all_when_measured()
+            requests.enable_all_when_measured(self.loop, self.names, since,
+                                              self.get_logger().warning)
         if self.loop.priority_error:
             self.get_logger().warning(f'control loop: {self.loop.priority_error}')
         return super().on_activate(state)
@@ -369,20 +372,6 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._release()
         return TransitionCallbackReturn.SUCCESS
-
-    def _enable_all_when_measured(self, timeout: float = 2.0) -> None:
-        """Enable every actuator once its first reading is in (at most `timeout` s each)."""
-        loop = self.loop
-        pause = threading.Event()
-        for i, n in enumerate(self.names):
-            reason = loop.enable(i, True)
-            waited = 0.0
-            while reason == 'cannot enable before the first sensor reading' and waited < timeout:
-                pause.wait(0.005)
-                waited += 0.005
-                reason = loop.enable(i, True)
-            if reason is not None:
-                self.get_logger().warning(f'{n}: not enabled on activation: {reason}')
 
     def _restore_lengths(self) -> None:
         path = self.get_parameter('length_store').value
@@ -433,13 +422,13 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         if self._intake is not None:
             self._intake.close()
             self._intake = None
-        self._stop_driving()
+        self._stop_driving()  # first: every procedure and queued request ends at once
+        if self._service_set is not None:
+            self._service_set.destroy()  # once no request is being served
+            self._service_set = None
         if self._backend is not None:
             self._backend.close()
             self._backend = None
-        if self._service_set is not None:
-            self._service_set.destroy()
-            self._service_set = None
         for pub in self._state_pubs + ([self._joint_pub] if self._joint_pub else []):
             self.destroy_lifecycle_publisher(pub)
         self._state_pubs = []

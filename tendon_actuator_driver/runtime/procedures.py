@@ -24,18 +24,28 @@ from .loop_types import Capture, PRETENSION_DUTY, PRETENSION_KI, PRETENSION_KP
 class Procedures:
     """Pretension, calibration drive, length references and captures of a ControlLoop."""
 
-    def start_pretension(self, index: int) -> Optional[str]:
+    def stops(self, index: int) -> int:
+        """How many stops actuator `index` has had: a request binds itself to this."""
+        return int(self.safety.stops[index])
+
+    def stopped_since(self, index: int, since: int) -> Optional[str]:
+        """What stopped actuator `index` after its stop count was `since`, or None."""
+        return self.safety.stopped_since(index, since)
+
+    def start_pretension(self, index: int, since: Optional[int] = None) -> Optional[str]:
         """Reel in slack gently until the load cell sees pretension_tension, then hold it.
 
         Only for a slack tendon (below pretension_tension), with no fault, from disabled
         or tension control. On going taut the length reference is set to the actuator's
         `initial_length` and closed-loop control holds the pretension. Returns why not,
-        if it cannot start; `pretension_result(index)` tells how it ended.
+        if it cannot start (a stop after `since` included); `pretension_result(index)`
+        tells how it ended.
         """
         with self._lock:
             try:
+                self.safety.admit(index, since)
                 self._pretension_preconditions(index)
-                self._begin_pretension(index)
+                self._begin_pretension(index, since)
             except Refused as e:
                 return str(e)
         return None
@@ -49,8 +59,8 @@ class Procedures:
                           f'above pretension_tension {taut:g} N; relax it first (disable, '
                           'or command 0 N)')
 
-    def _begin_pretension(self, index: int) -> None:
-        self._pt_ticket[index] = self.safety.begin(index, 'pretension')
+    def _begin_pretension(self, index: int, since: Optional[int] = None) -> None:
+        self._pt_ticket[index] = self.safety.begin(index, 'pretension', since)
         self._pt_start[index] = self._t
         self._pt_integral[index] = 0.0
         self._pt_result[index] = None
@@ -97,15 +107,16 @@ class Procedures:
         reel = np.clip(PRETENSION_KP * error + self._pt_integral, 0.0, PRETENSION_DUTY)
         return np.where(active, reel, duty)
 
-    def begin_procedure(self, index: int, kind: str) -> Ticket:
+    def begin_procedure(self, index: int, kind: str, since: Optional[int] = None) -> Ticket:
         """Start a procedure ('calibration' or 'tare'); raises Refused with the reason.
 
         Both need the actuator disabled, with no fault, in an active loop (the evidence
-        that the tendon may be tared is the tare service's to judge). Every stop cancels
-        the procedure: its ticket goes stale.
+        that the tendon may be tared is the tare service's to judge), and no stop after
+        `since`, the request's stop count on arrival. Every stop cancels the procedure:
+        its ticket goes stale.
         """
         with self._lock:
-            ticket = self.safety.begin(index, kind)
+            ticket = self.safety.begin(index, kind, since)
             if kind == 'calibration':
                 self._open_loop_duty[index] = 0.0
                 self._open_loop_target[index] = 0.0

@@ -1,12 +1,15 @@
 """The node's per-actuator services: enable, stop, fault clearing and the procedures.
 
 `ActuatorServices` creates every service of an `ActuatorNode` on configure and destroys
-them on cleanup. The enable, stop and fault services answer at once; tare, pretension
-and the feedforward calibration take seconds and run in a callback group per actuator,
-so an emergency stop is never queued behind them, nor one actuator's procedure behind
-another's. Every request is validated before anything moves, and every procedure runs
-under a ticket of the actuator's safety state machine (`core.safety`): any stop cancels
-it at once, and the service then answers with what stopped it.
+them on cleanup, once no request of theirs is being served (`ServiceGroup`). The enable
+and stop services answer at once and never wait behind anything; clear_fault, tare,
+pretension and the feedforward calibration take seconds, run one at a time per actuator
+in the order they arrived, and never hold up another actuator's. Every such request is
+bound to the stops its actuator had when it arrived (`requests.RequestGate`): a stop
+refuses it, queued or not yet begun, with what stopped it. Every request is validated
+before anything moves, and every procedure runs under a ticket of the actuator's safety
+state machine (`core.safety`): any stop cancels it at once, and the service then answers
+with what stopped it.
 """
 
 from __future__ import annotations
@@ -15,7 +18,9 @@ import math
 import threading
 
 import numpy as np
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from typing import Callable, Optional
+
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
 from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference
@@ -25,6 +30,7 @@ from ..core.calibration import (PAPER_DUTIES, SWEEP_RAMP_RATE, SweepGuard, TAKE_
                                 TAKE_UP_TIME, fit_feedforward, sweep_time, take_up_duty)
 from .loop_types import HARDWARE_MAX_TENSION
 from .params import SPECS
+from .requests import RequestGate, serve_in_turn
 
 #: Bounds of a calibration request: steps, hold time per step (s), the whole sweep (s).
 MAX_SWEEP_STEPS = 20
@@ -53,6 +59,56 @@ class SweepCut(Exception):
     """A sweep step was cut: its measured tension reached the guard's cut level."""
 
 
+class ServiceGroup(ReentrantCallbackGroup):
+    """A reentrant callback group that knows how many of its requests are being served.
+
+    rclpy sends a service's response after its callback returned; a service destroyed in
+    between (cleanup) made the executor raise InvalidHandle and the node die. `close`
+    stops the group taking new requests and waits until none is being served, so the
+    services are destroyed only when no request of theirs is in flight.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._busy = threading.Condition()
+        self._serving = 0
+        self._closing = False
+        self._then: Optional[Callable[[], None]] = None
+
+    def can_execute(self, entity) -> bool:
+        return not self._closing
+
+    def beginning_execution(self, entity) -> bool:
+        with self._busy:
+            if self._closing:
+                return False
+            self._serving += 1
+            return True
+
+    def ending_execution(self, entity) -> None:
+        with self._busy:
+            self._serving -= 1
+            then = self._then if self._serving == 0 else None
+            self._then = None if then is not None else self._then
+            self._busy.notify_all()
+        if then is not None:
+            then()
+
+    def close(self, then: Callable[[], None], timeout: float) -> bool:
+        """Take no new request; run `then` once none is being served.
+
+        Waits up to `timeout` s; a request still served then runs `then` itself when it
+        ends. Returns True when `then` ran here.
+        """
+        with self._busy:
+            self._closing = True
+            if not self._busy.wait_for(lambda: self._serving == 0, timeout):
+                self._then = then
+                return False
+        then()
+        return True
+
+
 class ActuatorServices:
     """Every service of one ActuatorNode, from its configure to its cleanup."""
 
@@ -60,46 +116,65 @@ class ActuatorServices:
         self._node = node
         self._handles: list = []
         h = self._handles
-        # Enable and the stops answer at once and may run side by side, in a group that
-        # nothing slow shares: an emergency stop never waits behind a clear_fault (which
-        # waits for the boards) or a timer. The executor has a thread per actuator for
-        # the slow groups and three more (run()).
-        quick = ReentrantCallbackGroup()
+        # Every service may run beside any other: enable and the stops answer at once and
+        # never wait behind a slow request (a sweep, a clear_fault waiting for the boards).
+        # The slow requests of one actuator run one at a time in the order they arrived,
+        # each bound to the stops seen on arrival (`requests.RequestGate`).
+        self._group = group = ServiceGroup()
+        self._gate = RequestGate(len(node.names))
         for i, n in enumerate(node.names):
-            # One group per actuator for its slow services: a long sweep on one actuator
-            # never holds up another's tare.
-            slow = MutuallyExclusiveCallbackGroup()
             h.append(node.create_service(SetBool, f'{n}/enable',
                                          lambda rq, rs, i=i: self._enable_callback(i, rq, rs),
-                                         callback_group=quick))
+                                         callback_group=group))
             h.append(node.create_service(Trigger, f'{n}/emergency_stop',
                                          lambda rq, rs, i=i: self._estop_callback(i, rs),
-                                         callback_group=quick))
-            h.append(node.create_service(Trigger, f'{n}/clear_fault',
-                                         lambda rq, rs, i=i: self._clear_callback(i, rs),
-                                         callback_group=slow))
-            h.append(node.create_service(
-                Trigger, f'{n}/tare', lambda rq, rs, i=i: self._tare_callback(i, rs),
-                callback_group=slow))
-            h.append(node.create_service(
-                Trigger, f'{n}/pretension', lambda rq, rs, i=i: self._pretension_callback(i, rs),
-                callback_group=slow))
+                                         callback_group=group))
+            for srv_type, name, work, what in (
+                    (Trigger, 'clear_fault', self._clear, 'clear_fault'),
+                    (Trigger, 'tare', self._tare, 'tare'),
+                    (Trigger, 'pretension', self._pretension, 'pretension'),
+                    (CalibrateFeedforward, 'calibrate_feedforward', self._calibrate,
+                     'calibration')):
+                h.append(node.create_service(srv_type, f'{n}/{name}',
+                                             self._queued(i, work, what),
+                                             callback_group=group))
             h.append(node.create_service(
                 SetLengthReference, f'{n}/set_length_reference',
-                lambda rq, rs, i=i: self._length_callback(i, rq, rs)))
-            h.append(node.create_service(
-                CalibrateFeedforward, f'{n}/calibrate_feedforward',
-                lambda rq, rs, i=i: self._calibrate_callback(i, rq, rs),
-                callback_group=slow))
+                lambda rq, rs, i=i: self._length_callback(i, rq, rs), callback_group=group))
         h.append(node.create_service(Trigger, 'emergency_stop',
                                      lambda rq, rs: self._estop_callback(None, rs),
-                                     callback_group=quick))
+                                     callback_group=group))
 
-    def destroy(self) -> None:
-        """Destroy every service (idempotent)."""
-        for service in self._handles:
-            self._node.destroy_service(service)
-        self._handles = []
+    def destroy(self, timeout: float = 5.0) -> None:
+        """Destroy every service once none is serving a request (idempotent).
+
+        Call it after stopping the loop: every procedure then ends at once. A request
+        still served after `timeout` s destroys the services itself when it ends.
+        """
+        handles, self._handles = self._handles, []
+
+        def destroy():
+            for service in handles:
+                self._node.destroy_service(service)
+        if handles and not self._group.close(destroy, timeout):
+            self._node.get_logger().warning(
+                f'cleanup: a service request is still being served after {timeout:g} s; '
+                'the services go when it ends')
+
+    def _queued(self, index: int, work, what: str):
+        """A slow service's callback: bound to the stops on arrival, then in turn."""
+        def callback(request, response):
+            loop = self._loop(response)
+            if loop is None:
+                return response
+            try:  # bound to the stops as they are now, on arrival
+                return serve_in_turn(self._gate, loop, index,
+                                     lambda since: work(index, request, response, since))
+            except Refused as e:
+                response.success = False
+                response.message = f'{what} refused: {e}'
+                return response
+        return callback
 
     def _loop(self, response):
         """The control loop, or None with the response saying the node is not configured."""
@@ -129,7 +204,7 @@ class ActuatorServices:
         response.message = f'emergency stop latched on {who}; clear_fault to release'
         return response
 
-    def _clear_callback(self, index, response):
+    def _clear(self, index, request, response, since):
         loop, backend = self._node.loop, self._node.backend
         if loop is None or backend is None:
             response.message = 'the node is not configured'
@@ -145,12 +220,12 @@ class ActuatorServices:
         except (Refused, TimeoutError) as e:
             response.message = f'clear_fault: {e}'
             return response
-        reason = loop.clear_fault(index, seen)
+        reason = loop.clear_fault(index, seen, since)
         response.success = reason is None
         response.message = reason or 'faults cleared; actuator disabled, enable to drive'
         return response
 
-    def _tare_callback(self, index, response):
+    def _tare(self, index, request, response, since):
         """Zero the load cell, only on evidence that the tendon is at rest and unloaded."""
         loop = self._loop(response)
         if loop is None:
@@ -158,7 +233,7 @@ class ActuatorServices:
         name = self._node.names[index]
         settings = loop.settings[index]
         try:
-            ticket = loop.begin_procedure(index, 'tare')
+            ticket = loop.begin_procedure(index, 'tare', since)
         except Refused as e:
             response.message = f'tare refused: {e}'
             return response
@@ -206,12 +281,12 @@ class ActuatorServices:
                             if result.successful else f'tare refused: {result.reason}')
         return response
 
-    def _pretension_callback(self, index, response):
+    def _pretension(self, index, request, response, since):
         """Take up slack, set the length reference at the taut point, hold the pretension."""
         loop = self._loop(response)
         if loop is None:
             return response
-        reason = loop.start_pretension(index)
+        reason = loop.start_pretension(index, since)
         if reason is not None:
             response.message = f'pretension refused: {reason}'
             return response
@@ -274,7 +349,7 @@ class ActuatorServices:
             raise Refused(f'the sweep would take {total:.0f} s, more than {MAX_SWEEP_TIME:g} s')
         return duties, hold, min_r2
 
-    def _calibrate_callback(self, index, request, response):
+    def _calibrate(self, index, request, response, since):
         """Open-loop duty sweep, steady state per step, linear fit, Kff on a good fit.
 
         The sweep takes up slack at a small duty, then runs its steps in ascending order,
@@ -297,7 +372,7 @@ class ActuatorServices:
             kff = settings.gains.kff
             guard = SweepGuard(min(settings.max_tension, HARDWARE_MAX_TENSION),
                                1.0 / kff if kff > 0.0 else PRIOR_SLOPE)
-            ticket = loop.begin_procedure(index, 'calibration')
+            ticket = loop.begin_procedure(index, 'calibration', since)
         except Refused as e:
             response.message = f'calibration refused: {e}'
             return response
