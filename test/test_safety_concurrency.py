@@ -279,3 +279,119 @@ def test_the_gate_refuses_a_stopped_request_at_once_and_keeps_the_order():
     assert gate.waiting(0) == 0
     np.testing.assert_equal(order, ['first'])
     assert MODE_DISABLED == 0
+
+
+# ----------------------------------------------------------------- the real node, over DDS
+rclpy = pytest.importorskip('rclpy')
+from conftest import StateWatcher  # noqa: E402
+from lifecycle_msgs.msg import Transition  # noqa: E402
+from lifecycle_msgs.srv import ChangeState  # noqa: E402
+from std_srvs.srv import SetBool, Trigger  # noqa: E402
+from tendon_actuator_msgs.msg import ActuatorState  # noqa: E402
+from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference  # noqa: E402
+from test_safety_node import TWO, BackgroundCall, enable, trigger, undriven_since  # noqa: E402
+
+
+def test_a_stop_ends_every_queued_request_of_its_actuator(node_process, client):
+    # Reproduction: a pretension or calibrate_feedforward queued behind a running sweep
+    # started after `enable false` and drove (a queued calibration swept open loop up to
+    # 105-111 N; a queued pretension left the actuator in TENSION with no enable).
+    node_process('sim', params=TWO)
+    w = StateWatcher(client, ['a', 'b'])
+    w.wait_measured()
+    for stop in ('disable', 'estop'):
+        assert enable(client, 'a', False).success  # a sweep starts from disabled
+        sweep = BackgroundCall(CalibrateFeedforward, '/a/calibrate_feedforward',
+                               CalibrateFeedforward.Request(duties=[0.1, 0.2], hold_time=5.0))
+        client.spin_until(lambda: w.last('a').mode == ActuatorState.MODE_OPEN_LOOP
+                          and w.last('a').duty > 0.05, 15.0, 'the sweep driving')
+        queued = [BackgroundCall(Trigger, '/a/pretension', Trigger.Request()),
+                  BackgroundCall(CalibrateFeedforward, '/a/calibrate_feedforward',
+                                 CalibrateFeedforward.Request(duties=[0.1, 0.15],
+                                                              hold_time=0.5))]
+        for q in queued:
+            assert q.sent.wait(20.0)
+        client.spin_for(0.5)  # delivered: they wait in the node behind the sweep
+        assert w.last('a').mode == ActuatorState.MODE_OPEN_LOOP
+        if stop == 'disable':
+            assert enable(client, 'a', False).success
+        else:
+            assert trigger(client, '/a/emergency_stop').success
+        answers = [call.join(10.0) for call in [sweep] + queued]
+        for r in answers:
+            assert r is not None and not r.success, r
+            assert 'cancelled' in r.message, r.message
+        what = 'disabled by request' if stop == 'disable' else 'emergency stop'
+        assert all(what in r.message for r in answers), [r.message for r in answers]
+        w.wait_state('a', lambda m: m.mode in (ActuatorState.MODE_DISABLED,
+                                               ActuatorState.MODE_FAULT), 2.0, 'a stopped')
+        count = len(w.states['a'])
+        client.spin_for(1.5)  # a queued sweep would start within this
+        assert undriven_since(w, 'a', count), f'a queued request drove after {stop}'
+        assert w.last('a').mode in (ActuatorState.MODE_DISABLED, ActuatorState.MODE_FAULT)
+        if stop == 'estop':
+            assert trigger(client, '/a/clear_fault').success
+
+
+class Hammer:
+    """A client that keeps requests to every kind of service in flight, on a thread."""
+
+    def __init__(self) -> None:
+        from conftest import Client
+        self.client = Client('hammer')
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        node = self.client.node
+        calls = [(node.create_client(SetBool, '/a/enable'), SetBool.Request(data=True)),
+                 (node.create_client(SetBool, '/a/enable'), SetBool.Request(data=False)),
+                 (node.create_client(Trigger, '/b/emergency_stop'), Trigger.Request()),
+                 (node.create_client(Trigger, '/b/clear_fault'), Trigger.Request()),
+                 (node.create_client(Trigger, '/a/tare'), Trigger.Request()),
+                 (node.create_client(Trigger, '/a/pretension'), Trigger.Request()),
+                 (node.create_client(SetLengthReference, '/b/set_length_reference'),
+                  SetLengthReference.Request(length=0.3))]
+        while not self._stop.is_set():
+            for cli, request in calls:
+                if cli.service_is_ready():
+                    cli.call_async(request)  # answered or not: we only keep them coming
+                    self.sent += 1
+                self.client.executor.spin_once(timeout_sec=0.0005)
+            for cli, _ in calls:  # forget what is still pending: no unbounded growth
+                for future in list(getattr(cli, '_pending_requests', {}).values()):
+                    cli.remove_pending_request(future)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.client.close()
+
+
+def test_requests_in_flight_during_cleanup_never_kill_the_node(node_process, client):
+    # Reproduction: a service request being served while cleanup destroyed the services
+    # raised InvalidHandle in the executor and killed the node (the sim in its first
+    # deactivate/cleanup/configure/activate cycle, the driver in its third).
+    proc = node_process('sim', params=TWO)
+    w = StateWatcher(client, ['a', 'b'])
+    w.wait_measured()
+    hammer = Hammer()
+    try:
+        client.spin_until(lambda: hammer.sent > 50, 20.0, 'requests flowing')
+        for cycle in range(3):
+            for tid in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_CLEANUP,
+                        Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+                r = client.call(ChangeState, '/tendon_actuator/change_state',
+                                ChangeState.Request(transition=Transition(id=tid)))
+                assert r.success, (cycle, tid)
+                assert proc.proc.poll() is None, proc.output()[-3000:]
+                client.spin_for(0.1)
+        sent = hammer.sent
+    finally:
+        hammer.close()
+    print(f'{sent} requests sent during 3 lifecycle cycles')
+    assert proc.proc.poll() is None, proc.output()[-3000:]
+    assert 'InvalidHandle' not in proc.output()
+    assert enable(client, 'a', False).success

@@ -61,6 +61,8 @@ class BackgroundCall:
         from conftest import Client
         self.client = Client('background_caller')
         self.result = None
+        self.sent = threading.Event()
+        """Set once the request is sent."""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(srv_type, name, request),
                                         daemon=True)
@@ -76,6 +78,7 @@ class BackgroundCall:
         while time.monotonic() < settle:
             self.client.executor.spin_once(timeout_sec=0.02)
         future = cli.call_async(request)
+        self.sent.set()
         while not future.done() and not self._stop.is_set():
             self.client.executor.spin_once(timeout_sec=0.02)
         self.result = future.result() if future.done() else None
