@@ -65,6 +65,7 @@ FAULT_COMMS_TIMEOUT = 4
 FAULT_DEVICE = 8
 FAULT_EMERGENCY_STOP = 16
 FAULT_HOST_STALL = 32
+FAULT_HOST_OVERLOAD = 64
 
 FAULT_NAMES = {
     FAULT_OVER_TENSION: 'over-tension',
@@ -73,6 +74,7 @@ FAULT_NAMES = {
     FAULT_DEVICE: 'device fault',
     FAULT_EMERGENCY_STOP: 'emergency stop',
     FAULT_HOST_STALL: 'host stalled while driving',
+    FAULT_HOST_OVERLOAD: 'host mode missed its control deadlines',
 }
 
 
@@ -234,7 +236,7 @@ class SafetyStateMachine:
 
 
 __all__ = ['DRIVING_MODES', 'FAULT_COMMS_TIMEOUT', 'FAULT_DEVICE', 'FAULT_EMERGENCY_STOP',
-           'FAULT_HOST_STALL', 'FAULT_NAMES', 'FAULT_OVER_TENSION', 'FAULT_SENSOR_RANGE',
-           'MODE_DISABLED', 'MODE_FAULT', 'MODE_NAMES', 'MODE_OPEN_LOOP', 'MODE_PRETENSION',
-           'MODE_TARE', 'MODE_TENSION', 'PROCEDURES', 'Refused', 'SafetyStateMachine',
-           'Ticket', 'describe_faults']
+           'FAULT_HOST_OVERLOAD', 'FAULT_HOST_STALL', 'FAULT_NAMES', 'FAULT_OVER_TENSION',
+           'FAULT_SENSOR_RANGE', 'MODE_DISABLED', 'MODE_FAULT', 'MODE_NAMES', 'MODE_OPEN_LOOP',
+           'MODE_PRETENSION', 'MODE_TARE', 'MODE_TENSION', 'PROCEDURES', 'Refused',
+           'SafetyStateMachine', 'Ticket', 'describe_faults']

@@ -23,13 +23,14 @@ from .backend import COMMS_TIMEOUT_BIT, Backend, SensorSample
 from ..core.controller import TensionController
 from ..core.observer import LengthObserver
 from ..core.safety import (DRIVING_MODES, FAULT_COMMS_TIMEOUT, FAULT_DEVICE,  # noqa: F401
-                           FAULT_EMERGENCY_STOP, FAULT_HOST_STALL, FAULT_NAMES,
-                           FAULT_OVER_TENSION, FAULT_SENSOR_RANGE, MODE_DISABLED, MODE_FAULT,
-                           MODE_NAMES, MODE_OPEN_LOOP, MODE_PRETENSION, MODE_TARE,
+                           FAULT_EMERGENCY_STOP, FAULT_HOST_OVERLOAD, FAULT_HOST_STALL,
+                           FAULT_NAMES, FAULT_OVER_TENSION, FAULT_SENSOR_RANGE, MODE_DISABLED,
+                           MODE_FAULT, MODE_NAMES, MODE_OPEN_LOOP, MODE_PRETENSION, MODE_TARE,
                            MODE_TENSION, Refused, SafetyStateMachine, Ticket, describe_faults)
-from .loop_types import (HARDWARE_MAX_TENSION, MAX_SPOOL_SPEED, NO_REFERENCE,  # noqa: F401
-                         STALL_GAP_PERIODS, TENSION_FILTER, TIMEOUT_ACTIONS, ActuatorSettings,
-                         Capture, Counters, LoopSnapshot, board_settings)
+from .loop_types import (DEADLINE_GAP_PERIODS, HARDWARE_MAX_TENSION,  # noqa: F401
+                         MAX_SPOOL_SPEED, NO_REFERENCE, STALL_GAP_PERIODS, TENSION_FILTER,
+                         TIMEOUT_ACTIONS, ActuatorSettings, Capture, Counters, DeadlineWatch,
+                         LoopSnapshot, board_settings, control_terms)
 from .procedures import Procedures
 
 
@@ -131,7 +132,10 @@ class ControlLoop(Procedures):
 
         self._t = 0.0  # loop time since start (s): simulated, or monotonic on hardware
         self._t0_ns = time.time_ns() if start_time_ns is None else start_time_ns
-        self._mono0 = time.monotonic()
+        self.clock = time.monotonic  # hardware's: a cycle's start (a test's fake is late)
+        self._mono0 = self.clock()
+        self.deadlines = DeadlineWatch()
+        """Host mode's deadline check (hardware): too many late cycles fault."""
         self._cycle_start: Optional[float] = None
         self._thread: Optional[threading.Thread] = None
         self._stop = threading.Event()
@@ -421,7 +425,7 @@ class ControlLoop(Procedures):
         """
         if self.backend.simulated:
             return self.period
-        now = time.monotonic() - self._mono0
+        now = self.clock() - self._mono0
         previous, self._cycle_start = self._cycle_start, now
         if previous is None:
             return self.period
@@ -526,6 +530,10 @@ class ControlLoop(Procedures):
     def _check_stall(self) -> bool:
         """On hardware, a gap between cycles of stall_limit or more faults the driving."""
         gap, self._gap = self._gap, 0.0
+        if not self.backend.simulated and self.deadlines.record(
+                gap > DEADLINE_GAP_PERIODS * self.period):
+            for i in np.flatnonzero(self._driving() & ~self._board):  # the host drives these
+                self._latch(int(i), FAULT_HOST_OVERLOAD)
         c = self.counters
         c.longest_stall = max(c.longest_stall, gap)
         floor = max(STALL_GAP_PERIODS * self.period, 0.02)
@@ -601,6 +609,7 @@ class ControlLoop(Procedures):
         bits |= FAULT_OVER_TENSION if over[index] else 0
         bits |= FAULT_COMMS_TIMEOUT if invalid[index] else 0
         bits |= FAULT_DEVICE if len(dev) == self.n and dev[index] else 0
+        bits |= FAULT_HOST_OVERLOAD if self.deadlines.overloaded else 0
         return bits & int(self._faults[index])
 
     def _latch(self, index: int, bit: int) -> None:
@@ -644,19 +653,6 @@ class ControlLoop(Procedures):
                 due, np.maximum(self._next_publish + self._state_period, self._t),
                 self._next_publish)
         return due
-
-    def _terms(self, sample: SensorSample) -> Dict[str, np.ndarray]:
-        """The controller's terms: this loop's, or the board's where the board closes it."""
-        c = self.controller
-        ours = {'p_term': c.p_term.copy(), 'i_term': c.i_term + c.transfer,
-                'd_term': c.d_term.copy(), 'ff_term': c.ff_term.copy(),
-                'damping_term': c.damping_term.copy()}
-        board = sample.control_terms
-        if board is None or not self._board.any():
-            return ours
-        names = {'p_term': 'p', 'i_term': 'i', 'd_term': 'd', 'ff_term': 'ff',
-                 'damping_term': 'damping'}
-        return {k: np.where(self._board, board[names[k]], v) for k, v in ours.items()}
 
     def _observe(self, sample: SensorSample, ok: np.ndarray, dt: float) -> None:
         """Feed the observer; refuse what it cannot unwrap safely (length unreferenced).
@@ -727,6 +723,6 @@ class ControlLoop(Procedures):
             length=np.where(ob.initialised, ob.length, nan),
             velocity=np.where(ob.initialised, ob.velocity, nan),
             length_referenced=self._referenced.copy(),
-            **self._terms(sample),
+            **control_terms(self.controller, self._board, sample),
             due=due,
         )

@@ -38,6 +38,45 @@ NO_REFERENCE = 'unreferenced: no reference set'
 STALL_GAP_PERIODS = 20
 #: Time constant of the tension that a lowered over-tension level follows down (s).
 TENSION_FILTER = 0.02
+#: Host mode's deadline check (README: Safety): a cycle that starts more than
+#: DEADLINE_GAP_PERIODS periods after the one before is late (the controller's time step
+#: is clamped there: its integral and derivative no longer see the time that passed).
+#: More than DEADLINE_SHARE of the last DEADLINE_WINDOW cycles late faults every actuator
+#: the host drives (FAULT_HOST_OVERLOAD) until the share is back under it.
+DEADLINE_GAP_PERIODS = 5
+DEADLINE_WINDOW = 500
+DEADLINE_SHARE = 0.05
+
+
+class DeadlineWatch:
+    """How many of the last `window` control cycles came late (a ring of flags)."""
+
+    def __init__(self, window: int = DEADLINE_WINDOW, share: float = DEADLINE_SHARE) -> None:
+        self.window = window
+        self.share = share
+        self.late = 0
+        """Late cycles among the last `window`."""
+        self._ring = np.zeros(window, dtype=bool)
+        self._k = 0
+
+    def record(self, late: bool) -> bool:
+        """Count one cycle; True while more than `share` of the window is late."""
+        k = self._k % self.window
+        self.late += int(late) - int(self._ring[k])
+        self._ring[k] = late
+        self._k += 1
+        return self.overloaded
+
+    @property
+    def overloaded(self) -> bool:
+        """More than `share` of the last `window` cycles came late."""
+        return self.late > self.share * self.window
+
+    def describe(self) -> str:
+        """The check's figures, for diagnostics."""
+        return (f'{self.late} of the last {min(self._k, self.window)} cycles late by more '
+                f'than {DEADLINE_GAP_PERIODS} periods (fault above {self.share:.0%} of '
+                f'{self.window})')
 
 
 @dataclass(eq=False)
@@ -163,6 +202,21 @@ class Counters:
         ring = self.wakeup_lateness
         k = self._wakeups
         return ring[:k].copy() if k <= ring.size else np.roll(ring, -(k % ring.size))
+
+
+def control_terms(controller, board: np.ndarray,
+                  sample: SensorSample) -> Dict[str, np.ndarray]:
+    """The controller's terms: the host loop's, or the board's where the board closes it."""
+    c = controller
+    ours = {'p_term': c.p_term.copy(), 'i_term': c.i_term + c.transfer,
+            'd_term': c.d_term.copy(), 'ff_term': c.ff_term.copy(),
+            'damping_term': c.damping_term.copy()}
+    terms = sample.control_terms
+    if terms is None or not board.any():
+        return ours
+    names = {'p_term': 'p', 'i_term': 'i', 'd_term': 'd', 'ff_term': 'ff',
+             'damping_term': 'damping'}
+    return {k: np.where(board, terms[names[k]], v) for k, v in ours.items()}
 
 
 def board_settings(s: ActuatorSettings) -> Dict[str, float]:

@@ -18,6 +18,7 @@ uint32 FAULT_COMMS_TIMEOUT = 4    # no sensor data from the device within the ti
 uint32 FAULT_DEVICE = 8           # the device reported a fault of its own
 uint32 FAULT_EMERGENCY_STOP = 16  # emergency stop requested
 uint32 FAULT_HOST_STALL = 32      # the host stalled (no control cycle) for host_stall_limit while driving
+uint32 FAULT_HOST_OVERLOAD = 64   # host mode: too many recent control cycles late (README: Safety)
 
 std_msgs/Header header        # stamp: time of the sensor reading; frame_id: actuator name
 string name                   # actuator name, as in the configuration
