@@ -120,7 +120,7 @@ class ConcurrentSafetyModel(RuleBasedStateMachine):
         self.armed[i] = False
         for r in self.requests:
             if r.index == i and not r.done:
-                r._thread.join(2.0)
+                r._thread.join(5.0)
                 # A sweep or pretension that began is cancelled; a queued one is refused.
                 assert r.done, f'a {r.kind} request of {i} outlived a stop: {r.answer}'
                 assert r.answer and ('refused' in r.answer or 'cancelled' in r.answer

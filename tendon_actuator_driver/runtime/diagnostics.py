@@ -89,7 +89,8 @@ def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: Con
             'length': loop.length_status[i],
             'control deadlines missed': str(c.deadlines_missed),
             'control deadlines missed, recent (%)': f'{deadlines[2] * 100:.1f}',
-            'host-mode deadline check': loop.deadlines.describe(),
+            'host-mode deadline check': ('off: simulated time' if loop.backend.simulated
+                                         else loop.deadlines.describe()),
             'host stalls': str(c.host_stalls),
             'longest stall (s)': f'{c.longest_stall:.3f}',
             'control loop scheduling': loop.priority_error or (
