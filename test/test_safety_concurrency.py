@@ -11,9 +11,9 @@ queued request of its actuator, and no request in flight during cleanup kills th
 
 from __future__ import annotations
 
+from dataclasses import replace
 import threading
 import time
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -302,7 +302,7 @@ def test_a_stop_ends_every_queued_request_of_its_actuator(node_process, client):
     for stop in ('disable', 'estop'):
         assert enable(client, 'a', False).success  # a sweep starts from disabled
         sweep = BackgroundCall(CalibrateFeedforward, '/a/calibrate_feedforward',
-                               CalibrateFeedforward.Request(duties=[0.1, 0.2], hold_time=5.0))
+                               CalibrateFeedforward.Request(duties=[0.1, 0.2], hold_time=10.0))
         client.spin_until(lambda: w.last('a').mode == ActuatorState.MODE_OPEN_LOOP
                           and w.last('a').duty > 0.05, 15.0, 'the sweep driving')
         queued = [BackgroundCall(Trigger, '/a/pretension', Trigger.Request()),

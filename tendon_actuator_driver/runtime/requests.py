@@ -21,9 +21,9 @@ activation is still enabling wins.
 from __future__ import annotations
 
 import collections
+from contextlib import contextmanager
 import threading
 import time
-from contextlib import contextmanager
 from typing import Callable, Deque, Iterator, List, Optional, TypeVar
 
 from ..core.safety import Refused

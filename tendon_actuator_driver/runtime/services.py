@@ -16,10 +16,9 @@ from __future__ import annotations
 
 import math
 import threading
-
-import numpy as np
 from typing import Callable, Optional
 
+import numpy as np
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
