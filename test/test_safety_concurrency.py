@@ -289,7 +289,7 @@ from lifecycle_msgs.srv import ChangeState  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 from tendon_actuator_msgs.msg import ActuatorState  # noqa: E402
 from tendon_actuator_msgs.srv import CalibrateFeedforward, SetLengthReference  # noqa: E402
-from test_safety_node import TWO, BackgroundCall, enable, trigger, undriven_since  # noqa: E402
+from test_safety_node import TWO, BackgroundCall, enable, undriven_since  # noqa: E402
 
 
 def test_a_stop_ends_every_queued_request_of_its_actuator(node_process, client):
@@ -299,38 +299,30 @@ def test_a_stop_ends_every_queued_request_of_its_actuator(node_process, client):
     node_process('sim', params=TWO)
     w = StateWatcher(client, ['a', 'b'])
     w.wait_measured()
-    for stop in ('disable', 'estop'):
-        assert enable(client, 'a', False).success  # a sweep starts from disabled
-        sweep = BackgroundCall(CalibrateFeedforward, '/a/calibrate_feedforward',
-                               CalibrateFeedforward.Request(duties=[0.1, 0.2], hold_time=10.0))
-        client.spin_until(lambda: w.last('a').mode == ActuatorState.MODE_OPEN_LOOP
-                          and w.last('a').duty > 0.05, 15.0, 'the sweep driving')
-        queued = [BackgroundCall(Trigger, '/a/pretension', Trigger.Request()),
-                  BackgroundCall(CalibrateFeedforward, '/a/calibrate_feedforward',
-                                 CalibrateFeedforward.Request(duties=[0.1, 0.15],
-                                                              hold_time=0.5))]
-        for q in queued:
-            assert q.sent.wait(20.0)
-        client.spin_for(0.5)  # delivered: they wait in the node behind the sweep
-        assert w.last('a').mode == ActuatorState.MODE_OPEN_LOOP
-        if stop == 'disable':
-            assert enable(client, 'a', False).success
-        else:
-            assert trigger(client, '/a/emergency_stop').success
-        answers = [call.join(10.0) for call in [sweep] + queued]
-        for r in answers:
-            assert r is not None and not r.success, r
-            assert 'cancelled' in r.message, r.message
-        what = 'disabled by request' if stop == 'disable' else 'emergency stop'
-        assert all(what in r.message for r in answers), [r.message for r in answers]
-        w.wait_state('a', lambda m: m.mode in (ActuatorState.MODE_DISABLED,
-                                               ActuatorState.MODE_FAULT), 2.0, 'a stopped')
-        count = len(w.states['a'])
-        client.spin_for(1.5)  # a queued sweep would start within this
-        assert undriven_since(w, 'a', count), f'a queued request drove after {stop}'
-        assert w.last('a').mode in (ActuatorState.MODE_DISABLED, ActuatorState.MODE_FAULT)
-        if stop == 'estop':
-            assert trigger(client, '/a/clear_fault').success
+    assert enable(client, 'a', False).success  # a sweep starts from disabled
+    sweep = BackgroundCall(CalibrateFeedforward, '/a/calibrate_feedforward',
+                           CalibrateFeedforward.Request(duties=[0.1, 0.2], hold_time=10.0))
+    client.spin_until(lambda: w.last('a').mode == ActuatorState.MODE_OPEN_LOOP
+                      and w.last('a').duty > 0.05, 15.0, 'the sweep driving')
+    queued = [BackgroundCall(Trigger, '/a/pretension', Trigger.Request()),
+              BackgroundCall(CalibrateFeedforward, '/a/calibrate_feedforward',
+                             CalibrateFeedforward.Request(duties=[0.1, 0.15], hold_time=0.5))]
+    for q in queued:
+        assert q.sent.wait(20.0)
+    client.spin_for(0.5)  # delivered: they wait in the node behind the sweep
+    assert w.last('a').mode == ActuatorState.MODE_OPEN_LOOP
+    assert enable(client, 'a', False).success
+    answers = [call.join(10.0) for call in [sweep] + queued]
+    for r in answers:
+        assert r is not None and not r.success, r
+        assert 'cancelled' in r.message and 'disabled by request' in r.message, r.message
+    w.wait_state('a', lambda m: m.mode == ActuatorState.MODE_DISABLED, 2.0, 'a disabled')
+    count = len(w.states['a'])
+    client.spin_for(1.5)  # a queued sweep would start within this
+    assert undriven_since(w, 'a', count), 'a queued request drove after enable false'
+    assert w.last('a').mode == ActuatorState.MODE_DISABLED
+    # The state machine answers an emergency stop's queued requests the same way: the
+    # model-based test above runs both stops.
 
 
 class Hammer:
