@@ -117,13 +117,20 @@ def wait_matched(pub, count: int, timeout: float = 10.0) -> None:
 #: A publisher process, as a user's is: between processes, a reader may match a writer
 #: some milliseconds after the writer matched it, and then drops what came before (within
 #: one process, Fast DDS delivers directly, and nothing of that shows). On stdin:
-#: `once K`  as `ros2 topic pub --once`: a fresh reliable publisher waits for one
-#:           matching subscription, publishes K, and is destroyed 0.1 s later (its
-#:           --keep-alive; meanwhile the next command is served);
+#: `once K`  as `ros2 topic pub --once -w 2 --keep-alive 1` (README's first ten
+#:           minutes): a fresh reliable publisher waits for both of the intake's
+#:           subscriptions to match, publishes K, and is destroyed ONCE_KEEP_ALIVE s later
+#:           (meanwhile the next command is served). Its writer has matched the readers,
+#:           but a reader may match the writer later, and drops what came before; the
+#:           writer resends it then, if it still exists. With ros2's default keep-alive
+#:           of 0.1 s, 11 of 100 were lost so at a load of 18 (with `-w 1` as well, 3-4 at a
+#:           load of 9: doc/driver.md); that is DDS discovery under load, not the intake;
 #: `burst B` BURST messages B*1000 + j at full speed from one reliable publisher that
 #:           has long matched every subscription;
 #: `fresh_burst B`  the same from a fresh one, as `once` (a script that sends and ends).
 #: Each is answered `sent` on stdout.
+ONCE_KEEP_ALIVE = 1.0
+"""How long (s) a one-shot publisher lives after its message: `--keep-alive 1`."""
 PUBLISHER = r"""
 import os, select, sys, time
 import rclpy
@@ -162,9 +169,9 @@ while True:
     command, arg = line.decode().split()
     if command == 'once':
         pub = node.create_publisher(Float64, topic, QoSProfile(depth=10))
-        matched(pub, 1)
+        matched(pub, int(sys.argv[2]))
         pub.publish(Float64(data=float(arg)))
-        alive.append((time.monotonic() + 0.1, pub))
+        alive.append((time.monotonic() + float(sys.argv[4]), pub))
     elif command == 'burst':  # from one publisher, long matched to every subscription
         if burst_pub is None:
             burst_pub = node.create_publisher(Float64, topic, QoSProfile(depth=10))
@@ -187,7 +194,8 @@ rclpy.try_shutdown()
 def publisher_process(ros_domain):
     """The PUBLISHER process on `TOPIC`: `send(line)` returns once it answered."""
     # The intake's two subscriptions: the burst's publisher waits for both to match.
-    proc = LineProcess([sys.executable, '-c', PUBLISHER, TOPIC, '2', str(BURST)], 'sent')
+    proc = LineProcess([sys.executable, '-c', PUBLISHER, TOPIC, '2', str(BURST),
+                        str(ONCE_KEEP_ALIVE)], 'sent')
     yield proc.send
     proc.close()
 
