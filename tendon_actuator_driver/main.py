@@ -1,8 +1,9 @@
 """`ros2 run tendon_actuator driver`: the actuator node over CAN (python-can).
 
-With `-p can.emulate:=true` the boards are emulated on a private virtual bus, backed by
-the plant model, so the whole driver runs end to end without hardware (one emulated bus
-per configured bus).
+With `-p can.emulate:=true` the boards are emulated, backed by the plant model, so the
+whole driver runs end to end without hardware: the boards of each configured bus in a
+process of their own (`canbus.emulator_process`), linked to the node by a Unix socket
+pair, so they keep their 1 kHz tick whatever the node's callbacks cost, and go with it.
 
 Several buses: ``can.buses: [arm, hand]``, ``can.<bus>.interface`` / ``.channel`` /
 ``.bitrate`` for each, ``<actuator>.bus`` for each actuator (see `canbus.parameters`).
@@ -77,7 +78,7 @@ class CanBackendFactory:
 
     def create(self, node, names: List[str]) -> can_backend.Backend:
         return can_parameters.from_parameters(names, lambda n: node.get_parameter(n).value,
-                                              buses=self.buses)
+                                              buses=self.buses, emulator_process=True)
 
 
 main = make_main(CanBackendFactory)

@@ -121,6 +121,9 @@ class CanBackend(Backend):
     :param emulate: run an :class:`~tendon_actuator_driver.canbus.emulator.ActuatorBoardEmulator`
         for the boards on a private virtual bus, opened and closed with this backend.
     :param emulator_options: keyword arguments of the emulator (``seed``, ``params``...).
+    :param emulator_process: emulate the boards in a process of their own
+        (`emulator_process.EmulatorProcess`, over an `ipc_bus.IpcBus`), as the ``driver``
+        executable does, instead of in this process on a virtual bus.
     :param locations: per actuator 'board' (the board closes the tension loop) or 'host'
         (default: every actuator 'host', the v1 duty path).
     :param state_rates: per actuator state rate (Hz): a board-mode board's status period
@@ -151,6 +154,7 @@ class CanBackend(Backend):
         bus_factory: Optional[BusFactory] = None,
         emulate: bool = False,
         emulator_options: Optional[Mapping[str, Any]] = None,
+        emulator_process: bool = False,
         locations: Optional[Sequence[str]] = None,
         state_rates: Optional[Sequence[float]] = None,
         control_rate: float = 1000.0,
@@ -227,7 +231,9 @@ class CanBackend(Backend):
                 f"(can.buses, <actuator>.bus)")
         self.node_ids = ids
         self.emulate = bool(emulate)
-        self.interface = "virtual" if self.emulate else interface
+        self.emulator_process = self.emulate and bool(emulator_process)
+        self.interface = ("ipc" if self.emulator_process else "virtual") if self.emulate \
+            else interface
         self.channel = (f"tendon_actuator_emulated_{id(self):x}" if self.emulate else channel)
         self.bitrate = bitrate
         self.status_timeout = float(status_timeout)
@@ -286,6 +292,8 @@ class CanBackend(Backend):
     # ------------------------------------------------------------------ lifecycle
 
     def _make_bus(self) -> can.BusABC:
+        if self.emulator_process:
+            return self.emulator.bus()
         kwargs = dict(self._bus_kwargs)
         if self.bitrate is not None:
             kwargs.setdefault("bitrate", int(self.bitrate))
@@ -300,12 +308,9 @@ class CanBackend(Backend):
         """Open the bus (BusError if that fails) and start the I/O thread."""
         if self._opened:
             return
-        if self.emulate:
-            from .emulator import ActuatorBoardEmulator  # the plant only when emulating
-            self.emulator = ActuatorBoardEmulator(self.node_ids, channel=self.channel,
-                                                  fd=self.fd, **self._emulator_options)
-            self.emulator.start()
         try:
+            if self.emulate:
+                self._start_emulator()
             bus = self._bus_factory()
         except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as e:
             if self.emulator is not None:
@@ -317,6 +322,17 @@ class CanBackend(Backend):
             self._install(bus, time.monotonic())
         self._thread = threading.Thread(target=self._run, name="can_backend_io", daemon=True)
         self._thread.start()
+
+    def _start_emulator(self) -> None:
+        if self.emulator_process:
+            from .emulator_process import EmulatorProcess
+            self.emulator = EmulatorProcess(self.node_ids, fd=self.fd, name=self.channel,
+                                            options=self._emulator_options)
+        else:
+            from .emulator import ActuatorBoardEmulator  # the plant only when emulating
+            self.emulator = ActuatorBoardEmulator(self.node_ids, channel=self.channel,
+                                                  fd=self.fd, **self._emulator_options)
+        self.emulator.start()
 
     def close(self) -> None:
         """Command zero duty to every board, stop the I/O thread, release the bus."""
