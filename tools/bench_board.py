@@ -162,11 +162,21 @@ def per_bus_from_env() -> dict:
             json.loads(os.environ.get(BUS_KWARGS_ENV, '{}')).items()}
 
 
+EMULATOR_PROCESS_ENV = 'BENCH_EMULATOR_PROCESS'
+"""Set in the driver child's environment: its emulated boards in processes of their own."""
+
+
+def apart_from_env() -> dict:
+    """`from_parameters`'s ``emulator_process`` as `BoardsInTheirProcesses.env` says."""
+    return {'emulator_process': True} if os.environ.get(EMULATOR_PROCESS_ENV) else {}
+
+
 def command_columns(emulators) -> dict:
     """The command logs of `emulators`, merged in time order, as columns (for JSON)."""
     log = sorted((c for e in emulators for c in e.command_log()), key=lambda c: c.timestamp)
     return {'t': [c.timestamp for c in log], 'node': [c.node_id for c in log],
             'duty': [c.duty for c in log], 'tension': [c.tension for c in log],
+            'enable': [bool(c.enable) for c in log],
             'taken': [c.taken for c in log]}
 
 
@@ -248,6 +258,43 @@ class BoardsApart:
             pass
         order = np.argsort(cols.get('t', []), kind='stable')
         return {key: [v[i] for i in order] for key, v in cols.items()}
+
+
+class BoardsInTheirProcesses:
+    """The driver's own ``can.emulate:=true``: each bus's boards in a process of its own.
+
+    No root: the node starts them itself (`canbus.emulator_process`, over a Unix socket
+    pair) and they go with it. The same face as `BoardsApart` for `bench_driver.latency`:
+    ``params``, ``env``, ``pids`` (the boards' processes of the node this process
+    started, read once the node is up), ``stop()`` (None: the node's report carries the
+    boards' command log).
+    """
+
+    params: dict = {}
+    env = {EMULATOR_PROCESS_ENV: '1'}
+
+    @property
+    def pids(self):
+        def children(pid):
+            out = []
+            for task in Path(f'/proc/{pid}/task').iterdir():
+                try:
+                    out += [int(x) for x in (task / 'children').read_text().split()]
+                except OSError:
+                    pass
+            return out
+        found = []
+        for node in children(os.getpid()):
+            for pid in children(node):
+                try:
+                    if b'emulator_process' in Path(f'/proc/{pid}/cmdline').read_bytes():
+                        found.append(pid)
+                except OSError:
+                    pass
+        return found
+
+    def stop(self):
+        return None
 
 
 # ------------------------------------------------------------------ (c) bus

@@ -273,7 +273,7 @@ def driver_child(report: str) -> int:
     from tendon_actuator_driver.main import CanBackendFactory
     from tendon_actuator_driver.runtime.node import ActuatorNode, run
 
-    from bench_board import command_columns, per_bus_from_env  # sibling
+    from bench_board import apart_from_env, command_columns, per_bus_from_env  # sibling
     made: dict = {}
     per_bus = per_bus_from_env()  # boards in processes of their own: each bus's port
 
@@ -281,7 +281,8 @@ def driver_child(report: str) -> int:
         def create(self, node, names):
             be = can_parameters.from_parameters(names, lambda k: node.get_parameter(k).value,
                                                 buses=self.buses, per_bus=per_bus,
-                                                emulator_options={'record_commands': 2_000_000})
+                                                emulator_options={'record_commands': 2_000_000},
+                                                **apart_from_env())
             made['node'], made['backend'] = node, be
             return be
 
@@ -353,7 +354,7 @@ def cpu_seconds(pid: int) -> float:
 
 def latency(n: int, steps: int, spacing: float, location: str = 'host',
             on: Optional[List[str]] = None, state_rate: float = 100.0,
-            boards=None) -> dict:
+            boards=None, after: float = 0.0) -> dict:
     """Setpoint latency through the driver node in its own process (see the module doc).
 
     `on`: each actuator's bus (default: all on the ``can.*`` bus); the result then has
@@ -361,7 +362,13 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
     (``cpu``, fraction of one core).
 
     `boards`: a started `bench_board.BoardsApart`, the boards out of the driver's process;
-    its processes' CPU over the steps is ``boards_cpu`` (one figure a process).
+    its processes' CPU over the steps is ``boards_cpu`` (one figure a process); its
+    ``pids`` are read once the node is up.
+
+    `after` > 0: then, holding the last setpoints, the state messages the node publishes
+    over `after` seconds (by their stamps) against what its rates configure
+    (``states``), and one emergency stop per actuator, `spacing` apart, from the service
+    call here to the frame that disables its board (``estop``, p50 / p99).
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -378,7 +385,6 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
                              '--ros-args', '--params-file', str(tmp / 'params.yaml'),
                              '--log-level', 'warn'], stdout=log, stderr=subprocess.STDOUT,
                             cwd=str(ROOT), env=dict(os.environ, **(boards.env if boards else {})))
-    watched = boards.pids if boards is not None else []
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_driver', context=context)
@@ -407,6 +413,7 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
                                 seen[names[i]].tension_command == LOW), 5.0, 'first command')
         for s in subs:
             node.destroy_subscription(s)
+        watched = boards.pids if boards is not None else []
         time.sleep(1.0)  # let the tensions settle near LOW before the steps start
         level = [LOW] * n
         probe_run = Probe(steps * spacing + 1.0)
@@ -424,6 +431,8 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
         wall = time.monotonic() - t0
         cpu = (cpu_seconds(proc.pid) - cpu0) / wall
         boards_cpu = [(cpu_seconds(p) - c) / wall for p, c in zip(watched, others0)]
+        states, stops = after_steps(node, executor, names, after, spacing) if after > 0 \
+            else (None, [])
         time.sleep(0.2)
         probe_result = probe_run.result()
     finally:
@@ -477,8 +486,16 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
     arrived = np.isfinite(to_node)
     where = np.array(where)
     by_bus = {b: percentiles_ms(lat[where == b]) for b in dict.fromkeys(x or 'can' for x in on)}
+    estop = []
+    for called, k in stops:  # the first frame after the call that disables board k
+        hit = np.flatnonzero((board == k) & (t > called) & ~taken_enable(data, board))
+        if hit.size:
+            estop.append(t[hit[0]] - called)
+    if states is not None:
+        states['configured'] = n * state_rate * after
     return {'n': n, 'steps': len(sent), 'latency': percentiles_ms(lat), 'by_bus': by_bus,
-            'cpu': cpu, 'boards_cpu': boards_cpu,
+            'cpu': cpu, 'boards_cpu': boards_cpu, 'states': states,
+            'estop': {'count': len(estop), 'of': len(stops), **percentiles_ms(np.array(estop))},
             'to_board': percentiles_ms(np.array(applied)), 'location': location,
             'to_node': percentiles_ms(to_node[arrived]),
             'to_bus': percentiles_ms((lat - to_node)[arrived]),
@@ -488,6 +505,56 @@ def latency(n: int, steps: int, spacing: float, location: str = 'host',
                      'late': percentiles_ms(late), 'max_cycle_ms': loop.get('max_cycle_ms'),
                      'faults_latched': sum(loop.get('faults_latched', []))},
             'log': str(tmp / 'driver.log')}
+
+
+def taken_enable(data: dict, board: np.ndarray) -> np.ndarray:
+    """The command log's enable column (True where the board was commanded enabled)."""
+    return np.array(data['commands'].get('enable', [True] * board.size), dtype=bool)
+
+
+def after_steps(node, executor, names: List[str], seconds: float, spacing: float):
+    """`latency`'s states over `seconds` and one emergency stop per actuator.
+
+    The states are counted by their stamps, from a KEEP_LAST 1000 subscription (as the
+    node publishes), so this process taking them late loses none.
+    """
+    from std_srvs.srv import Trigger
+    from tendon_actuator_driver.runtime.node import STATE_QOS
+    from tendon_actuator_msgs.msg import ActuatorState
+    got: List[float] = []
+    subs = [node.create_subscription(
+        ActuatorState, f'/{a}/state',
+        lambda m: got.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9), STATE_QOS)
+        for a in names]
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:  # matched, and the first messages in
+        executor.spin_once(timeout_sec=0.01)
+    t0 = time.time()
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.01)
+    last, end = (len(got), time.monotonic()), time.monotonic() + 5.0
+    while time.monotonic() < end and time.monotonic() - last[1] < 0.5:  # drained
+        executor.spin_once(timeout_sec=0.01)
+        if len(got) != last[0]:
+            last = (len(got), time.monotonic())
+    states = {'delivered': int(np.sum((np.array(got) >= t0) & (np.array(got) < t0 + seconds)))}
+    for s in subs:
+        node.destroy_subscription(s)
+    clients = [node.create_client(Trigger, f'/{a}/emergency_stop') for a in names]
+    for c in clients:
+        c.wait_for_service(timeout_sec=10.0)
+    stops = []
+    for k, c in enumerate(clients):
+        called = time.time()
+        future = c.call_async(Trigger.Request())
+        stops.append((called, k + 1))
+        end = time.monotonic() + max(spacing, 0.05)
+        while time.monotonic() < end or not future.done():
+            executor.spin_once(timeout_sec=0.005)
+            if time.monotonic() > end + 5.0:
+                break
+    return states, stops
 
 
 # ------------------------------------------------------------------ report

@@ -21,8 +21,21 @@ one I/O thread each), state at 500 Hz, the control loop at 1 kHz. Each count is 
 Then "what one host can hold": the largest count whose node run kept its deadlines
 (under 1 % of its cycles missed) with no actuator faulted, at the load average printed.
 
-With ``--boards-apart`` (root; needs ``msgpack``) only the node run is made, and the
-emulated boards are out of the driver's process: the bench runs itself again inside a
+With ``--boards-apart`` only the node run is made, and the emulated boards are out of
+the driver's process, as ``can.emulate:=true`` runs them: the node starts the boards of
+each bus in a process of its own (`canbus.emulator_process`, a Unix socket pair; no
+root). The node's CPU is then the driver's alone, the boards' processes' CPU is given
+apart. After the setpoint steps, holding them, the same node run counts the state
+messages it published over one second (by their stamps) against what its rates
+configure, and stops each actuator once (``<a>/emergency_stop``, one every
+``--spacing``): service call here to the frame that disables its board (p50 / p99; an
+actuator already faulted, its board already disabled, gives no such frame: counted as
+not found). Faults are those the node latched over its run less the stops.
+Beside each count, the same setpoints go to a plain subscriber process
+(`bench_driver.dds_floor`): what DDS and rclpy alone take on this host, in the same run.
+
+With ``--boards-apart --netns`` (root; needs ``msgpack``) the boards run instead on
+python-can's ``udp_multicast``: the bench runs itself again inside a
 private network namespace with only loopback (`bench_board.reexec_in_netns`), starts the
 boards of each bus in a process of their own (`bench_board.BoardsApart`, python-can's
 ``udp_multicast``, one group and port per bus), and the node gets
@@ -32,7 +45,7 @@ apart (they share the host's cores with the driver). The setpoint latency runs t
 kernel's receive stamp of the setpoint frame in the boards' process.
 
     tools/setup.sh python tools/bench_robot_bus.py [--counts 4 8 16 32] [--seconds 3]
-        [--steps-per-actuator 8] [--spacing 0.02] [--boards-apart]
+        [--steps-per-actuator 8] [--spacing 0.02] [--boards-apart [--netns]]
 """
 
 from __future__ import annotations
@@ -43,8 +56,8 @@ import sys
 import time
 from typing import Dict, List
 
-from bench_driver import (BOARD_PER_BUS, HOLD, RATE, bus_layout, emulated_backend,  # siblings
-                          hold_all, latency)
+from bench_driver import (BOARD_PER_BUS, HOLD, RATE, bus_layout, dds_floor,  # siblings
+                          emulated_backend, hold_all, latency)
 
 STATE_RATE = 500.0
 KEPT = 0.01
@@ -106,20 +119,25 @@ def in_process(n: int, seconds: float) -> dict:
             'load': {b: x.budget.load for b, x in be.buses.items()}}
 
 
-def through_node(n: int, steps: int, spacing: float, apart: bool = False) -> dict:
+def through_node(n: int, steps: int, spacing: float, apart: str = '') -> dict:
     """Run 2 of the module doc: `steps` setpoints, one every `spacing` s.
 
-    `apart`: the boards in a process per bus (`bench_board.BoardsApart`).
+    `apart`: the boards in a process per bus, 'ipc' as the node runs them
+    (`bench_board.BoardsInTheirProcesses`), then states and emergency stops too; 'netns'
+    on udp_multicast (`bench_board.BoardsApart`).
     """
     boards = None
-    if apart:
+    if apart == 'netns':
         from bench_board import BoardsApart  # sibling
         boards = BoardsApart(robot_layout(n), STATE_RATE)
+    elif apart:
+        from bench_board import BoardsInTheirProcesses  # sibling
+        boards = BoardsInTheirProcesses()
     r = latency(n, steps, spacing, location='board', on=robot_layout(n), state_rate=STATE_RATE,
-                boards=boards)
+                boards=boards, after=1.0 if apart == 'ipc' else 0.0)
     loop = r['loop']
     return {'by_bus': r['by_bus'], 'latency': r['latency'], 'cpu': r['cpu'],
-            'boards_cpu': r['boards_cpu'],
+            'boards_cpu': r['boards_cpu'], 'states': r['states'], 'estop': r['estop'],
             'missing': r['missing'], 'steps': r['steps'], 'cycles': loop['cycles'],
             'missed': loop['missed'], 'faults': loop['faults_latched'], 'log': r['log']}
 
@@ -171,7 +189,8 @@ def kept(b: dict) -> bool:
 def node_run(n: int, args) -> dict:
     """The node run of `n` actuators; ``{'error': ...}`` if the node never came up."""
     try:
-        return through_node(n, args.steps_per_actuator * n, args.spacing, args.boards_apart)
+        apart = ('netns' if args.netns else 'ipc') if args.boards_apart else ''
+        return through_node(n, args.steps_per_actuator * n, args.spacing, apart)
     except RuntimeError as e:  # the node never had every actuator measured and driving
         return {'error': str(e)}
 
@@ -179,6 +198,28 @@ def node_run(n: int, args) -> dict:
 APART_HEADER = ('| actuators | buses | node CPU, driver alone (% of one core) | boards\' '
                 'processes CPU, sum (per process) | worst-case load per bus | deadlines '
                 'missed | setpoint latency p50 / p99 per bus (ms) | faults |')
+
+
+IPC_HEADER = ('| actuators | buses | driver CPU (% of one core) | boards\' processes CPU, '
+              'sum (per process) | states delivered / configured | setpoint publish -> '
+              'frame p50 / p99 per bus (ms) | DDS alone p50 / p99 (ms) | emergency stop -> '
+              'frame p50 / p99 (ms) | deadlines missed | faults besides the stops |')
+
+
+def ipc_row(n: int, b: dict, dds: dict) -> str:
+    """A table row of ``--boards-apart``: node run `b` and DDS floor `dds` of `n`."""
+    buses = len(set(robot_layout(n)))
+    floor = f"{dds['p50']:.1f} / {dds['p99']:.1f}"
+    if 'error' in b:
+        return f"| {n} | {buses} | - | - | - | node not up: {b['error']} | {floor} | - | - | - |"
+    per = ', '.join(f'{x * 100:.0f}' for x in b['boards_cpu'])
+    st, e = b['states'], b['estop']
+    stops = f"{e['p50']:.1f} / {e['p99']:.1f}" + (
+        f" ({e['of'] - e['count']} of {e['of']} not found)" if e['count'] < e['of'] else '')
+    return (f"| {n} | {buses} | {b['cpu'] * 100:.0f} | {sum(b['boards_cpu']) * 100:.0f} "
+            f"({per}) | {st['delivered']} / {st['configured']:.0f} "
+            f"({st['delivered'] / st['configured']:.1%}) | {latency_text(b)} | {floor} | "
+            f"{stops} | {b['missed']} of {b['cycles']} | {b['faults'] - e['of']} |")
 
 
 def apart_row(n: int, b: dict) -> str:
@@ -240,9 +281,14 @@ def main() -> int:
     ap.add_argument('--boards-apart', action='store_true',
                     help='node runs only, the boards of each bus in a process of their own '
                     '(root)')
+    ap.add_argument('--netns', action='store_true',
+                    help='with --boards-apart: the boards on udp_multicast in a private '
+                    'network namespace (root)')
     ap.add_argument('--in-netns', action='store_true', help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.boards_apart and not args.in_netns:
+    if args.netns and not args.boards_apart:
+        ap.error('--netns goes with --boards-apart')
+    if args.netns and not args.in_netns:
         from bench_board import reexec_in_netns  # sibling
         return reexec_in_netns('--in-netns')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -255,20 +301,29 @@ def main() -> int:
           f'{args.seconds:g} s at {HOLD:g} N; node runs {args.steps_per_actuator} steps per '
           f'actuator, one every {args.spacing * 1e3:g} ms')
     print()
-    if args.boards_apart:
+    if args.netns:
         print('boards apart: the driver node in one process, the boards of each bus in '
               'another (udp_multicast in a network namespace with only loopback); '
+              'no in-process runs')
+    elif args.boards_apart:
+        print('boards apart: the driver node (can.emulate:=true) in one process, the '
+              'boards of each bus in a process the node started (a Unix socket pair); '
               'no in-process runs')
     else:
         print_fd_budget()
     print()
-    print(APART_HEADER if args.boards_apart else HEADER)
-    print('|---|---|---|---|---|---|---|---|')
+    ipc = args.boards_apart and not args.netns
+    print(IPC_HEADER if ipc else APART_HEADER if args.boards_apart else HEADER)
+    print('|---' * (10 if ipc else 8) + '|')
     held = []
     for n in args.counts:
         a = None if args.boards_apart else in_process(n, args.seconds)
         b = node_run(n, args)
-        print(apart_row(n, b) if a is None else row(n, a, b), flush=True)
+        if ipc:
+            print(ipc_row(n, b, dds_floor(args.steps_per_actuator * n, args.spacing)),
+                  flush=True)
+        else:
+            print(apart_row(n, b) if a is None else row(n, a, b), flush=True)
         if 'error' not in b and kept(b):
             held.append(n)
     return verdict(args, held)
