@@ -39,7 +39,7 @@ def generate_launch_description():
                 [FindPackageShare('tendon_actuator'), 'config', 'two_actuators.yaml'])),
         DeclareLaunchArgument(
             'emulate', default_value='', choices=['', 'true', 'false'],
-            description="driver: emulate the boards on private virtual buses (can.emulate; "
+            description="driver: emulate the boards, a process per bus (can.emulate; "
                         "not given: as the file says); the sim ignores it"),
         DeclareLaunchArgument(
             'record', default_value='false',

@@ -17,20 +17,10 @@ import can
 import pytest
 import yaml
 
+from tendon_actuator_driver.canbus.emulator_process import boards_processes, child_pids
 from tendon_actuator_driver.canbus.ipc_bus import IpcBus, socket_pair
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def children(pid: int):
-    """The process ids of the children of process `pid` (every thread's)."""
-    out = []
-    for task in Path(f'/proc/{pid}/task').iterdir():
-        try:
-            out += [int(x) for x in (task / 'children').read_text().split()]
-        except OSError:
-            pass
-    return out
 
 
 def alive(pid: int) -> bool:
@@ -105,7 +95,7 @@ def test_the_boards_process_ends_with_its_parent(how):
                               start_new_session=True)
     try:
         pid = int(parent.stdout.readline())
-        assert alive(pid) and pid in children(parent.pid)
+        assert alive(pid) and boards_processes(parent.pid) == [pid]
         if how == 'close':
             parent.stdin.close()  # the parent exits without closing anything itself
         elif how == 'sigint to the group':  # a Ctrl-C: the parent and its child get it
@@ -133,10 +123,8 @@ def test_the_driver_runs_each_emulated_bus_apart_and_a_dead_one_faults_only_its_
     try:
         watcher = StateWatcher(client, ['a', 'h'], qos_depth=10)
         watcher.wait_measured(60.0)
-        boards = children(node.proc.pid)
-        assert len(boards) == 2, f'one boards\' process per bus, got {boards}'
-        cmdlines = [Path(f'/proc/{p}/cmdline').read_bytes().split(b'\0') for p in boards]
-        assert all(b'tendon_actuator_driver.canbus.emulator_process' in c for c in cmdlines)
+        boards = boards_processes(node.proc.pid)
+        assert len(boards) == 2, f'one boards\' process per bus, got {child_pids(node.proc.pid)}'
         os.kill(boards[0], signal.SIGKILL)
         client.spin_until(lambda: any(watcher.last(n).faults for n in 'ah'), 20.0,
                           'an actuator of the killed boards\' process faulted')

@@ -275,23 +275,9 @@ class BoardsInTheirProcesses:
 
     @property
     def pids(self):
-        def children(pid):
-            out = []
-            for task in Path(f'/proc/{pid}/task').iterdir():
-                try:
-                    out += [int(x) for x in (task / 'children').read_text().split()]
-                except OSError:
-                    pass
-            return out
-        found = []
-        for node in children(os.getpid()):
-            for pid in children(node):
-                try:
-                    if b'emulator_process' in Path(f'/proc/{pid}/cmdline').read_bytes():
-                        found.append(pid)
-                except OSError:
-                    pass
-        return found
+        from tendon_actuator_driver.canbus.emulator_process import (boards_processes,
+                                                                    child_pids)
+        return [k for node in child_pids(os.getpid()) for k in boards_processes(node)]
 
     def stop(self):
         return None

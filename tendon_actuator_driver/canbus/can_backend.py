@@ -119,7 +119,8 @@ class CanBackend(Backend):
     :param bus_kwargs: extra keyword arguments for ``can.Bus`` (``serial``, ...).
     :param bus_factory: builds the bus instead of ``can.Bus`` (tests, wrappers).
     :param emulate: run an :class:`~tendon_actuator_driver.canbus.emulator.ActuatorBoardEmulator`
-        for the boards on a private virtual bus, opened and closed with this backend.
+        for the boards on a private virtual bus (or in a process of their own:
+        `emulator_process`), opened and closed with this backend.
     :param emulator_options: keyword arguments of the emulator (``seed``, ``params``...).
     :param emulator_process: emulate the boards in a process of their own
         (`emulator_process.EmulatorProcess`, over an `ipc_bus.IpcBus`), as the ``driver``

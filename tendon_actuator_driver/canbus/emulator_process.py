@@ -134,6 +134,33 @@ class EmulatorProcess:
         self.close()
 
 
+def child_pids(pid: int) -> List[int]:
+    """The process ids of the children of process `pid` (those of every thread; Linux)."""
+    out: List[int] = []
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            out += [int(x) for x in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def boards_processes(pid: int) -> List[int]:
+    """The emulated boards' processes that process `pid` (a driver node) started."""
+    found = []
+    for k in child_pids(pid):
+        try:
+            if __name__.encode() in Path(f"/proc/{k}/cmdline").read_bytes():
+                found.append(k)
+        except OSError:
+            pass
+    return found
+
+
 def child(fd: int, name: str) -> int:
     """Run the boards on socket `fd` until the other end closes or the parent is gone."""
     import socket

@@ -31,7 +31,7 @@ BUS_PARAMETERS = (
               "bus bit rate (bit/s); socketcan takes it from 'ip link' instead",
               10_000, 1_000_000),
     ParamSpec("can.emulate", False,
-              "emulate the boards on a private virtual bus: no hardware needed"),
+              "emulate the boards (a process per bus beside the node): no hardware needed"),
     ParamSpec("can.status_timeout", 0.0,
               "board status older than this latches a comms fault (s); "
               "0: 0.1, or 0.5 when emulating", 0.0, 10.0),

@@ -33,7 +33,7 @@ _BACKEND_LINES = {
         "  driver's can.* and <a>.node_id keys are accepted and ignored (one file, both)."),
     'can': (
         '  can.interface (socketcan, pcan, slcan, gs_usb, virtual, ...), can.channel,\n'
-        '  can.bitrate, can.emulate (true: emulated boards on a private virtual bus, no\n'
+        '  can.bitrate, can.emulate (true: emulated boards in a process per bus, no\n'
         "  hardware), <a>.node_id (board id 1-63); the sim's sim.* keys are ignored."),
 }
 
