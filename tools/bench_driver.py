@@ -4,7 +4,8 @@
 1. Jitter. For 1, 4 and 8 actuators, runs the driver's `ControlLoop` over the backend
    the `driver` executable builds (`canbus.parameters.from_parameters`) with emulated
    boards, in this process: the same loop thread, the same CAN I/O threads and the same
-   emulated boards as `driver -p can.emulate:=true`, without the ROS executor. Host mode
+   emulated boards as `driver -p can.emulate:=true` (which runs them in a process per
+   bus; here they share this one), without the ROS executor. Host mode
    (the loop closes the tension loop, a duty frame every cycle): one classic 1 Mbit/s bus
    holds 4 such actuators at 1 kHz (the bus budget refuses 8: 137 %), so 8 run on two
    buses of 4 (``can.buses``), each with its own I/O thread. Every actuator holds 80 N
