@@ -43,7 +43,8 @@ def wait_gone(pid: int, timeout: float = 20.0) -> bool:
 
 def test_frames_pass_whole_with_their_send_time_and_a_closed_end_carries_nothing():
     a_sock, b_sock = socket_pair()
-    a, b = IpcBus(a_sock), IpcBus(b_sock, fd=True)
+    a_rx = bytearray()
+    a, b = IpcBus(a_sock, rx=a_rx), IpcBus(b_sock, fd=True)
     sent = [can.Message(arbitration_id=0x123, data=b'\x01\x02\x03', is_extended_id=False),
             can.Message(arbitration_id=0x1ABCDE, data=b'', is_extended_id=True,
                         is_remote_frame=True, dlc=4),
@@ -62,11 +63,21 @@ def test_frames_pass_whole_with_their_send_time_and_a_closed_end_carries_nothing
             assert [getattr(g, k) for k in fields] == [getattr(m, k) for k in fields]
             assert before <= g.timestamp <= after
         assert b.recv(0.0) is None and b.protocol == can.CanProtocol.CAN_FD
+        # A receiver late by a second of eight boards' status at 500 Hz loses nothing,
+        # and its sender is not held up (a Unix datagram socket queues 10 frames here).
+        for k in range(4000):
+            b.send(can.Message(arbitration_id=0x100 + k % 8, data=k.to_bytes(4, 'little')),
+                   timeout=0.0)
+        assert [int.from_bytes(a.recv(1.0).data, 'little') for _ in range(4000)] == \
+            list(range(4000))
         b.send(sent[0])
+        b.send(sent[2])
         assert a.recv(1.0).arbitration_id == 0x123
-        # A bus shut down leaves the link to its owner (the driver reopens its bus on it).
+        # A bus shut down leaves the link to its owner (the driver reopens its bus on it),
+        # and the next one on that end goes on where it stopped.
         a.shutdown()
-        a = IpcBus(a_sock)
+        a = IpcBus(a_sock, rx=a_rx)
+        assert a.recv(1.0).data == bytes(range(64))
         a.send(sent[0])
         assert b.recv(1.0).data == b'\x01\x02\x03'
         a.shutdown()

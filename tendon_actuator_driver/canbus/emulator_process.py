@@ -59,6 +59,7 @@ class EmulatorProcess:
         self._sock: Any = None
         self._tmp: Optional[Path] = None
         self._log: List[Any] = []
+        self._rx = bytearray()
 
     @property
     def pid(self) -> Optional[int]:
@@ -83,6 +84,7 @@ class EmulatorProcess:
         finally:
             theirs.close()
         self._sock = mine
+        self._rx = bytearray()
         try:
             self.proc.stdin.write(pickle.dumps(config))
             self.proc.stdin.close()
@@ -101,7 +103,7 @@ class EmulatorProcess:
         """A new bus on the driver's end (each reopening of the driver's bus gets one)."""
         if self._sock is None:
             raise OSError("the emulated boards' process is not running")
-        return IpcBus(self._sock, channel=self.name, fd=self.fd)
+        return IpcBus(self._sock, channel=self.name, fd=self.fd, rx=self._rx)
 
     def close(self, timeout: float = 5.0) -> None:
         """End the link (the child takes what is on it, then exits); idempotent."""
