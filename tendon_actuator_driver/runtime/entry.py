@@ -58,7 +58,7 @@ _BACKEND_LINES = {
         '  and ignored (one file, both).'),
     'can': (
         '  can.interface (socketcan, pcan, slcan, gs_usb, virtual, ...), can.channel,\n'
-        '  can.bitrate, can.emulate (true: emulated boards on a private virtual bus, no\n'
+        '  can.bitrate, can.emulate (true: emulated boards in a process per bus, no\n'
         "  hardware), <a>.node_id (board id 1-63); the sim's sim.* keys are ignored.\n"
         '  On hardware the actuators stay disabled after activation until <a>/enable\n'
         '  (enable_on_activate defaults to false unless can.emulate is true).'),
