@@ -127,6 +127,8 @@ class CanBackend(Backend):
         follows it; a host-mode one sends status every control period.
     :param control_rate: the control loop's rate (Hz).
     :param setpoint_rate: most setpoint frames per second of a board-mode group (Hz).
+    :param clock: the monotonic clock (s) of every timeout; tests drive one of their own
+        and call `poll` instead of running the I/O thread (``open(thread=False)``).
     :raises ConfigurationError: among others when the worst-case bus load is above 100 %.
     """
 
@@ -158,6 +160,7 @@ class CanBackend(Backend):
         fd: bool = False,
         data_bitrate: Optional[int] = None,
         group_status: bool = False,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__(list(names))
         if status_timeout is None:
@@ -239,6 +242,7 @@ class CanBackend(Backend):
         self._bus_factory = bus_factory or self._make_bus
         self._emulator_options = dict(emulator_options or {})
         self.emulator: Any = None
+        self._clock = clock
 
         base = dict(DEFAULT_SETTINGS)
         if self.emulate:
@@ -296,8 +300,11 @@ class CanBackend(Backend):
         return can.Bus(channel=self.channel, interface=self.interface, ignore_config=True,
                        **kwargs)
 
-    def open(self) -> None:
-        """Open the bus (BusError if that fails) and start the I/O thread."""
+    def open(self, thread: bool = True) -> None:
+        """Open the bus (BusError if that fails) and start the I/O thread.
+
+        `thread` False: no I/O thread; the caller runs its work with `poll`.
+        """
         if self._opened:
             return
         if self.emulate:
@@ -314,9 +321,11 @@ class CanBackend(Backend):
                            f"{self.channel!r}: {e}") from e
         self._opened = True
         with self._lock:
-            self._install(bus, time.monotonic())
-        self._thread = threading.Thread(target=self._run, name="can_backend_io", daemon=True)
-        self._thread.start()
+            self._install(bus, self._clock())
+        if thread:
+            self._thread = threading.Thread(target=self._run, name="can_backend_io",
+                                            daemon=True)
+            self._thread.start()
 
     def close(self) -> None:
         """Command zero duty to every board, stop the I/O thread, release the bus."""
@@ -327,7 +336,7 @@ class CanBackend(Backend):
         with self._lock:
             off = np.zeros(self.n, dtype=bool)
             frames = self._schedule.frames(np.zeros(self.n), np.zeros(self.n), ~off, off,
-                                           time.monotonic(), force=True)
+                                           self._clock(), force=True)
         self._send(frames)
         self._stop.set()
         if self._thread is not None:
@@ -355,7 +364,7 @@ class CanBackend(Backend):
 
     def read(self) -> SensorSample:
         """Copy the latest status of every actuator; never waits for the bus."""
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             self._expire(now)
             acts = self._acts
@@ -390,7 +399,7 @@ class CanBackend(Backend):
         duty = np.broadcast_to(np.asarray(duty, dtype=float), (n,))
         duty_mode = np.broadcast_to(np.asarray(duty_mode, dtype=bool), (n,))
         enable = np.broadcast_to(np.asarray(enable, dtype=bool), (n,))
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             self._expire(now)
             for a in self._acts:
@@ -413,7 +422,7 @@ class CanBackend(Backend):
             changed = [k for k, v in wire.items() if a.settings.get(k) != v]
             a.settings.update(wire)
             if self._bus is not None and changed and a.identity is not None:
-                self._outbox += connection.push_config(a, time.monotonic(), changed)
+                self._outbox += connection.push_config(a, self._clock(), changed)
 
     def clear_faults(self, index: Optional[int] = None, timeout: float = 0.5) -> bool:
         """Ask the board(s) to clear latched device faults; wait for their answer.
@@ -422,7 +431,7 @@ class CanBackend(Backend):
         board addressed answered and reports no fault within `timeout` (s).
         """
         acts = self._acts if index is None else [self._acts[index]]
-        deadline = time.monotonic() + timeout
+        deadline = self._clock() + timeout
 
         def cleared(a: BoardLink) -> bool:
             # The ack's value says no fault is left, and so do the fault and status frames.
@@ -444,7 +453,7 @@ class CanBackend(Backend):
                         a.stats.clears_sent += 1
                         self._outbox.append(p.make_config(a.node_id, p.ConfigKey.CLEAR_FAULTS,
                                                           1.0))
-                left = deadline - time.monotonic()
+                left = deadline - self._clock()
                 if left <= 0:
                     return all(cleared(a) for a in acts)
                 if self._changed.wait_for(lambda: all(cleared(a) for a in acts),
@@ -480,7 +489,7 @@ class CanBackend(Backend):
 
     def diagnostics(self) -> List[Dict[str, str]]:
         """Per-actuator key/values for /diagnostics: link, counters, device faults."""
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             return [a.diagnostics(self._bus_stats, f"{self.interface} {self.channel}",
                                   self._bus_state, now) for a in self._acts]
@@ -587,55 +596,71 @@ class CanBackend(Backend):
         """Run the I/O thread: receive, supervise, configure, reopen."""
         poll = min(0.005, self.status_timeout / 4)
         while not self._stop.is_set():
-            now = time.monotonic()
-            bus = self._bus
-            if bus is None:
+            now = self._clock()
+            if self._bus is None:
                 if self._stop.wait(max(self._next_open - now, 0.0)):
                     break
-                try:
-                    bus = self._bus_factory()
-                except (can.CanError, OSError, ValueError) as e:
-                    now = time.monotonic()
-                    _LOG.error("cannot reopen CAN bus: %s; next try in %.2f s", e, self._delay)
-                    with self._lock:
-                        self._bus_stats.errors += 1
-                        self._bus_stats.last_error = f"reopen failed: {e}"
-                    self._next_open = now + self._delay
-                    self._delay = min(self._delay * 2.0, self.reconnect_max_delay)
-                    continue
-                with self._lock:
-                    self._install(bus, time.monotonic())
-                _LOG.info("CAN bus %s %s reopened", self.interface, self.channel)
+                self._reopen()
                 continue
-            try:
-                msg = bus.recv(timeout=poll)
-                handled = 0
-                while msg is not None:
-                    busoff = self._handle(msg)
-                    if busoff:
-                        raise can.CanOperationError("bus-off reported by an error frame")
-                    handled += 1
-                    msg = bus.recv(timeout=0.0) if handled < 256 else None
-                now = time.monotonic()
-                if handled < 256:
-                    self._last_poll = now  # the socket is drained: what is due has come
-                if now >= self._next_state_check:
-                    self._next_state_check = now + 0.05
-                    if bus.state == can.BusState.ERROR:
-                        raise can.CanOperationError("controller reports bus-off")
-                with self._lock:
-                    self._expire(now)
-                    self._outbox += connection.retry(self._acts, now, self.config_retry)
-                    frames, self._outbox = self._outbox, []
-                self._send(frames)
-                if self._failure is not None:
-                    raise can.CanOperationError(self._failure)
-            except can.CanError as e:
-                self._drop_bus(str(e), time.monotonic())
+            self.poll(poll)
+
+    def _reopen(self) -> None:
+        """Try to open the bus again; on failure, schedule the next try with back-off."""
+        try:
+            bus = self._bus_factory()
+        except (can.CanError, OSError, ValueError) as e:
+            now = self._clock()
+            _LOG.error("cannot reopen CAN bus: %s; next try in %.2f s", e, self._delay)
+            with self._lock:
+                self._bus_stats.errors += 1
+                self._bus_stats.last_error = f"reopen failed: {e}"
+            self._next_open = now + self._delay
+            self._delay = min(self._delay * 2.0, self.reconnect_max_delay)
+            return
+        with self._lock:
+            self._install(bus, self._clock())
+        _LOG.info("CAN bus %s %s reopened", self.interface, self.channel)
+
+    def poll(self, timeout: float = 0.0) -> None:
+        """One round of the I/O thread's work: receive, supervise, (re)configure.
+
+        Waits up to `timeout` (s) for the first frame. The I/O thread calls it in a loop;
+        a backend opened with ``thread=False`` is driven by calling it.
+        """
+        bus = self._bus
+        if bus is None:
+            return
+        try:
+            before = self._clock()
+            msg = bus.recv(timeout=timeout)
+            handled = 0
+            while msg is not None:
+                busoff = self._handle(msg)
+                if busoff:
+                    raise can.CanOperationError("bus-off reported by an error frame")
+                handled += 1
+                before = self._clock()
+                msg = bus.recv(timeout=0.0) if handled < 256 else None
+            now = self._clock()
+            if handled < 256:
+                self._last_poll = now  # the socket is drained: what is due has come
+            if now >= self._next_state_check:
+                self._next_state_check = now + 0.05
+                if bus.state == can.BusState.ERROR:
+                    raise can.CanOperationError("controller reports bus-off")
+            with self._lock:
+                self._expire(now)
+                self._outbox += connection.retry(self._acts, now, self.config_retry)
+                frames, self._outbox = self._outbox, []
+            self._send(frames)
+            if self._failure is not None:
+                raise can.CanOperationError(self._failure)
+        except can.CanError as e:
+            self._drop_bus(str(e), self._clock())
 
     def _handle(self, msg: can.Message) -> bool:
         """Consume one received frame; True if it reports bus-off."""
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             if msg.is_error_frame:
                 self._bus_stats.error_frames += 1
