@@ -265,13 +265,14 @@ def test_malformed_and_unknown_frames_are_ignored_and_counted(emulator, make_bac
     emulator.send_raw(0x183, bytes(8), is_extended_id=True)  # extended id
     emulator.send_raw(0x189, bytes(8))                       # a board we do not drive
     emulator.send_raw(0x101, bytes(8))                       # another master's command
-    wait_until(lambda: be.bus_stats().unknown == 4, what="4 unknown frames")
+    wait_until(lambda: be.bus_stats().unknown == 3, what="3 unknown frames")
+    assert be.bus_stats().driver_frames == 1  # a driver's frame: ours echoed, or another's
     s = be.read()
     assert s.valid.all()
     assert be.link_stats(2).status_lost == 5  # the garbled ones, from the counter
     assert sum(be.link_stats(i).malformed for i in range(4)) == 7
     d = be.diagnostics()[2]
-    assert d["malformed frames"] == "7" and d["unknown frames (bus)"] == "4"
+    assert d["malformed frames"] == "7" and d["unknown frames (bus)"] == "3"
 
 
 @pytest.mark.parametrize("boot_time", [0.0, 0.8])

@@ -50,10 +50,11 @@ import can
 import numpy as np
 
 from ..runtime.backend import Backend, SensorSample
-from . import board_reports, connection, protocol as p
-from .command_schedule import CommandSchedule
+from . import protocol as p
+from .command_schedule import CommandSchedule, Outgoing
 from .link import (BoardLink, BusStats, LINK_DOWN, LINK_TIMEOUT, LINK_UP,  # noqa: F401
                    LINK_WAITING, LinkStats)
+from .link_machine import HEARD, LinkMachine, SETUP_TIMEOUT
 from ..core.errors import BusError, ConfigurationError
 
 _LOG = logging.getLogger(__name__)
@@ -127,6 +128,9 @@ class CanBackend(Backend):
         follows it; a host-mode one sends status every control period.
     :param control_rate: the control loop's rate (Hz).
     :param setpoint_rate: most setpoint frames per second of a board-mode group (Hz).
+    :param setup_timeout: a board heard but not verified (identity, settings, read-back)
+        after this long faults its actuator (s); default `SETUP_TIMEOUT`, five times
+        that when emulating.
     :param clock: the monotonic clock (s) of every timeout; tests drive one of their own
         and call `poll` instead of running the I/O thread (``open(thread=False)``).
     :raises ConfigurationError: among others when the worst-case bus load is above 100 %.
@@ -160,6 +164,7 @@ class CanBackend(Backend):
         fd: bool = False,
         data_bitrate: Optional[int] = None,
         group_status: bool = False,
+        setup_timeout: Optional[float] = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__(list(names))
@@ -266,6 +271,11 @@ class CanBackend(Backend):
             self._by_group.setdefault(a.group, []).append(a)
         self._schedule = CommandSchedule(self._acts, self.setpoint_rate, fd=self.fd)
         self._last_poll = -math.inf
+        if setup_timeout is None:
+            setup_timeout = SETUP_TIMEOUT * (5.0 if self.emulate else 1.0)
+        self._machine = LinkMachine(self.status_timeout, self.config_retry, setup_timeout)
+        self._read_at: Optional[float] = None
+        self._stale_logged = -math.inf
 
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
@@ -336,8 +346,8 @@ class CanBackend(Backend):
         with self._lock:
             off = np.zeros(self.n, dtype=bool)
             frames = self._schedule.frames(np.zeros(self.n), np.zeros(self.n), ~off, off,
-                                           self._clock(), force=True)
-        self._send(frames)
+                                           self._clock(), lambda a: False, force=True)
+        self._send_commands(frames, self._clock())
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -349,7 +359,7 @@ class CanBackend(Backend):
         with self._lock:
             self._bus_state = "closed"
             for a in self._acts:
-                a.link = LINK_DOWN
+                self._machine.closed(a, self._clock())
         if self.emulator is not None:
             self.emulator.close()
 
@@ -366,9 +376,14 @@ class CanBackend(Backend):
         """Copy the latest status of every actuator; never waits for the bus."""
         now = self._clock()
         with self._lock:
-            self._expire(now)
+            self._tick(now)
+            self._read_at = now
             acts = self._acts
-            valid = np.array([a.link == LINK_UP and not a.latched for a in acts])
+            valid = np.array([a.state in HEARD and a.status is not None and not a.latched
+                              for a in acts])
+            lost = {a.index: a.turns_lost for a in acts if a.turns_lost}
+            for a in acts:
+                a.turns_lost = ""
             faults = np.array([a.fault_bits for a in acts], dtype=np.uint32)
             terms = None
             if any(a.location == p.BOARD for a in acts):
@@ -380,19 +395,22 @@ class CanBackend(Backend):
                                 device_faults=faults,
                                 multi_turn_angle=np.array([a.multi_turn for a in acts]),
                                 reading_time=np.array([a.last_rx for a in acts]),
-                                control_terms=terms)
+                                control_terms=terms, turns_lost=lost or None)
 
     def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
         """Send the duty of every actuator (host mode); timed-out ones get zero, disabled."""
         self.write_commands(np.zeros(self.n), duty, np.ones(self.n, dtype=bool), enable)
 
     def write_commands(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
-                       enable: np.ndarray) -> None:
-        """Send every group its command; timed-out actuators get disabled.
+                       enable: np.ndarray, computed_at: Optional[float] = None) -> None:
+        """Send every group its command; actuators not READY get disabled.
 
         A duty frame every call to a group of host-mode actuators, else a setpoint frame
         when it changed (at most `setpoint_rate` per second) and at least every
-        SETPOINT_KEEPALIVE.
+        SETPOINT_KEEPALIVE. `computed_at`: when the readings the command was computed
+        from were taken (this clock; default: the `read` before this call, if any, else
+        now). A frame that would leave
+        later than a board's watchdog after that goes disabled (`_send_commands`).
         """
         n = self.n
         tension = np.broadcast_to(np.asarray(tension, dtype=float), (n,))
@@ -400,16 +418,21 @@ class CanBackend(Backend):
         duty_mode = np.broadcast_to(np.asarray(duty_mode, dtype=bool), (n,))
         enable = np.broadcast_to(np.asarray(enable, dtype=bool), (n,))
         now = self._clock()
+        # A command comes from the readings of the read before it; a caller that writes
+        # without reading computed it now.
+        at = (computed_at if computed_at is not None else
+              self._read_at if self._read_at is not None else now)
+        self._read_at = None
+        m = self._machine
         with self._lock:
-            self._expire(now)
+            self._tick(now)
             for a in self._acts:
                 i = a.index
-                if a.latched and a.link == LINK_UP and (
-                        not enable[i] or (duty[i] == 0.0 if duty_mode[i] else tension[i] == 0.0)):
-                    a.latched = False
-                    _LOG.info("node %d: status back, link fault released", a.node_id)
-            frames = self._schedule.frames(tension, duty, duty_mode, enable, now)
-        self._send(frames)
+                m.commanded(a, not enable[i] or (duty[i] == 0.0 if duty_mode[i]
+                                                 else tension[i] == 0.0))
+            frames = self._schedule.frames(tension, duty, duty_mode, enable, now,
+                                           lambda a: m.may_enable(a, at))
+        self._send_commands(frames, at)
 
     def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
         """Change board settings of actuator `index` (SI units, keys of DEFAULT_SETTINGS).
@@ -421,8 +444,8 @@ class CanBackend(Backend):
             a = self._acts[index]
             changed = [k for k, v in wire.items() if a.settings.get(k) != v]
             a.settings.update(wire)
-            if self._bus is not None and changed and a.identity is not None:
-                self._outbox += connection.push_config(a, self._clock(), changed)
+            if self._bus is not None and changed:
+                self._outbox += self._machine.live_change(a, changed, self._clock())
 
     def clear_faults(self, index: Optional[int] = None, timeout: float = 0.5) -> bool:
         """Ask the board(s) to clear latched device faults; wait for their answer.
@@ -503,15 +526,35 @@ class CanBackend(Backend):
 
     def _send(self, frames: Sequence[p.CanFrame]) -> None:
         """Send frames; on a bus error, count it and have the I/O thread reopen the bus."""
+        self._send_commands([(f, None) for f in frames], math.inf)
+
+    @property
+    def command_max_age(self) -> float:
+        """The oldest a command may be when it leaves (s): the shortest board watchdog."""
+        key = int(p.ConfigKey.WATCHDOG_TIMEOUT_MS)
+        return min(a.settings.get(key, 100.0) for a in self._acts) / 1e3
+
+    def _send_commands(self, frames: Outgoing, computed_at: float) -> None:
+        """Send frames; one computed too long ago goes as its disabled stand-in.
+
+        The age is judged just before each ``bus.send``: a host stall anywhere in the
+        cycle (between read, compute, write and send) cannot put a command computed
+        before it on the bus after it. On a bus error, count it and have the I/O thread
+        reopen the bus.
+        """
         if not frames:
             return
+        stale = 0
         with self._tx_lock:
             bus = self._bus
             if bus is None:
                 self._bus_stats.tx_dropped += len(frames)
                 return
+            max_age = self.command_max_age
             try:
-                for f in frames:
+                for f, stand_in in frames:
+                    if stand_in is not None and self._clock() - computed_at > max_age:
+                        f, stale = stand_in(), stale + 1
                     bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data,
                                          is_extended_id=False, is_fd=f.fd,
                                          bitrate_switch=f.fd), timeout=self.send_timeout)
@@ -519,6 +562,16 @@ class CanBackend(Backend):
                 self._bus_stats.tx_errors += 1
                 if self._failure is None:
                     self._failure = f"send failed: {e}"
+        if stale:
+            now = self._clock()
+            with self._lock:
+                self._bus_stats.stale_commands += stale
+                self._schedule.forget()
+            if now - self._stale_logged > 1.0:
+                self._stale_logged = now
+                _LOG.warning("%d command frame(s) computed %.0f ms before they were due to "
+                             "leave (a host stall): sent disabled", stale,
+                             (now - computed_at) * 1e3)
 
     def _install(self, bus: can.BusABC, now: float) -> None:
         """Adopt a freshly opened bus (lock held): every board gets its configuration."""
@@ -532,34 +585,23 @@ class CanBackend(Backend):
         self._bus_state = "open"
         self._next_state_check = now
         for a in self._acts:
-            # A live link stays up: if its board does not answer on the new bus within
-            # the status timeout, it times out as after any other silence.
-            if a.link == LINK_DOWN:
-                a.link = LINK_WAITING
-            a.configured = False
-            self._outbox += connection.identify(a, now)
+            self._outbox += self._machine.bus_opened(a, now)
 
-    def _expire(self, now: float) -> None:
-        """Latch the link of every board whose status is overdue (lock held).
+    def _tick(self, now: float) -> None:
+        """Every link's timeouts and retries (lock held).
 
-        Overdue as the I/O thread last saw the bus: when this process was stalled (frozen,
+        A board is timed out by its last frame's receive time against the moment the I/O
+        thread last found the socket empty: when this process was stalled (frozen,
         descheduled) the frames that came meanwhile are still in the socket, and a board
         is not timed out for this host's silence. With no bus (failed, not reopened yet)
         no frame can be waiting: the boards time out by the clock.
         """
-        if self._bus is not None:
-            now = min(now, self._last_poll)
+        heard_until = min(now, self._last_poll) if self._bus is not None else now
         for a in self._acts:
-            if a.link == LINK_UP and now - a.last_rx > self.status_timeout:
-                a.link = LINK_TIMEOUT
-                a.latched = True
-                a.counter = None
-                a.stats.timeouts += 1
-                _LOG.warning("node %d: no status for %.0f ms, duty forced to zero",
-                             a.node_id, (now - a.last_rx) * 1e3)
+            self._outbox += self._machine.tick(a, now, heard_until)
 
     def _take_status(self, a: BoardLink, st: p.Status, now: float) -> None:
-        self._outbox += board_reports.on_status(a, st, now)
+        self._outbox += self._machine.on_frame(a, st, now)
         i = a.index
         self._load_cell_v[i] = st.load_cell_v
         self._hall_angle[i] = st.hall_angle
@@ -580,8 +622,7 @@ class CanBackend(Backend):
             self._bus_state = "reopening"
             self._outbox.clear()
             for a in self._acts:
-                if a.link == LINK_WAITING:
-                    a.link = LINK_DOWN
+                self._machine.bus_failed(a, now)
         self._next_open = now + self._delay
         self._delay = min(self._delay * 2.0, self.reconnect_max_delay)
 
@@ -643,20 +684,34 @@ class CanBackend(Backend):
                 msg = bus.recv(timeout=0.0) if handled < 256 else None
             now = self._clock()
             if handled < 256:
-                self._last_poll = now  # the socket is drained: what is due has come
+                # The socket was empty when the last recv began: every frame that came
+                # before that instant has been taken (a late thread does not move it on).
+                self._last_poll = before
             if now >= self._next_state_check:
                 self._next_state_check = now + 0.05
                 if bus.state == can.BusState.ERROR:
                     raise can.CanOperationError("controller reports bus-off")
             with self._lock:
-                self._expire(now)
-                self._outbox += connection.retry(self._acts, now, self.config_retry)
+                self._tick(now)
                 frames, self._outbox = self._outbox, []
             self._send(frames)
             if self._failure is not None:
                 raise can.CanOperationError(self._failure)
         except can.CanError as e:
             self._drop_bus(str(e), self._clock())
+
+    def _rx_time(self, msg: can.Message, now: float) -> float:
+        """When `msg` was received, on this backend's clock (s).
+
+        python-can stamps a frame on arrival (the kernel's receive time on socketcan, the
+        send time on virtual) in seconds since the epoch; a stamp missing, from the future
+        or from another time base (more than 10 s old) is taken as `now`.
+        """
+        ts = msg.timestamp
+        if not ts:
+            return now
+        rx = now - (time.time() - ts)
+        return rx if now - 10.0 < rx <= now else now
 
     def _handle(self, msg: can.Message) -> bool:
         """Consume one received frame; True if it reports bus-off."""
@@ -671,7 +726,10 @@ class CanBackend(Backend):
                 targets = self._by_group.get(found[1], [])
             elif kind in _FROM_BOARDS and found[1] in self._by_node:
                 targets = [self._by_node[found[1]]]
-            else:  # not ours, or a driver's frame (commands, CONFIG)
+            elif kind is not None and kind not in _FROM_BOARDS:
+                self._bus_stats.driver_frames += 1  # ours echoed, or another master's
+                return False
+            else:
                 targets = []
             if not targets:
                 self._bus_stats.unknown += 1
@@ -685,28 +743,19 @@ class CanBackend(Backend):
                 for a in targets:
                     a.stats.malformed += 1
                 return False
+            rx = self._rx_time(msg, now)
             a = targets[0]
             if isinstance(frame, p.StatusGroup):
                 for st in frame.statuses:
                     if st is not None and st.node_id in self._by_node:
-                        self._take_status(self._by_node[st.node_id], st, now)
+                        self._take_status(self._by_node[st.node_id], st, rx)
             elif isinstance(frame, p.Status):
                 if self.fd and not msg.is_fd and a.configured:
                     a.stats.classic_status += 1  # it should send FD: the budget is off
-                self._take_status(a, frame, now)
-            elif isinstance(frame, p.Fault):
-                board_reports.on_fault(a, frame)
-                self._changed.notify_all()
-            elif isinstance(frame, p.Heartbeat):
-                self._outbox += board_reports.on_heartbeat(a, frame, now)
-            elif isinstance(frame, p.ConfigAck):
-                self._outbox += connection.on_config_ack(a, frame, now)
-                self._changed.notify_all()
-            elif isinstance(frame, p.ControlTerms):
-                a.terms = frame
-                a.stats.control_frames += 1
-            elif isinstance(frame, p.Identity):
-                self._outbox += connection.on_identity(a, frame, now)
-                self._changed.notify_all()
+                self._take_status(a, frame, rx)
+            else:
+                self._outbox += self._machine.on_frame(a, frame, rx)
+                if isinstance(frame, (p.Fault, p.ConfigAck, p.Identity)):
+                    self._changed.notify_all()
             self._delay = self.reconnect_delay  # a board talks: the bus works
             return False

@@ -11,21 +11,25 @@ Pure bookkeeping, no I/O: the backend sends what `CommandSchedule.frames` return
 
 from __future__ import annotations
 
+from functools import partial
 import math
-from typing import Dict, List, Sequence
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from . import protocol as p
-from .link import BoardLink, LINK_UP
+from .link import BoardLink
+
+Outgoing = List[Tuple[p.CanFrame, Optional[Callable[[], p.CanFrame]]]]
+"""Command frames to send, each with what builds its stand-in should it leave too late:
+the same frame with every slot disabled at zero (None: it enables nothing)."""
 
 
 class CommandSchedule:
     """The command frames of the groups of `acts`: per group its counter and last setpoint.
 
-    :param acts: the backend's board links (their ``node_id``, ``index``, ``location``, and
-        ``link``, ``latched``, ``refused`` each cycle). A slot with no board goes out
-        disabled, as duty 0 (duty mode).
+    :param acts: the backend's board links (their ``node_id``, ``index`` and
+        ``location``). A slot with no board goes out disabled, as duty 0 (duty mode).
     :param setpoint_rate: most setpoint frames per second of a board-mode group (Hz).
     :param fd: an FD bus: SETPOINT_FD frames, one per FD group of sixteen.
     """
@@ -46,19 +50,24 @@ class CommandSchedule:
         self._sent: Dict[int, tuple] = {}
         self._sent_at: Dict[int, float] = {g: -math.inf for g in self.groups}
 
+    def forget(self) -> None:
+        """Send every group its next frame, due or not (what was sent is not known)."""
+        self._sent.clear()
+
     def frames(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
-               enable: np.ndarray, now: float, force: bool = False) -> List[p.CanFrame]:
+               enable: np.ndarray, now: float, may_enable: Callable[[BoardLink], bool],
+               force: bool = False) -> Outgoing:
         """Command frames of every group that is due one; `force`: of every group.
 
-        Sets each link's ``duty`` and ``enable`` to what is sent: an actuator whose link
-        is not up, latched or refused is sent zero, disabled, as is a non-finite command.
+        Sets each link's ``duty`` and ``enable`` to what is sent: an actuator that
+        `may_enable` refuses is sent zero, disabled, as is a non-finite command.
         """
         n = self._slots
         slots = {g: [[0.0] * n, [0.0] * n, [True] * n, [False] * n] for g in self.groups}
         every_cycle = set(self.host_groups)
         for a, (group, slot) in zip(self.acts, self._place):
             i = a.index
-            on = a.link == LINK_UP and not a.latched and not a.refused and bool(enable[i])
+            on = bool(enable[i]) and may_enable(a)
             dm = bool(duty_mode[i])
             d = float(duty[i]) if on and dm else 0.0
             t = float(tension[i]) if on and not dm else 0.0
@@ -69,11 +78,13 @@ class CommandSchedule:
             row[0][slot], row[1][slot], row[2][slot], row[3][slot] = t, d, dm, on
             if a.location == p.HOST and on:
                 every_cycle.add(group)
-        frames = []
+        frames: Outgoing = []
         for g in self.groups:
             t, d, dm, on = slots[g]
+            c = self.counter[g]
             if g in self.host_groups and all(dm) and not self.fd:  # v1: nothing on board
-                frame = p.make_duty_command(g, d, on, self.counter[g])
+                frame = p.make_duty_command(g, d, on, c)
+                stand_in = partial(p.make_duty_command, g, [0.0] * n, [False] * n, c)
             else:
                 content = (tuple(t), tuple(d), tuple(dm), tuple(on))
                 since = now - self._sent_at[g]
@@ -89,7 +100,8 @@ class CommandSchedule:
                 self._sent[g] = content
                 self._sent_at[g] = now
                 make = p.make_setpoint_fd if self.fd else p.make_setpoint_command
-                frame = make(g, t, d, dm, on, self.counter[g])
-            frames.append(frame)
+                frame = make(g, t, d, dm, on, c)
+                stand_in = partial(make, g, [0.0] * n, [0.0] * n, dm, [False] * n, c)
+            frames.append((frame, stand_in if any(on) else None))
             self.counter[g] = (self.counter[g] + 1) & 0xFF
         return frames

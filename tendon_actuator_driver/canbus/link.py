@@ -1,18 +1,47 @@
-"""The CAN backend's bookkeeping of each board's link: its state, counters and report."""
+"""The CAN backend's bookkeeping of each board's link: its state, counters and report.
+
+The rules that change a link's state are :mod:`.link_machine`'s; this is the data.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import enum
 import math
 from typing import Dict, Optional, Set
 
 from . import protocol as p
 
-# Link states of one actuator.
+# What `CanBackend.link_state` says of a link: whether its STATUS frames are coming.
 LINK_DOWN = "bus down"
 LINK_WAITING = "waiting for status"
 LINK_UP = "up"
 LINK_TIMEOUT = "timeout"
+
+
+class LinkState(enum.Enum):
+    """The state of one board's link (:mod:`.link_machine` has the rules)."""
+
+    DOWN = "bus down"
+    """The bus is not open."""
+    UNKNOWN = "unknown"
+    """The bus is open; the board has not been heard since."""
+    IDENTIFYING = "identifying"
+    """Heard; IDENTIFY sent, its IDENTITY awaited."""
+    CONFIGURING = "configuring"
+    """Identity and conventions right; every setting and a COMMIT sent, acks awaited."""
+    VERIFYING = "verifying"
+    """COMMIT accepted; every setting read back, the answers awaited."""
+    READY = "ready"
+    """Verified since it last appeared or reset: the only state that may be enabled."""
+    LOST = "lost"
+    """No STATUS for the status timeout: latched until the loop commands zero once."""
+    REFUSED = "refused"
+    """Wrong identity or conventions, a setting refused, or a wrong read-back."""
+
+
+_LINK_OF = {LinkState.DOWN: LINK_DOWN, LinkState.UNKNOWN: LINK_WAITING,
+            LinkState.LOST: LINK_TIMEOUT}
 
 
 @dataclass
@@ -35,6 +64,14 @@ class LinkStats:
     """Duty commands the board missed, from its heartbeat (wrapping at 65536)."""
     last_fault: int = 0
     """The latest nonzero fault bits the board reported."""
+    unsolicited_acks: int = 0
+    """CONFIG_ACKs for nothing asked (or answered already): ignored."""
+    unsolicited_identities: int = 0
+    """IDENTITY frames not asked for: a board announcing a (re)boot."""
+    turns_implausible: int = 0
+    """Turn counts that stepped more than the spool can turn between two readings."""
+    turns_lost: int = 0
+    """Times the length could not be carried on (the loop unreferences it)."""
     commits_refused: int = 0
     """COMMITs the board answered COMMIT_MISMATCH (a write of the batch was lost)."""
     clears_sent: int = 0
@@ -59,6 +96,12 @@ class BusStats:
     tx_errors: int = 0
     tx_dropped: int = 0
     """Frames not sent because the bus was down."""
+    stale_commands: int = 0
+    """Command frames computed longer ago than a board's watchdog when they were due to
+    leave (a host stall): sent disabled instead."""
+    driver_frames: int = 0
+    """Frames of a driver (commands, CONFIG) received: our own, echoed by interfaces such
+    as udp_multicast, or another master's."""
     last_error: str = ""
 
 
@@ -72,7 +115,7 @@ class BoardLink:
     slot: int
     settings: Dict[int, float]
     stats: LinkStats = field(default_factory=LinkStats)
-    link: str = LINK_DOWN
+    state: LinkState = LinkState.DOWN
     latched: bool = False
     last_rx: float = -math.inf
     counter: Optional[int] = None
@@ -96,17 +139,44 @@ class BoardLink:
     batch_full: bool = False
     reading: Set[int] = field(default_factory=set)
     """Keys whose read-back is awaited."""
+    refused_identity: Optional[p.Identity] = None
+    ready_since: float = math.inf
+    """When it became READY; commands computed before are sent disabled."""
+    setup_since: float = -math.inf
+    """When it was last heard outside READY (its setup timeout runs from there)."""
+    comms_fault: str = ""
+    """Why its actuator is faulted COMM_TIMEOUT while heard (not READY in time)."""
+    identified_at: float = -math.inf
+    """When the identity in effect was received."""
+    reset_at: float = -math.inf
+    """When its latest reset was counted."""
     turns_wire: Optional[int] = None
     turns: int = 0
-    multi_turn: float = math.nan
+    count: float = math.nan
+    """Its multi-turn angle (Hall counts) at the last good reading."""
+    count_rx: float = -math.inf
+    hall_ok: bool = False
+    trusted_gap_at: float = -math.inf
+    """The last reading whose turn count was taken across a gap too long to check."""
+    turns_lost: str = ""
+    """Why its length cannot be trusted, until the backend reports it."""
     terms: Optional[p.ControlTerms] = None
-    reset_seen: bool = False
-    """A reset was counted from the status flags; the heartbeat showing it is not another."""
+
+    @property
+    def link(self) -> str:
+        """Whether its STATUS frames come: LINK_DOWN, LINK_WAITING, LINK_UP, LINK_TIMEOUT."""
+        return _LINK_OF.get(self.state, LINK_UP)
+
+    @property
+    def multi_turn(self) -> float:
+        """The multi-turn spool angle it counted (rad); NaN without a good reading."""
+        return self.count * p.HALL_RAD_PER_COUNT if self.hall_ok else math.nan
 
     @property
     def fault_bits(self) -> int:
         """The faults this actuator reports to the loop: the board's and the driver's."""
-        return (self.faults | (int(p.DeviceFault.COMM_TIMEOUT) if self.latched else 0)
+        return (self.faults | (int(p.DeviceFault.COMM_TIMEOUT)
+                               if self.latched or self.comms_fault else 0)
                 | (int(p.DeviceFault.CONFIG_REFUSED) if self.refused else 0))
 
     def diagnostics(self, b: "BusStats", interface: str, bus_state: str,
@@ -117,11 +187,12 @@ class BoardLink:
         hb = self.heartbeat
         faults = self.fault_bits
         ident = self.identity
-        return {
+        out = {
             "can interface": interface,
             "can node id": str(self.node_id),
             "can bus": bus_state,
             "can link": self.link + (" (latched)" if self.latched else ""),
+            "link state": self.state.value,
             "status age (ms)": (f"{(now - self.last_rx) * 1e3:.1f}"
                                 if math.isfinite(self.last_rx) else "never"),
             "status frames": str(s.status_frames),
@@ -129,6 +200,11 @@ class BoardLink:
             "malformed frames": str(s.malformed),
             "classic status frames on FD bus": str(s.classic_status),
             "unknown frames (bus)": str(b.unknown),
+            "driver frames (bus)": str(b.driver_frames),
+            "stale commands (bus)": str(b.stale_commands),
+            "unsolicited acks": str(s.unsolicited_acks),
+            "unsolicited identities": str(s.unsolicited_identities),
+            "turn counts implausible": str(s.turns_implausible),
             "bus reconnects": str(b.reconnects),
             "bus errors": str(b.errors),
             "last bus error": b.last_error,
@@ -154,3 +230,6 @@ class BoardLink:
                                   .strip()),
             "fault frames": str(s.fault_frames),
         }
+        if self.comms_fault:  # the node shows it in the actuator's message
+            out["comms fault"] = self.comms_fault
+        return out

@@ -200,6 +200,7 @@ class MultiBusBackend(Backend):
                            multi_turn_angle=np.full(n, math.nan),
                            reading_time=np.full(n, -math.inf))
         terms: Optional[Dict[str, np.ndarray]] = None
+        lost: Dict[int, str] = {}
         with self._lock:
             unopened = set(self._unopened)
         for bus, be in self.buses.items():
@@ -212,12 +213,15 @@ class MultiBusBackend(Backend):
             for field in ("load_cell_v", "hall_angle", "motor_current", "valid",
                           "device_faults", "multi_turn_angle", "reading_time"):
                 getattr(out, field)[idx] = getattr(s, field)
+            for local, why in (s.turns_lost or {}).items():
+                lost[int(idx[local])] = why
             if s.control_terms is not None:
                 if terms is None:
                     terms = {k: np.zeros(n) for k in _TERMS}
                 for k in _TERMS:
                     terms[k][idx] = s.control_terms[k]
         out.control_terms = terms
+        out.turns_lost = lost or None
         return out
 
     def write(self, duty: np.ndarray, enable: np.ndarray) -> None:

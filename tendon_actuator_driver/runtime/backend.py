@@ -40,6 +40,9 @@ class SensorSample:
     control_terms: Optional[Dict[str, np.ndarray]] = None
     """The device's own controller terms (duty) by name: p, i, d, damping, ff; None when
     the device does not close the loop or does not report them."""
+    turns_lost: Optional[Dict[int, str]] = None
+    """Actuator index -> why the turns the device counted can no longer be trusted
+    (since the previous reading): the loop unreferences that length with the reason."""
 
 
 #: Set in `SensorSample.device_faults` by a backend that has lost touch with a device.

@@ -668,6 +668,8 @@ class ControlLoop(Procedures):
         """
         ob = self.observer
         n = self.n
+        for i, why in (sample.turns_lost or {}).items():
+            self._unreference(i, f'unreferenced: {why}; set a reference')
         multi = sample.multi_turn_angle if len(sample.multi_turn_angle) == n else None
         counted = (self._board & np.isfinite(multi)) if multi is not None else np.zeros(n, bool)
         rt = sample.reading_time if len(sample.reading_time) == n else None
