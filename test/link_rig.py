@@ -58,6 +58,8 @@ class Board:
     # What the driver has done since the board last booted or reappeared.
     identified: bool = False
     identity_at: float = -math.inf
+    unseen_reset: bool = False
+    """Its reset shows only in its next HEARTBEAT: verified again from then on."""
     lied: bool = False
     """It answered a read-back with a value it does not hold, since it booted."""
     read: Set[int] = field(default_factory=set)
@@ -273,6 +275,9 @@ class Rig:
                 continue
             if heartbeat:
                 self.emit(b.heartbeat(self.t))
+                if b.unseen_reset:
+                    b.unseen_reset = False
+                    b.forget()
             if status:
                 self.emit(b.status())
         self.backend.poll()
@@ -289,8 +294,19 @@ class Rig:
         b.silent = silent
 
     def reset(self, node_id: int, announce: bool = True) -> None:
-        """Board `node_id` reboots now; `announce`: its IDENTITY at boot is not lost."""
+        """Board `node_id` reboots now; `announce`: its IDENTITY at boot is not lost.
+
+        A board that restores its settings and whose IDENTITY at boot is lost drives on
+        the settings it restored, those the driver verified, until its next HEARTBEAT
+        shows the reset: nothing before can (``doc/can_protocol.md``, the driver's side).
+        """
         b = self.boards[node_id]
+        if b.restores and not announce:
+            kept = (b.identified, set(b.read), b.lied)
+            b.boot(self.t)
+            b.identified, b.read, b.lied = kept
+            b.unseen_reset = True
+            return
         b.boot(self.t)
         if announce and not b.silent:
             self.emit(b.identity())

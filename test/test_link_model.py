@@ -15,7 +15,7 @@ import os
 
 import can
 import pytest
-from hypothesis import HealthCheck, settings, strategies as st
+from hypothesis import HealthCheck, Phase, settings, strategies as st
 from hypothesis.stateful import (RuleBasedStateMachine, initialize, invariant, precondition,
                                  rule)
 
@@ -229,11 +229,11 @@ def test_issue22_a_late_reader_does_not_time_a_talking_board_out(rig):
 class LinkModel(RuleBasedStateMachine):
     """Random sequences of what a board, the bus and the host can do to the link."""
 
-    @initialize(host=st.booleans(), restores=st.booleans())
-    def start(self, host, restores):
+    @initialize(host=st.booleans())
+    def start(self, host):
         self.rig = Rig(locations=["host" if host else "board"])
         self.host = host
-        self.rig.boards[1].restores = restores
+        self.rig.run(0.02, duty_mode=host)
         self.offset = None
         self.unreferenced = False
 
@@ -253,16 +253,29 @@ class LinkModel(RuleBasedStateMachine):
             self.rig.step(heartbeat=False)
             self.rig.cycle(duty_mode=self.host)
 
-    @rule(announce=st.booleans(), status_first=st.booleans())
-    def reset(self, announce, status_first):
+    @rule(restores=st.booleans(), announce=st.booleans(), status_first=st.booleans(),
+          hall_error=st.booleans())
+    def reset(self, restores, announce, status_first, hall_error):
+        b = self.rig.boards[1]
+        b.restores = restores
         self.rig.reset(1, announce=announce)
         self.rig.step(status=status_first, heartbeat=not status_first)
+        if hall_error:
+            self.hall_error()
+        self.rig.run(0.01, duty_mode=self.host)
 
-    @rule(ms=st.integers(50, 400))
-    def silence(self, ms):
+    @rule(ms=st.integers(50, 300), swap=st.booleans())
+    def silence(self, ms, swap):
+        b = self.rig.boards[1]
         self.rig.silence(1)
         self.rig.run(ms / 1000, enable=False, duty_mode=self.host)
         self.rig.silence(1, False)
+        if swap:  # another board (or firmware) was plugged in meanwhile: it booted
+            b.conventions ^= 0x04
+            self.rig.reset(1, announce=False)
+        # The loop commands zero while the link is faulted, then drives again.
+        self.rig.run(0.01, enable=False, duty_mode=self.host)
+        self.rig.run(0.02, duty_mode=self.host)
 
     @rule(stall=st.floats(0.05, 3.0))
     def host_stall(self, stall):
@@ -320,5 +333,8 @@ class LinkModel(RuleBasedStateMachine):
 
 
 TestLinkModel = LinkModel.TestCase
-TestLinkModel.settings = settings(max_examples=int(os.environ.get("LINK_MODEL_EXAMPLES", 20)), stateful_step_count=12, deadline=None,
-                                  suppress_health_check=list(HealthCheck))
+TestLinkModel.settings = settings(
+    max_examples=int(os.environ.get("LINK_MODEL_EXAMPLES", 30)), stateful_step_count=10,
+    deadline=None, derandomize=not os.environ.get("LINK_MODEL_RANDOM"),
+    phases=[Phase.explicit, Phase.reuse, Phase.generate],  # no shrinking: CI time
+    suppress_health_check=list(HealthCheck))
