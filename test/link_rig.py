@@ -12,8 +12,10 @@ command frame that broke an invariant of the link.
 
 from __future__ import annotations
 
+import collections
 import itertools
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Set
 
@@ -54,6 +56,8 @@ class Board:
     base: int = 0
     """What the board's own count started from at boot (a whole number of turns)."""
     hall_error: bool = False
+    load_cell: int = 9175
+    """Its load-cell reading (counts): 0.70 V, 20 N on the sim's nominal load cell."""
     faults: int = 0
     # What the driver has done since the board last booted or reappeared.
     identified: bool = False
@@ -104,7 +108,7 @@ class Board:
         flags = p.StatusFlag.CONFIGURED if self.configured else 0
         if self.faults:
             flags |= p.StatusFlag.FAULT
-        f = p.make_status(self.node_id, 30000, c % HC, 0, int(flags), self.counter,
+        f = p.make_status(self.node_id, self.load_cell, c % HC, 0, int(flags), self.counter,
                           hall_error=self.hall_error, turns=(c // HC) & 0xFF)
         self.counter = (self.counter + 1) % p.STATUS_COUNTER_MODULO
         return f
@@ -160,6 +164,37 @@ class Board:
         return [p.make_config_ack(node, key, p.ConfigResult.OK, w.value)]
 
 
+class RigBus(can.BusABC):
+    """The driver's virtual bus, stamping each board frame with its emission time.
+
+    python-can stamps a frame with the wall clock when it is sent; the rig's clock is its
+    own, so each board frame is given the wall time that is as long ago as the rig's
+    clock says it was emitted (a frame sent before a stall was received before it).
+    """
+
+    def __init__(self, rig: "Rig", channel: str, **kwargs) -> None:
+        self.inner = can.Bus(channel=channel, interface="virtual", ignore_config=True,
+                             **kwargs)
+        self.rig = rig
+        super().__init__(channel=channel)
+
+    def send(self, msg, timeout=None):
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        msg = self.inner.recv(timeout=0.0)
+        if msg is not None:
+            found = p.classify(msg.arbitration_id)
+            if found is not None and found[0] not in (p.FrameKind.CONFIG, p.FrameKind.DUTY,
+                                                      p.FrameKind.SETPOINT):
+                msg.timestamp = time.time() - (self.rig.t - self.rig.emitted.popleft())
+        return msg, False
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
 @dataclass
 class Sent:
     """One command frame the driver sent, as the boards saw it."""
@@ -185,8 +220,10 @@ class Rig:
             b.boot(self.t)
             b.base = 0  # the driver's angle starts at the board's first count
         n = len(node_ids)
-        if bus_class is not None:  # the driver's bus, wrapped: bus_class(rig, channel)
-            backend["bus_factory"] = lambda: bus_class(self, self.channel)
+        bus_class = bus_class or RigBus  # the driver's bus: bus_class(rig, channel)
+        extra = backend.pop("bus_kwargs", {})
+        backend["bus_factory"] = lambda: bus_class(self, self.channel, **extra)
+        self.emitted: collections.deque = collections.deque()
         locations = list(locations or ["board"] * n)
         self.backend = CanBackend([f"a{k}" for k in node_ids], list(node_ids),
                                   interface="virtual", channel=self.channel,
@@ -210,6 +247,7 @@ class Rig:
 
     def emit(self, frame: p.CanFrame) -> None:
         """Put one board frame on the bus."""
+        self.emitted.append(self.t)
         self.bus.send(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
                                   is_extended_id=False))
 

@@ -13,13 +13,12 @@ clock of its own (`link_rig.Rig`), against adversarial boards written from
 import math
 import os
 
-import can
 import pytest
 from hypothesis import HealthCheck, Phase, settings, strategies as st
 from hypothesis.stateful import (RuleBasedStateMachine, initialize, invariant, precondition,
                                  rule)
 
-from link_rig import HC, Rig
+from link_rig import HC, Rig, RigBus
 from tendon_actuator_driver.canbus import protocol as p
 
 
@@ -188,31 +187,20 @@ def test_bug8_own_frames_echoed_back_are_not_unknown(rig):
 
 # ------------------------------------------------------------------ issue 22, item 4
 
-class LateBus(can.BusABC):
-    """A virtual bus whose reader is descheduled right after a recv found nothing."""
+class LateBus(RigBus):
+    """The rig's bus, whose reader is descheduled right after a recv found nothing."""
 
-    def __init__(self, rig: Rig, channel: str) -> None:
-        self.inner = can.Bus(channel=channel, interface="virtual", ignore_config=True)
-        self.rig = rig
-        self.late = 0.0
-        super().__init__(channel=channel)
-
-    def send(self, msg, timeout=None):
-        self.inner.send(msg, timeout)
+    late = 0.0
 
     def _recv_internal(self, timeout):
-        msg = self.inner.recv(timeout=0.0)
+        msg, filtered = super()._recv_internal(timeout)
         if msg is None and self.late:
             # Late by `late`: the boards kept talking meanwhile, the frames wait.
             self.rig.t += self.late
             self.late = 0.0
             for b in self.rig.boards.values():
                 self.rig.emit(b.status())
-        return msg, False
-
-    def shutdown(self):
-        self.inner.shutdown()
-        super().shutdown()
+        return msg, filtered
 
 
 def test_issue22_a_late_reader_does_not_time_a_talking_board_out(rig):
