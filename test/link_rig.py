@@ -17,7 +17,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Set
+from typing import Dict, List, Set
 
 import can
 
@@ -93,7 +93,7 @@ class Board:
 
     @property
     def count(self) -> int:
-        """The board's own multi-turn count (Hall counts) since boot."""
+        """Its own multi-turn angle since boot (Hall counts)."""
         return self.true_count - self.base
 
     @property

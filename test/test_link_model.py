@@ -15,8 +15,7 @@ import os
 
 import pytest
 from hypothesis import HealthCheck, Phase, settings, strategies as st
-from hypothesis.stateful import (RuleBasedStateMachine, initialize, invariant, precondition,
-                                 rule)
+from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
 from link_rig import HC, Rig, RigBus
 from tendon_actuator_driver.canbus import protocol as p

@@ -3,8 +3,9 @@
 The real control loop drives the real CanBackend over a virtual bus (`link_rig.Rig`, whose
 clock the backend follows), and a stall is injected at every point of a cycle: after the
 read, after the computation (before the write), and inside the write, between building
-the frames and sending them (the age is judged just before each ``bus.send``). In host and board mode, no frame computed before the stall
-may reach a board enabled after it (`Rig.violations`, from the frames the boards saw).
+the frames and sending them (the age is judged just before each ``bus.send``). In host
+and board mode, no frame computed before the stall may reach a board enabled after it
+(`Rig.violations`, from the frames the boards saw).
 """
 
 from dataclasses import replace

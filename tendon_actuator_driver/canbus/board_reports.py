@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Optional
 
 from . import protocol as p
 from .link import BoardLink

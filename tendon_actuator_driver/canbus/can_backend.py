@@ -14,27 +14,14 @@ the status timeouts, (re)sends the boards' configuration and reopens the bus wit
 after a bus error or bus-off. ``write()`` sends the duty frames itself, so a command leaves
 in the cycle that computed it.
 
-Faults and how this backend answers them:
-
-- no status from a board within ``status_timeout``: the actuator's link latches
-  ``timeout``: its readings are invalid, ``DeviceFault.COMM_TIMEOUT`` is set in its
-  ``device_faults`` and its duty is forced to zero with enable off. The latch releases
-  once status frames are back *and* the loop has commanded zero duty (or disable) once,
-  so a motor never restarts by itself at the duty it had when the link was lost;
-- status frames lost: counted from the gaps of their 8-bit counter;
-- a bus error (``can.CanError`` from send or receive), an error frame reporting bus-off,
-  or the interface reporting ``BusState.ERROR``: the bus is shut down and reopened after
-  ``reconnect_delay``, doubling up to ``reconnect_max_delay`` while it keeps failing;
-- frames with foreign identifiers are counted as unknown, frames with our identifiers but
-  invalid payloads (or FD frames on a classic bus) as malformed, and both are otherwise
-  ignored;
-- device faults (the board's fault frame) are reported in ``device_faults`` and in
-  :meth:`CanBackend.diagnostics`; :meth:`CanBackend.clear_faults` asks the board to clear
-  them;
-- configuration: every board's settings are sent, then committed, whenever the bus is
-  (re)opened, the board (re)appears after a timeout, or its status shows it lost its
-  configuration (a reset); until all are acknowledged they are sent again every
-  ``config_retry`` seconds. A board refuses to enable until configured.
+Each board's link (identity, configuration, read-back, timeouts, resets, turns) is one
+state machine, :mod:`.link_machine`: this backend feeds it every frame and sends what it
+answers. On a bus error (``can.CanError`` from send or receive, an error frame reporting
+bus-off, ``BusState.ERROR``) the bus is reopened after ``reconnect_delay``, doubling up to
+``reconnect_max_delay``. Frames with foreign identifiers are counted as unknown, a
+driver's (our own echoed, another master's) as driver frames, ours with invalid payloads
+as malformed; all are otherwise ignored. A command frame due to leave longer than a
+board's watchdog after the reading it was computed from goes disabled instead.
 """
 
 from __future__ import annotations
@@ -50,11 +37,11 @@ import can
 import numpy as np
 
 from ..runtime.backend import Backend, SensorSample
-from . import protocol as p
+from . import bus_checks, protocol as p
 from .command_schedule import CommandSchedule, Outgoing
 from .link import (BoardLink, BusStats, LINK_DOWN, LINK_TIMEOUT, LINK_UP,  # noqa: F401
                    LINK_WAITING, LinkStats)
-from .link_machine import HEARD, LinkMachine, SETUP_TIMEOUT
+from .link_machine import HEARD, LinkMachine, receive_time, SETUP_TIMEOUT
 from ..core.errors import BusError, ConfigurationError
 
 _LOG = logging.getLogger(__name__)
@@ -62,9 +49,7 @@ _LOG = logging.getLogger(__name__)
 #: Error class bit of a SocketCAN error frame's identifier: the controller went bus-off.
 CAN_ERR_BUSOFF = 0x040
 
-INTERFACES = ("socketcan", "pcan", "slcan", "gs_usb", "virtual", "kvaser", "vector",
-              "ixxat", "neovi", "usb2can", "socketcand", "udp_multicast")
-"""Interfaces known to work with classic CAN frames; any other python-can name is tried."""
+from .bus_checks import INTERFACES  # noqa: E402,F401 (its home was here)
 
 DEFAULT_SETTINGS: Dict[str, float] = {
     "watchdog_timeout": 0.1,
@@ -140,68 +125,28 @@ class CanBackend(Backend):
     board_control = True
 
     def __init__(
-        self,
-        names: Sequence[str],
-        node_ids: Sequence[int],
-        *,
-        interface: str = "socketcan",
-        channel: Any = "can0",
-        bitrate: Optional[int] = p.BITRATE,
-        status_timeout: Optional[float] = None,
-        reconnect_delay: float = 0.1,
-        reconnect_max_delay: float = 5.0,
-        config_retry: float = 0.1,
-        send_timeout: float = 0.002,
+        self, names: Sequence[str], node_ids: Sequence[int], *,
+        interface: str = "socketcan", channel: Any = "can0",
+        bitrate: Optional[int] = p.BITRATE, status_timeout: Optional[float] = None,
+        reconnect_delay: float = 0.1, reconnect_max_delay: float = 5.0,
+        config_retry: float = 0.1, send_timeout: float = 0.002,
         settings: Optional[Mapping[str, float]] = None,
         bus_kwargs: Optional[Mapping[str, Any]] = None,
-        bus_factory: Optional[BusFactory] = None,
-        emulate: bool = False,
+        bus_factory: Optional[BusFactory] = None, emulate: bool = False,
         emulator_options: Optional[Mapping[str, Any]] = None,
         locations: Optional[Sequence[str]] = None,
-        state_rates: Optional[Sequence[float]] = None,
-        control_rate: float = 1000.0,
-        setpoint_rate: float = p.SETPOINT_RATE,
-        fd: bool = False,
-        data_bitrate: Optional[int] = None,
-        group_status: bool = False,
-        setup_timeout: Optional[float] = None,
-        clock: Callable[[], float] = time.monotonic,
+        state_rates: Optional[Sequence[float]] = None, control_rate: float = 1000.0,
+        setpoint_rate: float = p.SETPOINT_RATE, fd: bool = False,
+        data_bitrate: Optional[int] = None, group_status: bool = False,
+        setup_timeout: Optional[float] = None, clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__(list(names))
         if status_timeout is None:
             status_timeout = EMULATED_TIMEOUT if emulate else 0.1
-        ids = [int(k) for k in node_ids]
-        if len(ids) != self.n:
-            raise ConfigurationError(
-                f"{self.n} actuators but {len(ids)} node ids: give one node id per actuator")
-        for k in ids:
-            try:
-                p.check_node_id(k)
-            except ValueError as e:
-                raise ConfigurationError(str(e)) from None
-        if len(set(ids)) != len(ids):
-            raise ConfigurationError(f"node ids must be distinct, got {ids}")
-        for name, value in (("status_timeout", status_timeout),
-                            ("reconnect_delay", reconnect_delay),
-                            ("reconnect_max_delay", reconnect_max_delay),
-                            ("config_retry", config_retry)):
-            if not (value > 0 and math.isfinite(value)):
-                raise ConfigurationError(f"{name} must be positive and finite, got {value}")
-        if reconnect_max_delay < reconnect_delay:
-            raise ConfigurationError("reconnect_max_delay must be at least reconnect_delay")
-        if not isinstance(interface, str) or not interface:
-            raise ConfigurationError(f"interface must be a python-can interface name, "
-                                     f"e.g. {', '.join(INTERFACES[:5])}")
-        locations = list(locations) if locations is not None else [p.HOST] * self.n
-        rates = (list(state_rates) if state_rates is not None else [control_rate] * self.n)
-        if len(locations) != self.n or len(rates) != self.n:
-            raise ConfigurationError("give one control location and state rate per actuator")
-        for loc in locations:
-            if loc not in p.CONTROL_LOCATIONS:
-                raise ConfigurationError(f"control location must be one of "
-                                         f"{', '.join(p.CONTROL_LOCATIONS)}, got {loc!r}")
-        if not (control_rate > 0 and setpoint_rate > 0):
-            raise ConfigurationError("control_rate and setpoint_rate must be positive")
+        ids, locations, rates = bus_checks.check_arguments(
+            self.n, node_ids, interface, locations, state_rates, control_rate, setpoint_rate,
+            status_timeout=status_timeout, reconnect_delay=reconnect_delay,
+            reconnect_max_delay=reconnect_max_delay, config_retry=config_retry)
         self.fd = bool(fd)
         self.data_bitrate = int(data_bitrate or p.FD_DATA_BITRATE) if self.fd else None
         if group_status and not self.fd:
@@ -222,17 +167,8 @@ class CanBackend(Backend):
             bitrate=float(bitrate or p.BITRATE), fd=self.fd,
             data_bitrate=float(self.data_bitrate or p.FD_DATA_BITRATE),
             group_status=self.group_status)
-        if self.budget.load > 1.0:
-            f = self.budget.frames_per_s
-            rates = f"{(bitrate or p.BITRATE) / 1e6:g} Mbit/s" + (
-                f" FD ({(self.data_bitrate or 0) / 1e6:g} Mbit/s data)" if self.fd else "")
-            raise ConfigurationError(
-                f"worst-case CAN bus load {self.budget.load:.0%} of {rates} is above 100 %: "
-                f"{self.budget.total_frames_per_s:.0f} frames/s ({f['status']:.0f} status, "
-                f"{f['duty'] + f['setpoint']:.0f} commands) for {self.n} actuators; lower "
-                f"their state_rate (in board mode the status follows it), move host-mode "
-                f"ones to control_location 'board', or put some on another bus "
-                f"(can.buses, <actuator>.bus)")
+        bus_checks.check_budget(self.budget, self.n, bitrate, self.data_bitrate if self.fd
+                                else None)
         self.node_ids = ids
         self.emulate = bool(emulate)
         self.interface = "virtual" if self.emulate else interface
@@ -700,19 +636,6 @@ class CanBackend(Backend):
         except can.CanError as e:
             self._drop_bus(str(e), self._clock())
 
-    def _rx_time(self, msg: can.Message, now: float) -> float:
-        """When `msg` was received, on this backend's clock (s).
-
-        python-can stamps a frame on arrival (the kernel's receive time on socketcan, the
-        send time on virtual) in seconds since the epoch; a stamp missing, from the future
-        or from another time base (more than 10 s old) is taken as `now`.
-        """
-        ts = msg.timestamp
-        if not ts:
-            return now
-        rx = now - (time.time() - ts)
-        return rx if now - 10.0 < rx <= now else now
-
     def _handle(self, msg: can.Message) -> bool:
         """Consume one received frame; True if it reports bus-off."""
         now = self._clock()
@@ -743,7 +666,7 @@ class CanBackend(Backend):
                 for a in targets:
                     a.stats.malformed += 1
                 return False
-            rx = self._rx_time(msg, now)
+            rx = receive_time(msg.timestamp, now, time.time())
             a = targets[0]
             if isinstance(frame, p.StatusGroup):
                 for st in frame.statuses:

@@ -373,6 +373,19 @@ TABLE[(S.DOWN, p.Status)] = _M._ignore_status  # no bus: a frame from a closed o
 TABLE[(S.REFUSED, p.ConfigAck)] = _M._ack_refused
 
 
+def receive_time(stamp: float, now: float, wall_now: float) -> float:
+    """When a frame stamped `stamp` (s since the epoch) was received, on the clock of `now`.
+
+    python-can stamps a frame on arrival (the kernel's receive time on socketcan, the send
+    time on virtual); `wall_now` is the epoch time at `now`. A stamp missing, from the
+    future or from another time base (more than 10 s old) is taken as `now`.
+    """
+    if not stamp:
+        return now
+    rx = now - (wall_now - stamp)
+    return rx if now - 10.0 < rx <= now else now
+
+
 def key_name(key: int) -> str:
     """The ConfigKey name of `key`, or its number."""
     try:
