@@ -63,7 +63,11 @@ class Board:
     identified: bool = False
     identity_at: float = -math.inf
     unseen_reset: bool = False
-    """Its reset shows only in its next HEARTBEAT: verified again from then on."""
+    """Its reset shows only in its next HEARTBEAT, if that one's uptime is below the one
+    before: verified again from then on."""
+    last_uptime: int = 0
+    boot_unheard: bool = False
+    """It booted since the driver last polled the bus: what it sent is not heard yet."""
     lied: bool = False
     """It answered a read-back with a value it does not hold, since it booted."""
     read: Set[int] = field(default_factory=set)
@@ -217,7 +221,7 @@ class Rig:
         self.channel = f"link_rig_{next(_channels)}"
         self.boards = {k: Board(k) for k in node_ids}
         for b in self.boards.values():
-            b.boot(self.t)
+            b.boot(self.t - 10.0)  # running for a while when the driver starts
             b.base = 0  # the driver's angle starts at the board's first count
         n = len(node_ids)
         bus_class = bus_class or RigBus  # the driver's bus: bus_class(rig, channel)
@@ -284,7 +288,9 @@ class Rig:
             self.sent.append(Sent(self.t, self.read_at, b.node_id, on, value, dm))
             if not on:
                 continue
-            if not b.genuine:
+            if b.boot_unheard:
+                pass  # sent before the driver could hear the boot: the board's own concern
+            elif not b.genuine:
                 self.violations.append(f"t={self.t:.3f}: node {b.node_id} enabled, but it "
                                        f"is not what the driver requires")
             elif not (b.identified and self.keys <= b.read):
@@ -312,13 +318,16 @@ class Rig:
             if b.silent:
                 continue
             if heartbeat:
+                uptime = int((self.t - b.boot_at) * 1e3)
                 self.emit(b.heartbeat(self.t))
-                if b.unseen_reset:
-                    b.unseen_reset = False
+                if b.unseen_reset and uptime < b.last_uptime:  # it shows the reset
                     b.forget()
+                b.unseen_reset, b.last_uptime = False, uptime
             if status:
                 self.emit(b.status())
         self.backend.poll()
+        for b in self.boards.values():
+            b.boot_unheard = False
         self.take()
 
     def silence(self, node_id: int, silent: bool = True) -> None:
@@ -335,10 +344,12 @@ class Rig:
         """Board `node_id` reboots now; `announce`: its IDENTITY at boot is not lost.
 
         A board that restores its settings and whose IDENTITY at boot is lost drives on
-        the settings it restored, those the driver verified, until its next HEARTBEAT
-        shows the reset: nothing before can (``doc/can_protocol.md``, the driver's side).
+        the settings it restored, those the driver verified, until a HEARTBEAT shows the
+        reset (its uptime below the one before): nothing else can (``doc/can_protocol.md``,
+        the driver's side).
         """
         b = self.boards[node_id]
+        b.boot_unheard = True
         if b.restores and not announce:
             kept = (b.identified, set(b.read), b.lied)
             b.boot(self.t)

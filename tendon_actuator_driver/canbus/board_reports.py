@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Tuple
 
 from . import protocol as p
 from .link import BoardLink
@@ -100,9 +101,9 @@ def reset_unseen(a: BoardLink, booted: float) -> None:
     carried (its count steps by whole turns); one that fell in a long gap was taken on the
     board's word, and is lost.
     """
-    if booted >= a.count_rx - 0.005:  # no reading since: the next one starts its count
-        a.turns_wire = None
-    elif a.trusted_gap_at >= booted - 0.005:
+    if booted >= a.count_rx - 0.005:  # no reading since (or too close to tell)
+        a.turns_wire = None  # the next one starts its count
+    if a.trusted_gap_at >= booted - 0.005:
         lose(a, "the board reset (heartbeat uptime went back) while no reading came: its "
                 "turns since are unknown")
 
@@ -125,8 +126,13 @@ def on_fault(a: BoardLink, f: p.Fault) -> None:
         a.stats.last_fault = f.active
 
 
-def take_heartbeat(a: BoardLink, hb: p.Heartbeat, rx: float) -> float:
-    """Take a heartbeat of board `a` received at `rx`; return when the board booted (s)."""
+def take_heartbeat(a: BoardLink, hb: p.Heartbeat, rx: float) -> Tuple[float, bool, bool]:
+    """Take a heartbeat of board `a` received at `rx`.
+
+    Returns when the board booted (s, from its uptime: late by the frame's latency),
+    whether this is its first heartbeat, and whether its uptime went back (it booted
+    since the previous one).
+    """
     prev = a.heartbeat
     a.stats.heartbeats += 1
     a.heartbeat = hb
@@ -134,4 +140,5 @@ def take_heartbeat(a: BoardLink, hb: p.Heartbeat, rx: float) -> float:
         a.stats.commands_lost_at_board += hb.cmd_lost
     elif prev is not None:
         a.stats.commands_lost_at_board += (hb.cmd_lost - prev.cmd_lost) & 0xFFFF
-    return rx - hb.uptime_ms / 1e3
+    return rx - hb.uptime_ms / 1e3, prev is None, prev is not None and (
+        hb.uptime_ms < prev.uptime_ms)

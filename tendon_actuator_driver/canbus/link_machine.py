@@ -50,8 +50,9 @@ CONFIGURED 0, shows that same reset (s)."""
 SETUP_TIMEOUT = 1.0
 """A heard board not READY after this long faults its actuator (s; 5 s when emulating)."""
 SAME_RESET = 0.005
-"""A boot time (from a heartbeat's uptime) within this long of a reset already counted,
-or before the board's identity was taken, is not a new reset (s): frame latency."""
+"""A boot time (from a heartbeat's uptime) within this long (or the status timeout, if
+longer) of a reset already counted, or of the board's identity, is not a new reset (s):
+the heartbeat's latency."""
 
 Frames = List[p.CanFrame]
 
@@ -248,12 +249,16 @@ class LinkMachine:
         return []
 
     def _heartbeat(self, a: BoardLink, hb: p.Heartbeat, now: float) -> Frames:
-        booted = board_reports.take_heartbeat(a, hb, now)
+        booted, first, back = board_reports.take_heartbeat(a, hb, now)
         # It booted after it told us who it is, and no reset since was counted: all that
-        # was verified before is void (its uptime went back, or its first heartbeat
-        # came after a reset that nothing else showed).
-        if (math.isfinite(a.identified_at) and booted > a.identified_at + SAME_RESET
-                and a.reset_at < booted - SAME_RESET):
+        # was verified is void. Its uptime going back proves a boot, verified before it
+        # unless its identity came after that boot; a first heartbeat's boot time is late
+        # by the frame's latency, and only a boot `slack` after the identity counts.
+        slack = max(SAME_RESET, self.status_timeout)
+        if math.isfinite(a.identified_at) and (
+                (back and a.identified_at < booted and a.reset_at < booted - SAME_RESET)
+                or (first and booted > a.identified_at + slack
+                    and a.reset_at < booted - slack)):
             board_reports.reset_unseen(a, booted)
             a.status = None  # its flags from before the reset tell nothing now
             a.identified_at = -math.inf
