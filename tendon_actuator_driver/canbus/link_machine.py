@@ -102,8 +102,8 @@ class LinkMachine:
             out += self._ask_identity(a, now)
         elif a.state in (S.CONFIGURING, S.VERIFYING) and (
                 now - a.config_sent_at > self.config_retry):
-            # Unanswered: lost frames, or a board that reset meanwhile. Either way the
-            # check starts again from its identity.
+            # Nothing answered for config_retry: lost frames, or a board that reset
+            # meanwhile. Either way the check starts again from its identity.
             out += self.enter(a, S.IDENTIFYING, now)
         elif a.state is S.READY and a.awaiting and now - a.config_sent_at > self.config_retry:
             out += self._push(a, now, a.awaiting - {int(p.ConfigKey.COMMIT)})
@@ -158,6 +158,7 @@ class LinkMachine:
         elif state is S.CONFIGURING:
             out += self._push(a, now)
         elif state is S.VERIFYING:
+            a.config_sent_at = now
             a.batch_full = False
             a.reading = set(a.settings)
             out += [p.make_config(a.node_id, k | p.READ_FLAG, 0.0) for k in sorted(a.reading)]
@@ -307,6 +308,8 @@ class LinkMachine:
 
     def _ack(self, a: BoardLink, ack: p.ConfigAck, now: float) -> Frames:
         key = ack.key
+        if key in a.awaiting or key & ~p.READ_FLAG in a.reading:
+            a.config_sent_at = now  # progress: the retry runs from the last answer
         if key == p.ConfigKey.CLEAR_FAULTS:
             a.clear_acked = True
             a.clear_left = int(ack.value) if math.isfinite(ack.value) else -1
