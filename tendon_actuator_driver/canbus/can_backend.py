@@ -14,27 +14,14 @@ the status timeouts, (re)sends the boards' configuration and reopens the bus wit
 after a bus error or bus-off. ``write()`` sends the duty frames itself, so a command leaves
 in the cycle that computed it.
 
-Faults and how this backend answers them:
-
-- no status from a board within ``status_timeout``: the actuator's link latches
-  ``timeout``: its readings are invalid, ``DeviceFault.COMM_TIMEOUT`` is set in its
-  ``device_faults`` and its duty is forced to zero with enable off. The latch releases
-  once status frames are back *and* the loop has commanded zero duty (or disable) once,
-  so a motor never restarts by itself at the duty it had when the link was lost;
-- status frames lost: counted from the gaps of their 8-bit counter;
-- a bus error (``can.CanError`` from send or receive), an error frame reporting bus-off,
-  or the interface reporting ``BusState.ERROR``: the bus is shut down and reopened after
-  ``reconnect_delay``, doubling up to ``reconnect_max_delay`` while it keeps failing;
-- frames with foreign identifiers are counted as unknown, frames with our identifiers but
-  invalid payloads (or FD frames on a classic bus) as malformed, and both are otherwise
-  ignored;
-- device faults (the board's fault frame) are reported in ``device_faults`` and in
-  :meth:`CanBackend.diagnostics`; :meth:`CanBackend.clear_faults` asks the board to clear
-  them;
-- configuration: every board's settings are sent, then committed, whenever the bus is
-  (re)opened, the board (re)appears after a timeout, or its status shows it lost its
-  configuration (a reset); until all are acknowledged they are sent again every
-  ``config_retry`` seconds. A board refuses to enable until configured.
+Each board's link (identity, configuration, read-back, timeouts, resets, turns) is one
+state machine, :mod:`.link_machine`: this backend feeds it every frame and sends what it
+answers. On a bus error (``can.CanError`` from send or receive, an error frame reporting
+bus-off, ``BusState.ERROR``) the bus is reopened after ``reconnect_delay``, doubling up to
+``reconnect_max_delay``. Frames with foreign identifiers are counted as unknown, a
+driver's (our own echoed, another master's) as driver frames, ours with invalid payloads
+as malformed; all are otherwise ignored. A command frame due to leave longer than a
+board's watchdog after the reading it was computed from goes disabled instead.
 """
 
 from __future__ import annotations
@@ -50,10 +37,11 @@ import can
 import numpy as np
 
 from ..runtime.backend import Backend, SensorSample
-from . import board_reports, connection, protocol as p
-from .command_schedule import CommandSchedule
+from . import bus_checks, protocol as p
+from .command_schedule import CommandSchedule, Outgoing
 from .link import (BoardLink, BusStats, LINK_DOWN, LINK_TIMEOUT, LINK_UP,  # noqa: F401
                    LINK_WAITING, LinkStats)
+from .link_machine import HEARD, LinkMachine, receive_time, SETUP_TIMEOUT
 from ..core.errors import BusError, ConfigurationError
 
 _LOG = logging.getLogger(__name__)
@@ -61,9 +49,7 @@ _LOG = logging.getLogger(__name__)
 #: Error class bit of a SocketCAN error frame's identifier: the controller went bus-off.
 CAN_ERR_BUSOFF = 0x040
 
-INTERFACES = ("socketcan", "pcan", "slcan", "gs_usb", "virtual", "kvaser", "vector",
-              "ixxat", "neovi", "usb2can", "socketcand", "udp_multicast")
-"""Interfaces known to work with classic CAN frames; any other python-can name is tried."""
+from .bus_checks import INTERFACES  # noqa: E402,F401 (its home was here)
 
 DEFAULT_SETTINGS: Dict[str, float] = {
     "watchdog_timeout": 0.1,
@@ -131,6 +117,11 @@ class CanBackend(Backend):
         follows it; a host-mode one sends status every control period.
     :param control_rate: the control loop's rate (Hz).
     :param setpoint_rate: most setpoint frames per second of a board-mode group (Hz).
+    :param setup_timeout: a board heard but not verified (identity, settings, read-back)
+        after this long faults its actuator (s); default `SETUP_TIMEOUT`, five times
+        that when emulating.
+    :param clock: the monotonic clock (s) of every timeout; tests drive one of their own
+        and call `poll` instead of running the I/O thread (``open(thread=False)``).
     :raises ConfigurationError: among others when the worst-case bus load is above 100 %.
     """
 
@@ -138,67 +129,29 @@ class CanBackend(Backend):
     board_control = True
 
     def __init__(
-        self,
-        names: Sequence[str],
-        node_ids: Sequence[int],
-        *,
-        interface: str = "socketcan",
-        channel: Any = "can0",
-        bitrate: Optional[int] = p.BITRATE,
-        status_timeout: Optional[float] = None,
-        reconnect_delay: float = 0.1,
-        reconnect_max_delay: float = 5.0,
-        config_retry: float = 0.1,
-        send_timeout: float = 0.002,
+        self, names: Sequence[str], node_ids: Sequence[int], *,
+        interface: str = "socketcan", channel: Any = "can0",
+        bitrate: Optional[int] = p.BITRATE, status_timeout: Optional[float] = None,
+        reconnect_delay: float = 0.1, reconnect_max_delay: float = 5.0,
+        config_retry: float = 0.1, send_timeout: float = 0.002,
         settings: Optional[Mapping[str, float]] = None,
         bus_kwargs: Optional[Mapping[str, Any]] = None,
-        bus_factory: Optional[BusFactory] = None,
-        emulate: bool = False,
+        bus_factory: Optional[BusFactory] = None, emulate: bool = False,
         emulator_options: Optional[Mapping[str, Any]] = None,
         emulator_process: bool = False,
         locations: Optional[Sequence[str]] = None,
-        state_rates: Optional[Sequence[float]] = None,
-        control_rate: float = 1000.0,
-        setpoint_rate: float = p.SETPOINT_RATE,
-        fd: bool = False,
-        data_bitrate: Optional[int] = None,
-        group_status: bool = False,
+        state_rates: Optional[Sequence[float]] = None, control_rate: float = 1000.0,
+        setpoint_rate: float = p.SETPOINT_RATE, fd: bool = False,
+        data_bitrate: Optional[int] = None, group_status: bool = False,
+        setup_timeout: Optional[float] = None, clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__(list(names))
         if status_timeout is None:
             status_timeout = EMULATED_TIMEOUT if emulate else 0.1
-        ids = [int(k) for k in node_ids]
-        if len(ids) != self.n:
-            raise ConfigurationError(
-                f"{self.n} actuators but {len(ids)} node ids: give one node id per actuator")
-        for k in ids:
-            try:
-                p.check_node_id(k)
-            except ValueError as e:
-                raise ConfigurationError(str(e)) from None
-        if len(set(ids)) != len(ids):
-            raise ConfigurationError(f"node ids must be distinct, got {ids}")
-        for name, value in (("status_timeout", status_timeout),
-                            ("reconnect_delay", reconnect_delay),
-                            ("reconnect_max_delay", reconnect_max_delay),
-                            ("config_retry", config_retry)):
-            if not (value > 0 and math.isfinite(value)):
-                raise ConfigurationError(f"{name} must be positive and finite, got {value}")
-        if reconnect_max_delay < reconnect_delay:
-            raise ConfigurationError("reconnect_max_delay must be at least reconnect_delay")
-        if not isinstance(interface, str) or not interface:
-            raise ConfigurationError(f"interface must be a python-can interface name, "
-                                     f"e.g. {', '.join(INTERFACES[:5])}")
-        locations = list(locations) if locations is not None else [p.HOST] * self.n
-        rates = (list(state_rates) if state_rates is not None else [control_rate] * self.n)
-        if len(locations) != self.n or len(rates) != self.n:
-            raise ConfigurationError("give one control location and state rate per actuator")
-        for loc in locations:
-            if loc not in p.CONTROL_LOCATIONS:
-                raise ConfigurationError(f"control location must be one of "
-                                         f"{', '.join(p.CONTROL_LOCATIONS)}, got {loc!r}")
-        if not (control_rate > 0 and setpoint_rate > 0):
-            raise ConfigurationError("control_rate and setpoint_rate must be positive")
+        ids, locations, rates = bus_checks.check_arguments(
+            self.n, node_ids, interface, locations, state_rates, control_rate, setpoint_rate,
+            status_timeout=status_timeout, reconnect_delay=reconnect_delay,
+            reconnect_max_delay=reconnect_max_delay, config_retry=config_retry)
         self.fd = bool(fd)
         self.data_bitrate = int(data_bitrate or p.FD_DATA_BITRATE) if self.fd else None
         if group_status and not self.fd:
@@ -219,17 +172,8 @@ class CanBackend(Backend):
             bitrate=float(bitrate or p.BITRATE), fd=self.fd,
             data_bitrate=float(self.data_bitrate or p.FD_DATA_BITRATE),
             group_status=self.group_status)
-        if self.budget.load > 1.0:
-            f = self.budget.frames_per_s
-            rates = f"{(bitrate or p.BITRATE) / 1e6:g} Mbit/s" + (
-                f" FD ({(self.data_bitrate or 0) / 1e6:g} Mbit/s data)" if self.fd else "")
-            raise ConfigurationError(
-                f"worst-case CAN bus load {self.budget.load:.0%} of {rates} is above 100 %: "
-                f"{self.budget.total_frames_per_s:.0f} frames/s ({f['status']:.0f} status, "
-                f"{f['duty'] + f['setpoint']:.0f} commands) for {self.n} actuators; lower "
-                f"their state_rate (in board mode the status follows it), move host-mode "
-                f"ones to control_location 'board', or put some on another bus "
-                f"(can.buses, <actuator>.bus)")
+        bus_checks.check_budget(self.budget, self.n, bitrate, self.data_bitrate if self.fd
+                                else None)
         self.node_ids = ids
         self.emulate = bool(emulate)
         self.emulator_process = self.emulate and bool(emulator_process)
@@ -246,6 +190,7 @@ class CanBackend(Backend):
         self._bus_factory = bus_factory or self._make_bus
         self._emulator_options = dict(emulator_options or {})
         self.emulator: Any = None
+        self._clock = clock
 
         base = dict(DEFAULT_SETTINGS)
         if self.emulate:
@@ -269,6 +214,11 @@ class CanBackend(Backend):
             self._by_group.setdefault(a.group, []).append(a)
         self._schedule = CommandSchedule(self._acts, self.setpoint_rate, fd=self.fd)
         self._last_poll = -math.inf
+        if setup_timeout is None:
+            setup_timeout = SETUP_TIMEOUT * (5.0 if self.emulate else 1.0)
+        self._machine = LinkMachine(self.status_timeout, self.config_retry, setup_timeout)
+        self._read_at: Optional[float] = None
+        self._stale_logged = -math.inf
 
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
@@ -305,8 +255,11 @@ class CanBackend(Backend):
         return can.Bus(channel=self.channel, interface=self.interface, ignore_config=True,
                        **kwargs)
 
-    def open(self) -> None:
-        """Open the bus (BusError if that fails) and start the I/O thread."""
+    def open(self, thread: bool = True) -> None:
+        """Open the bus (BusError if that fails) and start the I/O thread.
+
+        `thread` False: no I/O thread; the caller runs its work with `poll`.
+        """
         if self._opened:
             return
         try:
@@ -320,9 +273,11 @@ class CanBackend(Backend):
                            f"{self.channel!r}: {e}") from e
         self._opened = True
         with self._lock:
-            self._install(bus, time.monotonic())
-        self._thread = threading.Thread(target=self._run, name="can_backend_io", daemon=True)
-        self._thread.start()
+            self._install(bus, self._clock())
+        if thread:
+            self._thread = threading.Thread(target=self._run, name="can_backend_io",
+                                            daemon=True)
+            self._thread.start()
 
     def _start_emulator(self) -> None:
         if self.emulator_process:
@@ -344,8 +299,8 @@ class CanBackend(Backend):
         with self._lock:
             off = np.zeros(self.n, dtype=bool)
             frames = self._schedule.frames(np.zeros(self.n), np.zeros(self.n), ~off, off,
-                                           time.monotonic(), force=True)
-        self._send(frames)
+                                           self._clock(), lambda a: False, force=True)
+        self._send_commands(frames, self._clock())
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -357,7 +312,7 @@ class CanBackend(Backend):
         with self._lock:
             self._bus_state = "closed"
             for a in self._acts:
-                a.link = LINK_DOWN
+                self._machine.closed(a, self._clock())
         if self.emulator is not None:
             self.emulator.close()
 
@@ -372,11 +327,16 @@ class CanBackend(Backend):
 
     def read(self) -> SensorSample:
         """Copy the latest status of every actuator; never waits for the bus."""
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
-            self._expire(now)
+            self._tick(now)
+            self._read_at = now
             acts = self._acts
-            valid = np.array([a.link == LINK_UP and not a.latched for a in acts])
+            valid = np.array([a.state in HEARD and a.status is not None and not a.latched
+                              for a in acts])
+            lost = {a.index: a.turns_lost for a in acts if a.turns_lost}
+            for a in acts:
+                a.turns_lost = ""
             faults = np.array([a.fault_bits for a in acts], dtype=np.uint32)
             terms = None
             if any(a.location == p.BOARD for a in acts):
@@ -388,36 +348,44 @@ class CanBackend(Backend):
                                 device_faults=faults,
                                 multi_turn_angle=np.array([a.multi_turn for a in acts]),
                                 reading_time=np.array([a.last_rx for a in acts]),
-                                control_terms=terms)
+                                control_terms=terms, turns_lost=lost or None)
 
     def write(self, duty: np.ndarray, enable: np.ndarray) -> None:
         """Send the duty of every actuator (host mode); timed-out ones get zero, disabled."""
         self.write_commands(np.zeros(self.n), duty, np.ones(self.n, dtype=bool), enable)
 
     def write_commands(self, tension: np.ndarray, duty: np.ndarray, duty_mode: np.ndarray,
-                       enable: np.ndarray) -> None:
-        """Send every group its command; timed-out actuators get disabled.
+                       enable: np.ndarray, computed_at: Optional[float] = None) -> None:
+        """Send every group its command; actuators not READY get disabled.
 
         A duty frame every call to a group of host-mode actuators, else a setpoint frame
         when it changed (at most `setpoint_rate` per second) and at least every
-        SETPOINT_KEEPALIVE.
+        SETPOINT_KEEPALIVE. `computed_at`: when the readings the command was computed
+        from were taken (this clock; default: the `read` before this call, if any, else
+        now). A frame that would leave
+        later than a board's watchdog after that goes disabled (`_send_commands`).
         """
         n = self.n
         tension = np.broadcast_to(np.asarray(tension, dtype=float), (n,))
         duty = np.broadcast_to(np.asarray(duty, dtype=float), (n,))
         duty_mode = np.broadcast_to(np.asarray(duty_mode, dtype=bool), (n,))
         enable = np.broadcast_to(np.asarray(enable, dtype=bool), (n,))
-        now = time.monotonic()
+        now = self._clock()
+        # A command comes from the readings of the read before it; a caller that writes
+        # without reading computed it now.
+        at = (computed_at if computed_at is not None else
+              self._read_at if self._read_at is not None else now)
+        self._read_at = None
+        m = self._machine
         with self._lock:
-            self._expire(now)
+            self._tick(now)
             for a in self._acts:
                 i = a.index
-                if a.latched and a.link == LINK_UP and (
-                        not enable[i] or (duty[i] == 0.0 if duty_mode[i] else tension[i] == 0.0)):
-                    a.latched = False
-                    _LOG.info("node %d: status back, link fault released", a.node_id)
-            frames = self._schedule.frames(tension, duty, duty_mode, enable, now)
-        self._send(frames)
+                m.commanded(a, not enable[i] or (duty[i] == 0.0 if duty_mode[i]
+                                                 else tension[i] == 0.0))
+            frames = self._schedule.frames(tension, duty, duty_mode, enable, now,
+                                           lambda a: m.may_enable(a, at))
+        self._send_commands(frames, at)
 
     def configure_actuator(self, index: int, settings: Dict[str, float]) -> None:
         """Change board settings of actuator `index` (SI units, keys of DEFAULT_SETTINGS).
@@ -429,8 +397,8 @@ class CanBackend(Backend):
             a = self._acts[index]
             changed = [k for k, v in wire.items() if a.settings.get(k) != v]
             a.settings.update(wire)
-            if self._bus is not None and changed and a.identity is not None:
-                self._outbox += connection.push_config(a, time.monotonic(), changed)
+            if self._bus is not None and changed:
+                self._outbox += self._machine.live_change(a, changed, self._clock())
 
     def clear_faults(self, index: Optional[int] = None, timeout: float = 0.5) -> bool:
         """Ask the board(s) to clear latched device faults; wait for their answer.
@@ -439,7 +407,7 @@ class CanBackend(Backend):
         board addressed answered and reports no fault within `timeout` (s).
         """
         acts = self._acts if index is None else [self._acts[index]]
-        deadline = time.monotonic() + timeout
+        deadline = self._clock() + timeout
 
         def cleared(a: BoardLink) -> bool:
             # The ack's value says no fault is left, and so do the fault and status frames.
@@ -461,7 +429,7 @@ class CanBackend(Backend):
                         a.stats.clears_sent += 1
                         self._outbox.append(p.make_config(a.node_id, p.ConfigKey.CLEAR_FAULTS,
                                                           1.0))
-                left = deadline - time.monotonic()
+                left = deadline - self._clock()
                 if left <= 0:
                     return all(cleared(a) for a in acts)
                 if self._changed.wait_for(lambda: all(cleared(a) for a in acts),
@@ -497,7 +465,7 @@ class CanBackend(Backend):
 
     def diagnostics(self) -> List[Dict[str, str]]:
         """Per-actuator key/values for /diagnostics: link, counters, device faults."""
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             return [a.diagnostics(self._bus_stats, f"{self.interface} {self.channel}",
                                   self._bus_state, now) for a in self._acts]
@@ -511,15 +479,35 @@ class CanBackend(Backend):
 
     def _send(self, frames: Sequence[p.CanFrame]) -> None:
         """Send frames; on a bus error, count it and have the I/O thread reopen the bus."""
+        self._send_commands([(f, None) for f in frames], math.inf)
+
+    @property
+    def command_max_age(self) -> float:
+        """The oldest a command may be when it leaves (s): the shortest board watchdog."""
+        key = int(p.ConfigKey.WATCHDOG_TIMEOUT_MS)
+        return min(a.settings.get(key, 100.0) for a in self._acts) / 1e3
+
+    def _send_commands(self, frames: Outgoing, computed_at: float) -> None:
+        """Send frames; one computed too long ago goes as its disabled stand-in.
+
+        The age is judged just before each ``bus.send``: a host stall anywhere in the
+        cycle (between read, compute, write and send) cannot put a command computed
+        before it on the bus after it. On a bus error, count it and have the I/O thread
+        reopen the bus.
+        """
         if not frames:
             return
+        stale = 0
         with self._tx_lock:
             bus = self._bus
             if bus is None:
                 self._bus_stats.tx_dropped += len(frames)
                 return
+            max_age = self.command_max_age
             try:
-                for f in frames:
+                for f, stand_in in frames:
+                    if stand_in is not None and self._clock() - computed_at > max_age:
+                        f, stale = stand_in(), stale + 1
                     bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data,
                                          is_extended_id=False, is_fd=f.fd,
                                          bitrate_switch=f.fd), timeout=self.send_timeout)
@@ -527,6 +515,16 @@ class CanBackend(Backend):
                 self._bus_stats.tx_errors += 1
                 if self._failure is None:
                     self._failure = f"send failed: {e}"
+        if stale:
+            now = self._clock()
+            with self._lock:
+                self._bus_stats.stale_commands += stale
+                self._schedule.forget()
+            if now - self._stale_logged > 1.0:
+                self._stale_logged = now
+                _LOG.warning("%d command frame(s) computed %.0f ms before they were due to "
+                             "leave (a host stall): sent disabled", stale,
+                             (now - computed_at) * 1e3)
 
     def _install(self, bus: can.BusABC, now: float) -> None:
         """Adopt a freshly opened bus (lock held): every board gets its configuration."""
@@ -540,34 +538,23 @@ class CanBackend(Backend):
         self._bus_state = "open"
         self._next_state_check = now
         for a in self._acts:
-            # A live link stays up: if its board does not answer on the new bus within
-            # the status timeout, it times out as after any other silence.
-            if a.link == LINK_DOWN:
-                a.link = LINK_WAITING
-            a.configured = False
-            self._outbox += connection.identify(a, now)
+            self._outbox += self._machine.bus_opened(a, now)
 
-    def _expire(self, now: float) -> None:
-        """Latch the link of every board whose status is overdue (lock held).
+    def _tick(self, now: float) -> None:
+        """Every link's timeouts and retries (lock held).
 
-        Overdue as the I/O thread last saw the bus: when this process was stalled (frozen,
+        A board is timed out by its last frame's receive time against the moment the I/O
+        thread last found the socket empty: when this process was stalled (frozen,
         descheduled) the frames that came meanwhile are still in the socket, and a board
         is not timed out for this host's silence. With no bus (failed, not reopened yet)
         no frame can be waiting: the boards time out by the clock.
         """
-        if self._bus is not None:
-            now = min(now, self._last_poll)
+        heard_until = min(now, self._last_poll) if self._bus is not None else now
         for a in self._acts:
-            if a.link == LINK_UP and now - a.last_rx > self.status_timeout:
-                a.link = LINK_TIMEOUT
-                a.latched = True
-                a.counter = None
-                a.stats.timeouts += 1
-                _LOG.warning("node %d: no status for %.0f ms, duty forced to zero",
-                             a.node_id, (now - a.last_rx) * 1e3)
+            self._outbox += self._machine.tick(a, now, heard_until)
 
     def _take_status(self, a: BoardLink, st: p.Status, now: float) -> None:
-        self._outbox += board_reports.on_status(a, st, now)
+        self._outbox += self._machine.on_frame(a, st, now)
         i = a.index
         self._load_cell_v[i] = st.load_cell_v
         self._hall_angle[i] = st.hall_angle
@@ -588,8 +575,7 @@ class CanBackend(Backend):
             self._bus_state = "reopening"
             self._outbox.clear()
             for a in self._acts:
-                if a.link == LINK_WAITING:
-                    a.link = LINK_DOWN
+                self._machine.bus_failed(a, now)
         self._next_open = now + self._delay
         self._delay = min(self._delay * 2.0, self.reconnect_max_delay)
 
@@ -604,55 +590,72 @@ class CanBackend(Backend):
         """Run the I/O thread: receive, supervise, configure, reopen."""
         poll = min(0.005, self.status_timeout / 4)
         while not self._stop.is_set():
-            now = time.monotonic()
-            bus = self._bus
-            if bus is None:
+            now = self._clock()
+            if self._bus is None:
                 if self._stop.wait(max(self._next_open - now, 0.0)):
                     break
-                try:
-                    bus = self._bus_factory()
-                except (can.CanError, OSError, ValueError) as e:
-                    now = time.monotonic()
-                    _LOG.error("cannot reopen CAN bus: %s; next try in %.2f s", e, self._delay)
-                    with self._lock:
-                        self._bus_stats.errors += 1
-                        self._bus_stats.last_error = f"reopen failed: {e}"
-                    self._next_open = now + self._delay
-                    self._delay = min(self._delay * 2.0, self.reconnect_max_delay)
-                    continue
-                with self._lock:
-                    self._install(bus, time.monotonic())
-                _LOG.info("CAN bus %s %s reopened", self.interface, self.channel)
+                self._reopen()
                 continue
-            try:
-                msg = bus.recv(timeout=poll)
-                handled = 0
-                while msg is not None:
-                    busoff = self._handle(msg)
-                    if busoff:
-                        raise can.CanOperationError("bus-off reported by an error frame")
-                    handled += 1
-                    msg = bus.recv(timeout=0.0) if handled < 256 else None
-                now = time.monotonic()
-                if handled < 256:
-                    self._last_poll = now  # the socket is drained: what is due has come
-                if now >= self._next_state_check:
-                    self._next_state_check = now + 0.05
-                    if bus.state == can.BusState.ERROR:
-                        raise can.CanOperationError("controller reports bus-off")
-                with self._lock:
-                    self._expire(now)
-                    self._outbox += connection.retry(self._acts, now, self.config_retry)
-                    frames, self._outbox = self._outbox, []
-                self._send(frames)
-                if self._failure is not None:
-                    raise can.CanOperationError(self._failure)
-            except can.CanError as e:
-                self._drop_bus(str(e), time.monotonic())
+            self.poll(poll)
+
+    def _reopen(self) -> None:
+        """Try to open the bus again; on failure, schedule the next try with back-off."""
+        try:
+            bus = self._bus_factory()
+        except (can.CanError, OSError, ValueError) as e:
+            now = self._clock()
+            _LOG.error("cannot reopen CAN bus: %s; next try in %.2f s", e, self._delay)
+            with self._lock:
+                self._bus_stats.errors += 1
+                self._bus_stats.last_error = f"reopen failed: {e}"
+            self._next_open = now + self._delay
+            self._delay = min(self._delay * 2.0, self.reconnect_max_delay)
+            return
+        with self._lock:
+            self._install(bus, self._clock())
+        _LOG.info("CAN bus %s %s reopened", self.interface, self.channel)
+
+    def poll(self, timeout: float = 0.0) -> None:
+        """One round of the I/O thread's work: receive, supervise, (re)configure.
+
+        Waits up to `timeout` (s) for the first frame. The I/O thread calls it in a loop;
+        a backend opened with ``thread=False`` is driven by calling it.
+        """
+        bus = self._bus
+        if bus is None:
+            return
+        try:
+            before = self._clock()
+            msg = bus.recv(timeout=timeout)
+            handled = 0
+            while msg is not None:
+                busoff = self._handle(msg)
+                if busoff:
+                    raise can.CanOperationError("bus-off reported by an error frame")
+                handled += 1
+                before = self._clock()
+                msg = bus.recv(timeout=0.0) if handled < 256 else None
+            now = self._clock()
+            if handled < 256:
+                # The socket was empty when the last recv began: every frame that came
+                # before that instant has been taken (a late thread does not move it on).
+                self._last_poll = before
+            if now >= self._next_state_check:
+                self._next_state_check = now + 0.05
+                if bus.state == can.BusState.ERROR:
+                    raise can.CanOperationError("controller reports bus-off")
+            with self._lock:
+                self._tick(now)
+                frames, self._outbox = self._outbox, []
+            self._send(frames)
+            if self._failure is not None:
+                raise can.CanOperationError(self._failure)
+        except can.CanError as e:
+            self._drop_bus(str(e), self._clock())
 
     def _handle(self, msg: can.Message) -> bool:
         """Consume one received frame; True if it reports bus-off."""
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             if msg.is_error_frame:
                 self._bus_stats.error_frames += 1
@@ -663,7 +666,10 @@ class CanBackend(Backend):
                 targets = self._by_group.get(found[1], [])
             elif kind in _FROM_BOARDS and found[1] in self._by_node:
                 targets = [self._by_node[found[1]]]
-            else:  # not ours, or a driver's frame (commands, CONFIG)
+            elif kind is not None and kind not in _FROM_BOARDS:
+                self._bus_stats.driver_frames += 1  # ours echoed, or another master's
+                return False
+            else:
                 targets = []
             if not targets:
                 self._bus_stats.unknown += 1
@@ -677,28 +683,19 @@ class CanBackend(Backend):
                 for a in targets:
                     a.stats.malformed += 1
                 return False
+            rx = receive_time(msg.timestamp, now, time.time())
             a = targets[0]
             if isinstance(frame, p.StatusGroup):
                 for st in frame.statuses:
                     if st is not None and st.node_id in self._by_node:
-                        self._take_status(self._by_node[st.node_id], st, now)
+                        self._take_status(self._by_node[st.node_id], st, rx)
             elif isinstance(frame, p.Status):
                 if self.fd and not msg.is_fd and a.configured:
                     a.stats.classic_status += 1  # it should send FD: the budget is off
-                self._take_status(a, frame, now)
-            elif isinstance(frame, p.Fault):
-                board_reports.on_fault(a, frame)
-                self._changed.notify_all()
-            elif isinstance(frame, p.Heartbeat):
-                self._outbox += board_reports.on_heartbeat(a, frame, now)
-            elif isinstance(frame, p.ConfigAck):
-                self._outbox += connection.on_config_ack(a, frame, now)
-                self._changed.notify_all()
-            elif isinstance(frame, p.ControlTerms):
-                a.terms = frame
-                a.stats.control_frames += 1
-            elif isinstance(frame, p.Identity):
-                self._outbox += connection.on_identity(a, frame, now)
-                self._changed.notify_all()
+                self._take_status(a, frame, rx)
+            else:
+                self._outbox += self._machine.on_frame(a, frame, rx)
+                if isinstance(frame, (p.Fault, p.ConfigAck, p.Identity)):
+                    self._changed.notify_all()
             self._delay = self.reconnect_delay  # a board talks: the bus works
             return False
