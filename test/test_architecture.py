@@ -51,7 +51,7 @@ LONG_FILES: Dict[str, str] = {
     'tendon_actuator_driver/canbus/can_backend.py':
         'the bus (classic or FD), its I/O thread and the backend seam over it; the link '
         'bookkeeping (link.py), the command-frame schedule (command_schedule.py), the '
-        'connection check (connection.py), what board reports do to a link '
+        'link state machine (link_machine.py), what board reports do to a link '
         '(board_reports.py) and the node parameters (parameters.py) are out already',
     'tendon_actuator_driver/runtime/node.py':
         'the lifecycle node: transitions, parameters, publishers; its commands, services, '
