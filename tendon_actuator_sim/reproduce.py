@@ -25,7 +25,7 @@ import dataclasses
 import os
 import sys
 import time
-from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Callable, Dict, List, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -47,6 +47,16 @@ CLOSED_LOOP_STEP = 2.0    # s, paper section 4.3
 CLOSED_LOOP_END = 5.0     # s; steady state: mean over 4.5-5.0 s
 DELAY_LEVEL = 0.05        # response delay: first reaching 5 % of the steady tension
 TAUT_LEVEL = 3.0          # N measured: the node's sign that the tendon is taut
+
+
+class BenchHooks(Protocol):
+    """What a bench adds around the controller: a sensor path and an actuation path."""
+
+    def measure(self, y: np.ndarray) -> np.ndarray:
+        """The tension the controller sees, from the calibrated reading `y` (N)."""
+
+    def actuate(self, u: np.ndarray) -> np.ndarray:
+        """The duty the driver gets, from the controller's output `u`."""
 
 
 @dataclasses.dataclass
@@ -75,6 +85,7 @@ def run_bench(
     duty: Optional[Callable[[float], np.ndarray]] = None,
     spool_radius: float = 0.004,
     ks_slope: float = 0.0,
+    bench: Optional['BenchHooks'] = None,
 ) -> Record:
     """Run a batch of benches (one per entry of `slack`) for `duration` seconds.
 
@@ -111,7 +122,11 @@ def run_bench(
         taut |= newly
         if controller is not None:
             r = setpoint(t)
-            u = controller.update(r, y, observer.velocity, valid, DT)
+            if bench is not None:
+                u = bench.actuate(controller.update(r, bench.measure(y), observer.velocity,
+                                                    valid, DT))
+            else:
+                u = controller.update(r, y, observer.velocity, valid, DT)
         else:
             r = zeros
             u = duty(t)
