@@ -1,21 +1,25 @@
 """Why the paper's rise times are 450-800 ms: bench hypotheses tested against Tables 4-5.
 
-    python3 -m tendon_actuator_sim.paper_bench [--hypothesis NAME ...] [--seed 1]
-    python3 -m tendon_actuator_sim.reproduce --paper-bench    (the fitted hypothesis)
+    python3 -m tendon_actuator_sim.paper_bench [--hypothesis NAME ...] [--base BASE]
+                                               [--seed 1] [--grid]
 
 Our simulated bench rises in 21-222 ms (FF-PID) and 35-1007 ms (PID) where the paper's
 rises in 450-680 and 580-800 ms, FF-PID 50-150 ms faster except at 50 N. Each hypothesis
 below is something the paper's bench (Simulink Real-Time target, analog load cell, PWM
 into a current-mode driver, 24 V supply) could have had and ours lacks, expressed as a
 variant of the core plant and controller (plant parameters, the setpoint the controller
-is given, the measured tension it sees, the duty the driver gets). For each, a small grid
-over its one or two free parameters runs the paper's protocol (steps 50 ... 300 N at 2 s,
-steady state 4.5-5.0 s, PID and FF-PID with the paper's gains as `reproduce` runs them,
-one slack draw per setpoint shared by both) and keeps the grid point of least squares
-(rise residuals relative to the paper's, error residuals in points, as `table_fit`).
-A hypothesis FITS when every rise is within 25 % of the paper's, every error within 1
+is given, the tension it measures and the bench records, the duty the driver gets, the
+slack at the step, and for the '+gains' ones the PID gains). For each, a small grid over
+its free parameters runs the paper's protocol (steps 50 ... 300 N at 2 s, steady state
+4.5-5.0 s, PID and FF-PID sharing their feedback gains, one slack draw per setpoint
+shared by both) on a base bench (BASES: `table_fit`'s fitted gains and driver, or the
+paper's gains as `reproduce` runs them) and keeps the grid point of least squares (rise
+residuals relative to the paper's, error residuals in points, as `table_fit`). Rise and
+error are taken on the recorded tension (the load cell as the bench logs it). A
+hypothesis FITS when every rise is within 25 % of the paper's, every error within 1
 point, and the paper's finding holds: FF-PID rises faster than PID at 100-300 N and
-slower at 50 N. Prints each hypothesis's best point and its per-cell residuals.
+slower at 50 N. None does (doc/science.md, "The paper's rise times"); CLOSEST is the
+nearest point found. Prints each hypothesis's best point and its per-cell residuals.
 """
 
 from __future__ import annotations
@@ -223,13 +227,15 @@ class Cells:
     def fits(self) -> bool:
         """Every rise within 25 %, every error within 1 point, and the finding holds."""
         res = self.residuals()
-        return bool(all(np.all(np.abs(res[f'rise {n}']) <= RISE_TOLERANCE) and
-                         np.all(np.abs(res[f'sse {n}']) <= SSE_TOLERANCE) for n in NAMES)
-                    and self.finding())
+        within = all(np.all(np.abs(res[f'rise {n}']) <= RISE_TOLERANCE)
+                     and np.all(np.abs(res[f'sse {n}']) <= SSE_TOLERANCE) for n in NAMES)
+        return bool(within and self.finding())
 
 
-def base_bench(base: str = 'table-fit') -> Tuple[PlantParams, Tuple[ControllerGains,
-                                                                     ControllerGains]]:
+Controllers = Tuple[ControllerGains, ControllerGains]
+
+
+def base_bench(base: str = 'table-fit') -> Tuple[PlantParams, Controllers]:
     """The plant and the (PID, FF-PID) gains of `base`, one of BASES."""
     if base == 'reproduce':
         return PlantParams(), (PAPER_PID, PAPER_FF_PID)
@@ -265,21 +271,22 @@ def evaluate(variants: Sequence[Variant], seed: int = 1, base: str = 'table-fit'
     n = len(cols['gains'])
     tgt = np.tile(np.array(SETPOINTS), n // m)
     tau, rate = np.array(cols['tau']), np.array(cols['rate'])
+    ramped = np.isfinite(rate)
+    finite_rate = np.where(ramped, rate, 0.0)
 
     def setpoint(t: float) -> np.ndarray:
         s = t - CLOSED_LOOP_STEP
         if s < -1e-9:
             return 0.0 * tgt
         s = max(s, 0.0)
-        r = np.minimum(tgt, rate * s) if np.isfinite(rate).any() else tgt.copy()
-        r = np.where(np.isfinite(rate), r, tgt)
+        r = np.where(ramped, np.minimum(tgt, finite_rate * s), tgt)
         return r * np.where(tau > 0, -np.expm1(-s / np.maximum(tau, 1e-12)), 1.0)
 
     path = BenchPath(np.array(cols['mtau']), np.array(cols['hold']), np.array(cols['delay']),
                      np.array(cols['rtau']))
-    rec = run_bench(CLOSED_LOOP_END, cols['plant'], np.tile(slack_draw, n // m) * np.array(cols['slack']),
-                    seed + 1,
-                    gains=cols['gains'], setpoint=setpoint, bench=path)
+    slack = np.tile(slack_draw, n // m) * np.array(cols['slack'])
+    rec = run_bench(CLOSED_LOOP_END, cols['plant'], slack, seed + 1, gains=cols['gains'],
+                    setpoint=setpoint, bench=path)
     recorded = np.array(path.recorded)
     out = []
     for i in range(len(variants)):
