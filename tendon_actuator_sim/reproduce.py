@@ -85,7 +85,7 @@ def run_bench(
     duty: Optional[Callable[[float], np.ndarray]] = None,
     spool_radius: float = 0.004,
     ks_slope: float = 0.0,
-    bench: Optional['BenchHooks'] = None,
+    bench: Optional[BenchHooks] = None,
 ) -> Record:
     """Run a batch of benches (one per entry of `slack`) for `duration` seconds.
 
@@ -95,6 +95,8 @@ def run_bench(
     actuator would. Samples are taken at each sensor reading, before the step. Besides the
     observer as configured, a twin observer re-references its length to 0 when the
     measured tension first exceeds TAUT_LEVEL (what a node does on taut detection).
+    `bench` (closed loop only; default none) filters the measured tension before the
+    controller and the duty after it (`tendon_actuator_sim.paper_bench`'s hypotheses).
     """
     slack = np.asarray(slack, dtype=float)
     n = slack.size
