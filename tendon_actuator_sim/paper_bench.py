@@ -2,6 +2,7 @@
 
     python3 -m tendon_actuator_sim.paper_bench [--hypothesis NAME ...] [--base BASE]
                                                [--seed 1] [--grid]
+    python3 -m tendon_actuator_sim.paper_bench --joint   (seven unknowns at once)
 
 Our simulated bench rises in 21-222 ms (FF-PID) and 35-1007 ms (PID) where the paper's
 rises in 450-680 and 580-800 ms, FF-PID 50-150 ms faster except at 50 N. Each hypothesis
@@ -310,6 +311,41 @@ def search(h: Hypothesis, seed: int = 1, base: str = 'table-fit') -> Tuple[
     return points[best], cells[best], list(zip(points, cells))
 
 
+#: The joint search's unknowns, starting at CLOSEST (additive steps for the ones that
+#: may be 0, log-normal for the rest), on a taut start and the 'reproduce' base.
+JOINT_START = {'setpoint_tau': 0.2, 'record_tau': 0.0, 'kp': 0.0079, 'ki': 0.0045,
+               'kd': 0.00095, 'creep_compliance': 3e-6, 'routing_friction': 0.02}
+_JOINT_STEP = {'record_tau': 0.1, 'kd': 0.001, 'creep_compliance': 2e-5}
+
+
+def joint_search(seed: int = 1, rounds: int = 4, candidates: int = 50, log=print
+                 ) -> Tuple[Dict[str, float], Cells]:
+    """Random search (shrinking neighbourhood) over JOINT_START's seven unknowns."""
+    rng = np.random.default_rng(seed + 5)
+    h = Hypothesis('joint', 'taut start, filters, gains, creep, routing friction', ())
+
+    def variant(c: Dict[str, float]) -> Variant:
+        return h.variant(dict(c, slack_scale=0.0))
+
+    values = dict(JOINT_START)
+    best = evaluate([variant(values)], seed, 'reproduce')[0]
+    spread = 0.6
+    for r in range(rounds):
+        batch = []
+        for _ in range(candidates):
+            batch.append({k: (max(0.0, v + spread * _JOINT_STEP[k] * rng.standard_normal())
+                              if k in _JOINT_STEP else
+                              v * float(np.exp(spread * rng.standard_normal())))
+                          for k, v in values.items()})
+        cells = evaluate([variant(c) for c in batch], seed, 'reproduce')
+        i = min(range(candidates), key=lambda j: cells[j].cost())
+        if cells[i].cost() < best.cost():
+            values, best = batch[i], cells[i]
+        log(f'round {r + 1}: spread {spread:.2f}, best cost {best.cost():.3f}')
+        spread *= 0.6
+    return values, best
+
+
 def table(values: Dict[str, float], cells: Cells) -> str:
     """Markdown: each cell beside the paper's with its residual, and the verdict."""
     res = cells.residuals()
@@ -353,7 +389,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         'fitted gains and driver)')
     parser.add_argument('--grid', action='store_true',
                         help="also print every grid point's cost and rise ranges")
+    parser.add_argument('--joint', action='store_true',
+                        help='instead: a joint random search over JOINT_START (~2-3 min)')
     args = parser.parse_args(argv)
+    if args.joint:
+        values, cells = joint_search(args.seed)
+        print(table(values, cells))
+        return 0
     try:
         chosen = [hypothesis(n) for n in args.hypothesis] if args.hypothesis else HYPOTHESES
     except ValueError as exc:
