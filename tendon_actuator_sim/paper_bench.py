@@ -390,7 +390,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument('--grid', action='store_true',
                         help="also print every grid point's cost and rise ranges")
     parser.add_argument('--joint', action='store_true',
-                        help='instead: a joint random search over JOINT_START (~2-3 min)')
+                        help='instead: a joint random search over JOINT_START (~20 s)')
     args = parser.parse_args(argv)
     if args.joint:
         values, cells = joint_search(args.seed)
