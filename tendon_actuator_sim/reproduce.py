@@ -39,6 +39,10 @@ from tendon_actuator_driver.core.plant import Plant, PlantParams
 from tendon_actuator_driver.lab.report import PAPER_RISE_MS, PAPER_SSE_PCT
 
 DT = 1e-3
+#: Plant integration steps per control period in every figure-reporting simulation: the
+#: step at which halving it changes no reported figure by more than 0.1 point or 2 ms
+#: (doc/science.md; test/test_convergence.py).
+SIM_SUBSTEPS = 8
 SETPOINTS: Tuple[float, ...] = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0)
 
 OPEN_LOOP_STEP = 2.5      # s, paper section 4.2
@@ -75,6 +79,9 @@ def run_bench(
     duty: Optional[Callable[[float], np.ndarray]] = None,
     spool_radius: float = 0.004,
     ks_slope: float = 0.0,
+    controller: Optional[TensionController] = None,
+    on_step: Optional[Callable[[Plant, float], None]] = None,
+    substeps: Optional[int] = None,
 ) -> Record:
     """Run a batch of benches (one per entry of `slack`) for `duration` seconds.
 
@@ -84,14 +91,20 @@ def run_bench(
     actuator would. Samples are taken at each sensor reading, before the step. Besides the
     observer as configured, a twin observer re-references its length to 0 when the
     measured tension first exceeds TAUT_LEVEL (what a node does on taut detection).
+    `controller` (closed loop): run this controller instead of a new one of `gains`
+    (its state, the feedforward estimate included, carries over from a previous run);
+    `on_step(plant, t)` is called before each step (a drifting plant). `substeps`: the
+    plant's integration steps per control period (default SIM_SUBSTEPS).
     """
     slack = np.asarray(slack, dtype=float)
     n = slack.size
-    plant = Plant(n, params, dt=DT, seed=seed, slack=slack)
+    plant = Plant(n, params, dt=DT, seed=seed, slack=slack,
+                  substeps=SIM_SUBSTEPS if substeps is None else substeps)
     nominal = params if isinstance(params, PlantParams) else params[0]
     observer = LengthObserver(n, spool_radius=spool_radius, ks_slope=ks_slope)
     twin = LengthObserver(n, spool_radius=spool_radius, ks_slope=ks_slope)
-    controller = TensionController(n, list(gains)) if gains is not None else None
+    if controller is None and gains is not None:
+        controller = TensionController(n, list(gains))
     steps = int(round(duration / DT))
     shape = (steps, n)
     rec = Record(t=np.zeros(steps), **{f.name: np.zeros(shape)
@@ -124,6 +137,8 @@ def run_bench(
         rec.angle[k] = observer.cumulative_angle
         rec.load_displacement[k] = plant.load_displacement
         rec.taut_reference_length[k] = np.where(taut, twin.length, np.nan)
+        if on_step is not None:
+            on_step(plant, t)
         plant.step(u)
     return rec
 

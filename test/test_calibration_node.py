@@ -36,7 +36,7 @@ def check_default_sweep(client, w, hardware=False):
         # refuses to fit a corrupted step. On a host too loaded to keep 20 ms deadlines
         # for ~40 s (load 10 on 2 cores here) the premise of this test does not hold.
         pytest.skip(f'host too loaded for a real-time sweep: {r.message}')
-    assert r.success and r.adopted, r.message
+    assert r.adopted, r.message
     paper = [0.08, 0.16, 0.24, 0.32, 0.40, 0.48]
     if hardware and len(r.duty_steps) == 5 and 'would peak near' in r.message:
         # Emulated boards, once in a loaded CI run: the guard predicted 315 N for the
@@ -46,6 +46,9 @@ def check_default_sweep(client, w, hardware=False):
         print('the guard skipped the last step:', r.message)
         paper = paper[:5]
     assert list(r.duty_steps) == pytest.approx(paper)
+    # success: every planned step ran (issue 24); a skipped step is not one.
+    assert r.success == (len(paper) == 6), r.message
+    assert (r.steps_done, r.steps_planned) == (len(paper), 6)
     steady = list(r.steady_tension)
     assert all(b > a for a, b in zip(steady, steady[1:])), steady
     assert r.r_squared >= 0.99
@@ -86,7 +89,8 @@ def test_sweep_stops_below_a_low_max_tension_and_fits_what_it_has(node_process, 
     w = StateWatcher(client, ['a'])
     w.wait_measured()
     r, states = sweep(client, w, CalibrateFeedforward.Request(adopt=False))
-    assert r.success, r.message
+    # Stopped early: not a success (issue 24), though the steps it has are fitted.
+    assert not r.success and r.steps_done == len(r.duty_steps) and r.steps_planned == 6
     assert 'stopped after' in r.message and 'max_tension' in r.message, r.message
     assert 3 <= len(r.duty_steps) < 6 and max(r.steady_tension) < 160.0
     assert 1.0 / r.kff == pytest.approx(465.0, rel=0.2)

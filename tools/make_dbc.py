@@ -28,8 +28,9 @@ KEYS = [(1, 'WATCHDOG_TIMEOUT_MS'), (2, 'DUTY_LIMIT'), (3, 'CURRENT_LIMIT_A'),
         (16, 'KP'), (17, 'KI'), (18, 'KD'), (19, 'KFF'), (20, 'KV'), (21, 'D_FILTER_S'),
         (22, 'I_LIMIT'), (23, 'I_BAND_N'), (24, 'SETPOINT_RATE_N_S'),
         (25, 'LOAD_CELL_GAIN_N_V'), (26, 'LOAD_CELL_OFFSET_V'), (27, 'SPOOL_RADIUS_M'),
-        (28, 'KS_SLOPE'), (29, 'I_BAND_REL'), (32, 'SP_HOLD_MS'), (33, 'SP_ACTION'),
-        (34, 'SP_RAMP_N_S'),
+        (28, 'KS_SLOPE'), (29, 'I_BAND_REL'), (30, 'ADAPT_FF'), (31, 'ADAPT_RANGE'),
+        (32, 'SP_HOLD_MS'), (33, 'SP_ACTION'),
+        (34, 'SP_RAMP_N_S'), (35, 'ADAPT_RATE_PER_S'),
         (124, 'IDENTIFY'), (126, 'CLEAR_FAULTS'), (127, 'COMMIT')]
 RESULTS = [(0, 'OK'), (1, 'UNKNOWN_KEY'), (2, 'OUT_OF_RANGE'), (3, 'COMMIT_MISMATCH')]
 STATES = [(0, 'BOOT'), (1, 'UNCONFIGURED'), (2, 'READY'), (3, 'ENABLED'), (4, 'FAULT')]

@@ -2,6 +2,10 @@
 
     u = Kp*e + I + D + Kff*r - Kv*v,    e = r - y,    dI/dt = Ki*e
 
+With `adapt_ff` 1, Kff is the calibrated value times an online estimate (core/adaptation.py,
+bounded by `adapt_range` and `adapt_rate`), each change of which the integral gives up, so
+the output stays continuous; `kff_used` is the feedforward in effect.
+
 r: tension setpoint (N), y: measured tension (N), v: tendon velocity (m/s, positive when
 reeling in), u: duty (signed fraction). The paper's controller is the first four terms;
 `kv` adds damping on the spool's velocity from the Hall angle (0 leaves the paper's law).
@@ -32,6 +36,8 @@ from typing import Optional, Sequence, Union
 
 import numpy as np
 
+from .adaptation import FeedforwardAdapter
+
 
 @dataclass
 class ControllerGains:
@@ -58,6 +64,13 @@ class ControllerGains:
     band is i_band + i_band_rel * |r|, so the integral runs at full rate on the few per
     cent of error a wrong kff leaves at any tension, and still not while the tendon
     takes up slack or the tension rises (errors near r). 0: the band is i_band alone."""
+    adapt_ff: float = 0.0
+    """1: adapt the feedforward online (core/adaptation.py), kff is then the calibrated
+    value the estimate starts from and is bounded around; 0: kff as given."""
+    adapt_range: float = 0.5
+    """Bound of the adapted feedforward: within kff * (1 +- adapt_range) (fraction)."""
+    adapt_rate: float = 0.1
+    """Largest rate of change of the adapted feedforward (fraction of kff per second)."""
 
 
 #: The paper's PID as our simulated bench reproduces it (doc/science.md): Kp*465 N/duty
@@ -69,13 +82,16 @@ PAPER_PID = ControllerGains(kp=0.0052, ki=0.0045, kd=0.00095, kff=0.0, kv=0.0,
 #: 1/465 duty per N is what the default plant's 8-48 % sweep from slack gives.
 PAPER_FF_PID = ControllerGains(kp=0.0052, ki=0.0045, kd=0.00095, kff=1.0 / 465.0, kv=0.0,
                                d_filter=0.005, i_limit=1.0)
-#: Ours, the node's default: feedforward, tension feedback, velocity damping on the Hall
-#: angle's tendon velocity for a near-critically damped mode, and a softly separated,
-#: clamped integral for the friction's residual.
-TUNED = ControllerGains(kp=0.008, ki=0.03, kd=0.0, kff=1.0 / 465.0, kv=14.0,
-                        d_filter=0.01, i_limit=0.15, i_band=3.0)
+#: Ours, the node's default: feedforward adapted online (core/adaptation.py), tension
+#: feedback, velocity damping on the Hall angle's tendon velocity for a near-critically
+#: damped mode, and a softly separated, clamped integral for the friction's residual.
+#: Chosen by `robustness --grid` (doc/science.md, section 2) for the whole table.
+TUNED = ControllerGains(kp=0.02, ki=0.04, kd=0.0, kff=1.0 / 465.0, kv=19.0,
+                        d_filter=0.01, i_limit=0.3, i_band=3.0, adapt_ff=1.0)
 
-_GAIN_NAMES = tuple(f.name for f in fields(ControllerGains))
+GAIN_NAMES = tuple(f.name for f in fields(ControllerGains))
+"""The field names of ControllerGains."""
+_GAIN_NAMES = GAIN_NAMES
 #: Time constant (s) over which the part of a gain change the integral cannot absorb
 #: fades into the output: 0.3 duty then moves the duty by < 0.001 per 1 ms cycle.
 TRANSFER_TAU = 0.5
@@ -90,6 +106,10 @@ def _check_gains(values: dict) -> None:
             raise ValueError(f'{name} must be positive, got {value}')
         if name != 'i_band' and math.isinf(v):
             raise ValueError(f'{name} must be finite, got {value}')
+        if name == 'adapt_ff' and v not in (0.0, 1.0):
+            raise ValueError(f'adapt_ff must be 0 or 1, got {value}')
+        if name == 'adapt_range' and v >= 1.0:
+            raise ValueError(f'adapt_range must be below 1, got {value}')
 
 
 class TensionController:
@@ -133,6 +153,8 @@ class TensionController:
         self._last_v = z.copy()
         self._dt = None
         self._one = np.ones(n)
+        self.adapter = FeedforwardAdapter(n)
+        """The online feedforward estimate (used where adapt_ff is 1)."""
         self._derive()
 
     def _derive(self) -> None:
@@ -142,6 +164,9 @@ class TensionController:
         self._neg_i_limit = -self.i_limit
         # The separation band's setpoint part, skipped when no actuator has one.
         self._band_rel = bool(np.any(self.i_band_rel != 0.0))
+        self._adapting = bool(np.any(self.adapt_ff != 0.0))
+        self.adapter.ratio = np.clip(np.where(self.adapt_ff != 0.0, self.adapter.ratio, 1.0),
+                                     1.0 - self.adapt_range, 1.0 + self.adapt_range)
         self._dt = None  # and those that depend on dt too, at the next update
 
     def _derive_dt(self, dt: float) -> None:
@@ -169,18 +194,25 @@ class TensionController:
             old, new = self.duty_limit[j], float(changes['duty_limit'])
             sent = min(max(self._raw[j], -old), old)
             self.transfer[j] += min(max(sent, -new), new) - min(max(self._raw[j], -new), new)
-        before = (self.kp[j] * self._last_e[j] + self.kff[j] * self._last_r[j]
+        before = (self.kp[j] * self._last_e[j] + self.kff_used[j] * self._last_r[j]
                   - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
+        if 'kff' in changes and float(changes['kff']) != self.kff[j]:
+            self.adapter.seed(j)  # a new calibration: the estimate starts from it
         for name, value in changes.items():
             getattr(self, name)[j] = float(value)
         self._derive()
-        after = (self.kp[j] * self._last_e[j] + self.kff[j] * self._last_r[j]
+        after = (self.kp[j] * self._last_e[j] + self.kff_used[j] * self._last_r[j]
                  - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
         if self._enabled[j]:
             lim = self.i_limit[j]
             held = self.i_term[j] + before - after
             self.i_term[j] = min(max(held, -lim), lim)
             self.transfer[j] += held - self.i_term[j]
+
+    @property
+    def kff_used(self) -> np.ndarray:
+        """The feedforward in use (duty per N): kff, times the estimate where adapting."""
+        return self.kff * self.adapter.ratio if self._adapting else self.kff
 
     def update(
         self,
@@ -224,7 +256,7 @@ class TensionController:
         self._deriv = deriv
         self._y_prev = y.copy()
         self.p_term = self.kp * e
-        self.ff_term = self.kff * r
+        self.ff_term = self.kff * self.adapter.ratio * r if self._adapting else self.kff * r
         self.d_term = self.kd * deriv
         self.damping_term = self._neg_kv * v
         rest = self.p_term + self.ff_term
@@ -254,6 +286,8 @@ class TensionController:
                                  out=grow)
         self._raw = rest + self.i_term
         u = np.minimum(np.maximum(self._raw, self._neg_duty_limit), lim)
+        if self._adapting:
+            self._adapt(r, y, en, np.abs(self._raw) > lim, dt)
         if np.count_nonzero(en) < self.n:
             off = ~en
             u[off] = 0.0
@@ -266,6 +300,22 @@ class TensionController:
         self._last_v = v.copy()
         self.output = u
         return u.copy()
+
+    def _adapt(self, r: np.ndarray, y: np.ndarray, en: np.ndarray, saturated: np.ndarray,
+               dt: float) -> None:
+        """Update the feedforward estimate; the integral gives up what the feedforward takes.
+
+        The change of the feedforward term comes out of the integral (what its clamp cannot
+        take, out of the transfer term), so the output is continuous.
+        """
+        x = self.kff * r
+        target = self.ff_term + self.i_term + self.p_term
+        delta = self.adapter.update(x, target, r, y, en & (self.adapt_ff != 0.0), saturated,
+                                    self.adapt_range, self.adapt_rate, dt)
+        if np.count_nonzero(delta):
+            held = self.i_term - delta * x
+            self.i_term = np.clip(held, self._neg_i_limit, self.i_limit)
+            self.transfer += held - self.i_term
 
     def reset(self, mask: Optional[np.ndarray] = None) -> None:
         """Clear the state of the actuators in `mask` (all when None); gains are kept."""

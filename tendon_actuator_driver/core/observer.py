@@ -88,6 +88,11 @@ class LengthObserver:
         self._tiny = np.full(self.n, 1e-12)
 
     @property
+    def since_reading(self) -> np.ndarray:
+        """Time since each actuator's last valid reading, as of the last update (s)."""
+        return self._elapsed.copy()
+
+    @property
     def length(self) -> np.ndarray:
         """Observed tendon length Lt (m)."""
         phi = self.cumulative_angle

@@ -36,8 +36,10 @@ exactly for a duty held over the step, and the motor torque uses the current ave
 the step; the mechanics advance by semi-implicit (symplectic) Euler, with viscous
 friction implicit and Coulomb friction as an implicit velocity projection (the motor sticks
 when friction can stop it within the step), so it is stable at any dt far below the
-mode period and needs no substeps. doc/science.md gives the measured error against a
-10x finer step.
+mode period. Stable is not converged: where the spool sticks after a step depends on the
+step, and with little viscous friction that moves steady errors by up to a point at 1 ms
+(doc/science.md), so `substeps` integrates each dt in that many steps (the duty held, the
+sensors still read at dt); the simulations that report figures use SIM_SUBSTEPS.
 
 The spring's far end is fixed (the bench) unless the plant is built with `far_end=True`:
 then it moves with the robot, and each `step` is given that motion, the change of the
@@ -228,6 +230,7 @@ class Plant:
         seed: Optional[int] = None,
         slack: Union[np.ndarray, float, None] = None,
         far_end: bool = False,
+        substeps: int = 1,
     ) -> None:
         if n < 1:
             raise ValueError(f'n must be at least 1, got {n}')
@@ -241,8 +244,13 @@ class Plant:
                 raise ValueError(f'got {len(plist)} PlantParams for {n} actuators')
         for p in plist:
             _validate(p)
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f'substeps must be a positive integer, got {substeps}')
         self.n = int(n)
         self.dt = float(dt)
+        self.substeps = int(substeps)
+        """Integration steps per `dt` (the duty and the sensors stay at dt)."""
+        h = self.dt / self.substeps  # the integration step
         self.params: List[PlantParams] = plist
         self._rng = np.random.default_rng(seed)
         col = {f.name: _column(plist, f.name) for f in fields(PlantParams)
@@ -251,8 +259,8 @@ class Plant:
 
         # Derived constants, per actuator.
         inertia = col['rotor_inertia'] + col['gear_inertia']
-        damp = 1.0 + dt * col['viscous_friction'] / inertia
-        self._w_gain = dt / inertia / damp          # rad/s per N m of net torque
+        damp = 1.0 + h * col['viscous_friction'] / inertia
+        self._w_gain = h / inertia / damp          # rad/s per N m of net torque
         self._w_keep = 1.0 / damp                   # implicit viscous decay per step
         self._w_stop = self._w_gain * self._w_keep  # rad/s one step of friction takes off
         self._kt = col['kt']
@@ -263,12 +271,12 @@ class Plant:
         self._neg_v_over_r = -self._v_over_r
         self._emf_over_r = col['kt'] / col['winding_resistance']
         tau = col['current_lag']
-        self._i_decay = np.exp(-dt / tau)
-        self._i_avg = tau / dt * (1.0 - self._i_decay)   # mean of the decay over a step
+        self._i_decay = np.exp(-h / tau)
+        self._i_avg = tau / h * (1.0 - self._i_decay)   # mean of the decay over a step
         self._load_per_n = 1.0 / (col['gear_efficiency'] * col['gear_ratio'])
         self._tc0 = col['coulomb_friction']
         self._mu = col['routing_friction']
-        self._dt_over_ig = dt / col['gear_ratio']
+        self._dt_over_ig = h / col['gear_ratio']
         self._inv_ig = 1.0 / col['gear_ratio']
         self._r0 = col['spool_radius']
         self._a = col['radius_growth']
@@ -282,7 +290,7 @@ class Plant:
         self._c_tendon = col['tendon_damping']
         self._creep_f0 = col['creep_threshold']
         self._creep_c = col['creep_compliance']
-        self._creep_keep = np.exp(-dt / col['creep_time'])
+        self._creep_keep = np.exp(-h / col['creep_time'])
         self._lc_gain = col['load_cell_gain']
         self._lc_noise = col['load_cell_noise']
         self._hall_levels = np.exp2(col['hall_bits'])
@@ -400,10 +408,30 @@ class Plant:
         # reordered, which would change the last bit of the results.
         u = np.minimum(np.maximum(np.asarray(duty, dtype=float), self._neg_max_duty),
                        self._max_duty)
-        omega = self._omega
         tension0, phi0, i0 = self._tension, self._phi, self._i  # the state at step k
         self._k += 1
         tension, phi, current = self._rows[self._k % self._depth]  # step k + 1's row
+        if self.substeps == 1:
+            self._advance(u, tension0, phi0, i0, tension, phi, current)
+        else:
+            # Substeps: the duty held, the intermediate states in scratch arrays.
+            t0, p0, c0 = tension0.copy(), phi0.copy(), i0.copy()
+            for _ in range(self.substeps - 1):
+                t1, p1, c1 = np.empty(self.n), np.empty(self.n), np.empty(self.n)
+                self._advance(u, t0, p0, c0, t1, p1, c1)
+                t0, p0, c0 = t1, p1, c1
+            self._advance(u, t0, p0, c0, tension, phi, current)
+        self._tension, self._phi, self._i = tension, phi, current
+
+        self.t = self._k * self.dt
+        if self._k % _NOISE_BLOCK == 0:
+            self._refill_noise()
+
+    def _advance(self, u: np.ndarray, tension0: np.ndarray, phi0: np.ndarray,
+                 i0: np.ndarray, tension: np.ndarray, phi: np.ndarray,
+                 current: np.ndarray) -> None:
+        """One integration step from (tension0, phi0, i0) into (tension, phi, current)."""
+        omega = self._omega
         # Eq. 1 with the driver's voltage limit: R i + Kt w must stay within +-V.
         emf = self._emf_over_r * omega
         i_target = np.minimum(np.maximum(self._ki * u, self._neg_v_over_r - emf),
@@ -441,11 +469,6 @@ class Plant:
         # Taut: the force, never pushing; slack: none (NaN stays the slack case's 0 too).
         np.maximum(force, self._zero, out=tension)
         tension[~(stretch > self._zero)] = 0.0
-        self._tension, self._phi, self._i = tension, phi, current
-
-        self.t = self._k * self.dt
-        if self._k % _NOISE_BLOCK == 0:
-            self._refill_noise()
 
     def sensors(self) -> PlantSensors:
         """Return what the sensors report now: delayed by `latency`, with noise and offsets."""
@@ -523,6 +546,13 @@ class Plant:
     def hall_zero(self) -> np.ndarray:
         """Hall reading (before noise) at spool angle zero (rad)."""
         return self._hall_zero.copy()
+
+    def set_current_gain(self, current_gain: np.ndarray) -> None:
+        """Change each driver's gain (A per unit duty) from the next step on: a drift."""
+        gain = np.broadcast_to(np.asarray(current_gain, dtype=float), (self.n,))
+        if not np.all(gain > 0.0):
+            raise ValueError(f'current_gain must be positive, got {current_gain}')
+        self._ki = gain.copy()
 
     def tension_per_ampere(self) -> np.ndarray:
         """Return the static tension per ampere at the current radius, friction aside (N/A)."""

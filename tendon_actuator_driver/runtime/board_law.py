@@ -18,7 +18,7 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from ..core.controller import ControllerGains, TensionController
+from ..core.controller import ControllerGains, GAIN_NAMES, TensionController
 from ..core.observer import LengthObserver, TWO_PI
 
 #: Setpoint-watchdog states of a tension-mode actuator.
@@ -64,9 +64,7 @@ class BoardLaw:
     # ----------------------------------------------------------------- configuration
     def configure(self, index: int, values: Dict[str, float]) -> None:
         """Apply settings (names of protocol `SETTINGS`, SI units); gains bumplessly."""
-        gains = {k: v for k, v in values.items()
-                 if k in ('kp', 'ki', 'kd', 'kff', 'kv', 'd_filter', 'i_limit', 'i_band',
-                          'i_band_rel')}
+        gains = {k: v for k, v in values.items() if k in GAIN_NAMES}
         if 'duty_limit' in values:
             self.duty_limit[index] = float(values['duty_limit'])
             gains['duty_limit'] = max(float(values['duty_limit']), 1e-9)
@@ -124,6 +122,7 @@ class BoardLaw:
         mask = np.zeros(self.n, dtype=bool)
         mask[index] = True
         self.controller.reset(mask)
+        self.controller.adapter.seed(index)  # the estimate is in the board's RAM
         self.observer.reset(mask)
         self.tension_mode[index] = False
         self.enable[index] = False

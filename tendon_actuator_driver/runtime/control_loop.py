@@ -671,11 +671,12 @@ class ControlLoop(Procedures):
         multi = sample.multi_turn_angle if len(sample.multi_turn_angle) == n else None
         counted = (self._board & np.isfinite(multi)) if multi is not None else np.zeros(n, bool)
         rt = sample.reading_time if len(sample.reading_time) == n else None
-        if rt is None:
-            ob.update(sample.hall_angle, ok, dt, multi_turn=multi, counted=counted)
-            return
-        fresh = ok & (rt != self._reading_time)
-        gap = rt - self._reading_time
+        if rt is None:  # no reading times: the gap is the loop's time since a valid one
+            fresh = ok
+            gap = np.where(ob.initialised, ob.since_reading + dt, math.nan)
+        else:
+            fresh = ok & (rt != self._reading_time)
+            gap = rt - self._reading_time
         with np.errstate(invalid='ignore'):
             reach = (MAX_SPOOL_SPEED + np.abs(ob.angular_velocity)) * gap
             too_long = fresh & ~counted & ob.initialised & np.isfinite(gap) & (reach >= math.pi)
@@ -687,7 +688,8 @@ class ControlLoop(Procedures):
             speed = np.abs(ob.cumulative_angle - before) / np.maximum(gap, self.period)
             too_fast = fresh & ~too_long & ~counted & np.isfinite(gap) & (
                 speed > MAX_SPOOL_SPEED)
-        self._reading_time = np.where(fresh, rt, self._reading_time)
+        if rt is not None:
+            self._reading_time = np.where(fresh, rt, self._reading_time)
         for i in np.flatnonzero(too_long | too_fast):
             i = int(i)
             if too_long[i]:

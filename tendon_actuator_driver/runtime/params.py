@@ -50,6 +50,15 @@ ACTUATOR_PARAMS = (
     _spec('i_band', TUNED.i_band,
           'integral separation: the integral rate falls off for errors beyond this (N)',
           (0.1, 1.0e6)),
+    _spec('adapt_ff', bool(TUNED.adapt_ff),
+          'adapt the feedforward online while tension-controlled and taut (kff is then the '
+          'calibrated value it starts from; doc/science.md)'),
+    _spec('adapt_range', TUNED.adapt_range,
+          'the adapted feedforward stays within kff * (1 +- adapt_range) (fraction)',
+          (0.0, 0.9)),
+    _spec('adapt_rate', TUNED.adapt_rate,
+          'largest rate of change of the adapted feedforward (fraction of kff per s)',
+          (0.0, 10.0)),
     _spec('max_tension', 300.0, 'largest tension setpoint accepted (N)',
           (0.0, HARDWARE_MAX_TENSION)),
     _spec('tension_fault_margin', 20.0,
@@ -98,7 +107,8 @@ ACTUATOR_PARAMS = (
 )
 
 SPECS: Dict[str, ParamSpec] = {s.name: s for s in ACTUATOR_PARAMS}
-GAIN_NAMES = ('kp', 'ki', 'kd', 'kff', 'kv', 'd_filter', 'i_limit', 'i_band')
+GAIN_NAMES = ('kp', 'ki', 'kd', 'kff', 'kv', 'd_filter', 'i_limit', 'i_band', 'adapt_ff',
+              'adapt_range', 'adapt_rate')
 
 
 def check_value(name: str, value: Value) -> Optional[str]:

@@ -314,13 +314,14 @@ class ActuatorServices:
         steady = guard.tensions
         response.duty_steps = list(guard.duties)
         response.steady_tension = list(steady)
+        response.steps_done, response.steps_planned = len(steady), len(duties)
         note = f'; sweep stopped after {len(steady)} steps: {stopped}' if stopped else ''
         try:
             fit = fit_feedforward(np.array(guard.duties), np.array(steady))
         except (ValueError, np.linalg.LinAlgError) as e:
             response.message = f'no fit: {e}{note}; actuator disabled, enable to drive'
             return response
-        response.success = True
+        response.success = not stopped and len(steady) == len(duties)
         response.kff = float(fit.kff)
         response.r_squared = float(fit.r_squared)
         refusal = fit.refusal(min_r2)
