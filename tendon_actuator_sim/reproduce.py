@@ -476,9 +476,23 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument('--repeats', type=int, default=5,
                         help='slack draws per setpoint for TUNED (default: 5)')
     parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
+    parser.add_argument('--substeps', type=int, default=SIM_SUBSTEPS,
+                        help=f'plant integration steps per 1 ms (default: {SIM_SUBSTEPS})')
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error('--repeats must be at least 1')
+    if args.substeps < 1:
+        parser.error('--substeps must be at least 1')
+    module = sys.modules[__name__]
+    kept, module.SIM_SUBSTEPS = module.SIM_SUBSTEPS, args.substeps
+    try:
+        return _run(args)
+    finally:
+        module.SIM_SUBSTEPS = kept
+
+
+def _run(args: argparse.Namespace) -> int:
+    """Do main's work on its parsed arguments."""
     os.makedirs(args.out, exist_ok=True)
     params = PlantParams()
     wall = time.perf_counter()

@@ -1,6 +1,7 @@
 """Fit the paper's unpublished quantities to its Tables 4 and 5 together, in simulation.
 
-    python3 -m tendon_actuator_sim.table_fit [--seed 1] [--rounds 4] [--candidates 160]
+    python3 -m tendon_actuator_sim.table_fit [--seed 1] [--seeds 5] [--rounds 4]
+        [--candidates 160]
 
 The paper gives neither its PID gains nor several bench quantities. This searches, by
 batched random search with a shrinking neighbourhood (numpy only), for the PID gains
@@ -21,7 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -47,11 +48,17 @@ SSE_SCALE = 1.0
 
 @dataclasses.dataclass
 class Evaluation:
-    """One candidate's cells: rise (s) and error (fraction) for PID and FF-PID."""
+    """One candidate's cells: rise (s) and error (fraction) for PID and FF-PID.
+
+    Over several seeds each cell is the mean over them; `rise_spread` and `sse_spread`
+    hold each cell's (min, max) over the seeds (arrays of 2 x 6), None for one seed.
+    """
 
     values: Dict[str, float]
     rise: Dict[str, np.ndarray]
     sse: Dict[str, np.ndarray]
+    rise_spread: Optional[Dict[str, np.ndarray]] = None
+    sse_spread: Optional[Dict[str, np.ndarray]] = None
 
     def residuals(self) -> np.ndarray:
         """Rise (relative) and error (points / SSE_SCALE) residuals of the 24 cells."""
@@ -68,12 +75,18 @@ class Evaluation:
         return float(np.sum(self.residuals() ** 2))
 
 
-def evaluate(candidates: Sequence[Dict[str, float]], seed: int) -> List[Evaluation]:
-    """Every candidate's PID and FF-PID steps in one batch, same slack draws for all."""
-    rng = np.random.default_rng(seed)
+def evaluate(candidates: Sequence[Dict[str, float]], seed: Union[int, Sequence[int]]
+             ) -> List[Evaluation]:
+    """Every candidate's PID and FF-PID steps in one batch, same slack draws for all.
+
+    `seed`: one seed, or several: each seed its own slack draws and noise, all in the
+    batch; the cells are then the means over the seeds, with their spread.
+    """
+    seeds = [seed] if isinstance(seed, (int, np.integer)) else list(seed)
     base = PlantParams()
     m = len(SETPOINTS)
-    slack_draw = rng.uniform(base.slack_min, base.slack_max, m)
+    draws = [np.random.default_rng(s).uniform(base.slack_min, base.slack_max, m)
+             for s in seeds]
     plist, gains, slack, targets = [], [], [], []
     for c in candidates:
         plant = dataclasses.replace(base, current_gain=c['current_gain'],
@@ -82,23 +95,29 @@ def evaluate(candidates: Sequence[Dict[str, float]], seed: int) -> List[Evaluati
         pid = dataclasses.replace(PAPER_PID, kp=c['kp'], ki=c['ki'], kd=c['kd'])
         ff = dataclasses.replace(PAPER_FF_PID, kp=c['kp'], ki=c['ki'], kd=c['kd'], kff=kff)
         for g in (pid, ff):
-            plist += [plant] * m
-            gains += [g] * m
-            slack += list(slack_draw)
-            targets += list(SETPOINTS)
+            for slack_draw in draws:
+                plist += [plant] * m
+                gains += [g] * m
+                slack += list(slack_draw)
+                targets += list(SETPOINTS)
     tgt = np.array(targets)
-    rec = run_bench(CLOSED_LOOP_END, plist, np.array(slack), seed + 1, gains=gains,
+    rec = run_bench(CLOSED_LOOP_END, plist, np.array(slack), seeds[0] + 1, gains=gains,
                     setpoint=lambda t: tgt if t >= CLOSED_LOOP_STEP - 1e-9 else 0.0 * tgt)
     out = []
+    ns = len(seeds)
     for k, c in enumerate(candidates):
-        rise, sse = {}, {}
+        rise, sse, rs, ss = {}, {}, {}, {}
         for b, name in enumerate(('PID', 'FF-PID')):
-            cols = range((2 * k + b) * m, (2 * k + b + 1) * m)
+            first = (2 * k + b) * ns * m
             ms = [step_metrics(rec.t, rec.tension[:, j], tgt[j], CLOSED_LOOP_STEP,
-                               steady_window=(2.5, 3.0)) for j in cols]
-            rise[name] = np.array([x.rise_time for x in ms])
-            sse[name] = np.array([x.steady_state_error for x in ms])
-        out.append(Evaluation(dict(c), rise, sse))
+                               steady_window=(2.5, 3.0)) for j in range(first, first + ns * m)]
+            r = np.array([x.rise_time for x in ms]).reshape(ns, m)
+            e = np.array([x.steady_state_error for x in ms]).reshape(ns, m)
+            rise[name], sse[name] = r.mean(axis=0), e.mean(axis=0)
+            rs[name] = np.stack([r.min(axis=0), r.max(axis=0)])
+            ss[name] = np.stack([e.min(axis=0), e.max(axis=0)])
+        out.append(Evaluation(dict(c), rise, sse, rs if ns > 1 else None,
+                              ss if ns > 1 else None))
     return out
 
 
@@ -117,10 +136,14 @@ def _sample(rng, centre: Dict[str, float], spread: float, n: int) -> List[Dict[s
     return out
 
 
-def fit(seed: int = 1, rounds: int = 4, candidates: int = 160,
+def fit(seed: Union[int, Sequence[int]] = 1, rounds: int = 4, candidates: int = 160,
         log=print) -> Tuple[Evaluation, Evaluation]:
-    """(the starting point's evaluation, the best found) after `rounds` of search."""
-    rng = np.random.default_rng(seed + 100)
+    """(the starting point's evaluation, the best found) after `rounds` of search.
+
+    Several seeds: the cells fitted are the means over them.
+    """
+    first_seed = seed if isinstance(seed, (int, np.integer)) else list(seed)[0]
+    rng = np.random.default_rng(first_seed + 100)
     start = {name: v[0] for name, v in UNKNOWNS.items()}
     best = evaluate([start], seed)[0]
     first = best
@@ -147,10 +170,16 @@ def report(first: Evaluation, best: Evaluation) -> Tuple[str, bool]:
     for i, r in enumerate(SETPOINTS):
         cells = [f'{r:.0f} N']
         for k, name in enumerate(('PID', 'FF-PID')):
-            cells += [f'{PAPER_RISE_MS[r][k]:.0f} / {best.rise[name][i] * 1e3:.0f}',
+            spread = '' if best.rise_spread is None else (
+                f' ({best.rise_spread[name][0][i] * 1e3:.0f}-'
+                f'{best.rise_spread[name][1][i] * 1e3:.0f})')
+            cells += [f'{PAPER_RISE_MS[r][k]:.0f} / {best.rise[name][i] * 1e3:.0f}{spread}',
                       f'{res[2 * k][i] * 100:+.0f} %']
         for k, name in enumerate(('PID', 'FF-PID')):
-            cells += [f'{PAPER_SSE_PCT[r][k]:.1f} / {best.sse[name][i] * 100:.2f}',
+            spread = '' if best.sse_spread is None else (
+                f' ({best.sse_spread[name][0][i] * 100:.2f}-'
+                f'{best.sse_spread[name][1][i] * 100:.2f})')
+            cells += [f'{PAPER_SSE_PCT[r][k]:.1f} / {best.sse[name][i] * 100:.2f}{spread}',
                       f'{res[2 * k + 1][i] * SSE_SCALE:+.2f}']
         lines.append('| ' + ' | '.join(cells) + ' |')
     from_100 = [i for i, r in enumerate(SETPOINTS) if r >= 100.0]
@@ -164,11 +193,17 @@ def report(first: Evaluation, best: Evaluation) -> Tuple[str, bool]:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='table_fit', description=__doc__.split('\n\n')[0])
-    parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--seed', type=int, default=1, help='the first seed (default 1)')
+    parser.add_argument('--seeds', type=int, default=5,
+                        help='fit the means over seeds seed..seed+N-1 (default 5); the '
+                        'table gives each cell\'s range over them in brackets')
     parser.add_argument('--rounds', type=int, default=4)
     parser.add_argument('--candidates', type=int, default=160)
     args = parser.parse_args(argv)
-    first, best = fit(args.seed, args.rounds, args.candidates)
+    if args.seeds < 1:
+        parser.error('--seeds must be at least 1')
+    first, best = fit(list(range(args.seed, args.seed + args.seeds)), args.rounds,
+                      args.candidates)
     text, _ = report(first, best)
     print(text)
     return 0

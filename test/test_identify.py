@@ -195,3 +195,40 @@ def test_a_run_without_duty_steps_or_a_bag_is_refused(tmp_path, capsys):
                           str(tmp_path / 'p.yaml')]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith('identify: ') and 'no such bag' in err[0]
+
+
+def test_a_bench_inside_the_model_gets_no_warning(identified):
+    code, root, truth, slack = identified
+    doc = yaml.safe_load((root / 'plant.yaml').read_text())['tendon_actuator_plant']
+    assert doc['fit']['warnings'] == []
+
+
+@pytest.mark.parametrize('misfit', ['none', 'ringing', 'steady'])
+def test_the_model_check_names_the_residuals_structure(misfit):
+    # A run at 100 Hz whose recorded tension is the simulated one plus the load cell's
+    # 0.5 N noise plus, outside the model, ringing after each duty change or an offset
+    # per hold (what the fit could not explain).
+    t = np.arange(0.0, 12.5, 0.01)
+    edges = np.cumsum([d for _, d in HOLDS])[:-1]
+    k = np.searchsorted(edges, t, side='right')
+    duty = np.array([v for v, _ in HOLDS])[k]
+    since = t - np.concatenate(([0.0], edges))[k]
+    simulated = 465.0 * duty * (1.0 - np.exp(-since / 0.15))
+    extra = {'none': 0.0 * t,
+             'ringing': 6.0 * np.exp(-since / 0.4) * np.sin(2 * np.pi * 1.3 * since),
+             'steady': np.where(since > 0.6, 3.0 * (-1.0) ** k, 0.0)}[misfit]
+    recorded = simulated + extra + 0.5 * np.random.default_rng(1).standard_normal(t.size)
+    run = identify.Run('a', t, duty, recorded)
+    r = recorded - simulated
+    fit = identify.Fit(NOMINAL, 0.009, 0.5, simulated, float(np.sqrt(np.mean(r * r))),
+                       identify.typical_step(run), 5)
+    warnings = identify.model_check(run, fit)
+    if misfit == 'none':
+        assert warnings == []
+        return
+    assert len(warnings) == 2 and 'outside the model' in warnings[0], warnings
+    if misfit == 'ringing':
+        assert 'mostly transient' in warnings[1] and 'ringing at 1.3' in warnings[1]
+        assert 'distrust spring_stiffness and viscous_friction' in warnings[1]
+    else:
+        assert 'steady holds' in warnings[1] and 'distrust current_gain' in warnings[1]

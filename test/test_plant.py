@@ -227,6 +227,22 @@ def test_integration_at_1_ms_agrees_with_a_10x_finer_step():
     assert np.max(np.abs(traces[0] - traces[1])) < 5e-3 * peaks[1]
 
 
+def test_substeps_are_the_finer_step_with_the_duty_held():
+    # 10 substeps of a 1 ms plant integrate as a 0.1 ms plant does; sensors stay at 1 ms.
+    fine = Plant(1, QUIET, dt=1e-4, slack=0.01)
+    sub = Plant(1, QUIET, dt=1e-3, slack=0.01, substeps=10)
+    for k in range(600):
+        u = np.array([0.3 if k < 400 else 0.1])
+        for _ in range(10):
+            fine.step(u)
+        sub.step(u)
+    np.testing.assert_allclose(sub.tension, fine.tension, rtol=1e-9)
+    np.testing.assert_allclose(sub.spool_angle, fine.spool_angle, rtol=1e-9)
+    assert sub.t == pytest.approx(0.6) and sub.substeps == 10
+    with pytest.raises(ValueError, match='substeps'):
+        Plant(1, QUIET, substeps=0)
+
+
 def test_back_emf_caps_the_free_running_speed():
     p = Plant(1, QUIET, slack=1.0)
     run(p, 1.0, 1.5)

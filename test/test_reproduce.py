@@ -11,10 +11,16 @@ from tendon_actuator_sim import reproduce
 
 @pytest.fixture(scope='module')
 def runs():
+    # One integration step per period (the CI budget): the criteria, not the documented
+    # figures, which use SIM_SUBSTEPS (test/test_convergence.py checks its step).
     params = PlantParams()
-    ol = reproduce.open_loop(params, seed=11)
-    cl = reproduce.closed_loop(params, seed=12, kff=ol.fit.kff, repeats=2)
-    ob = reproduce.observer_test(params, seed=13, kff=ol.fit.kff)
+    kept, reproduce.SIM_SUBSTEPS = reproduce.SIM_SUBSTEPS, 1
+    try:
+        ol = reproduce.open_loop(params, seed=11)
+        cl = reproduce.closed_loop(params, seed=12, kff=ol.fit.kff, repeats=2)
+        ob = reproduce.observer_test(params, seed=13, kff=ol.fit.kff)
+    finally:
+        reproduce.SIM_SUBSTEPS = kept
     return ol, cl, ob
 
 
@@ -64,7 +70,10 @@ def test_evaluate_reports_every_criterion_passing(runs):
 
 def test_command_writes_results_and_figures(tmp_path, capsys):
     out = tmp_path / 'rep'
-    assert reproduce.main(['--out', str(out), '--repeats', '1', '--seed', '3']) == 0
+    # One integration step per period (the CI budget); the documented figures use
+    # SIM_SUBSTEPS, whose step test/test_convergence.py checks.
+    assert reproduce.main(['--out', str(out), '--repeats', '1', '--seed', '3',
+                           '--substeps', '1']) == 0
     text = (out / 'results.md').read_text()
     assert text.count('**PASS**') == 4 and '**FAIL**' not in text
     assert 'Table 4' in text and 'Table 5' in text

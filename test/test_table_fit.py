@@ -1,8 +1,16 @@
 """The fit of the paper's unknowns to Tables 4 and 5: residuals per cell, the finding."""
 
 import numpy as np
+import pytest
 
-from tendon_actuator_sim import table_fit
+from tendon_actuator_sim import reproduce, table_fit
+
+
+@pytest.fixture(autouse=True)
+def coarse(monkeypatch):
+    """One integration step per period: these check the search and the report, not the
+    figures (test/test_convergence.py checks SIM_SUBSTEPS), and the CI budget is tight."""
+    monkeypatch.setattr(reproduce, 'SIM_SUBSTEPS', 1)
 
 
 def test_search_never_worsens_and_reports_every_cell():
@@ -26,3 +34,16 @@ def test_residuals_are_zero_on_the_papers_own_numbers():
     np.testing.assert_allclose(ev.residuals(), 0.0, atol=1e-12)
     ev.rise['PID'][0] *= 1.5
     np.testing.assert_allclose([ev.residuals()[0], ev.cost()], [0.5, 0.25], rtol=1e-9)
+
+
+def test_over_seeds_each_cell_is_the_mean_with_its_spread():
+    start = {name: v[0] for name, v in table_fit.UNKNOWNS.items()}
+    [both] = table_fit.evaluate([start], [1, 2])
+    [one] = table_fit.evaluate([start], 1)
+    for name in ('PID', 'FF-PID'):
+        lo, hi = both.sse_spread[name]
+        assert np.all(lo <= both.sse[name]) and np.all(both.sse[name] <= hi)
+        assert np.all(lo <= one.sse[name] + 1e-12) and np.all(one.sse[name] <= hi + 1e-12)
+    assert one.sse_spread is None
+    text, _ = table_fit.report(both, both)
+    assert text.count(' (') >= 24  # a range beside every cell

@@ -26,6 +26,13 @@ from tendon_actuator_driver.core.tuning import (design_gains, fit_plant, FittedP
                                                 step_timing)
 
 DT = 1e-3
+#: The gains the identification experiments run with: the node's defaults before the
+#: adaptive feedforward (issue 24). With today's stiffer TUNED (kp 0.02, kv 19) the
+#: closed-loop data excite the plant less independently of the noise, and the fitted
+#: gain of the paper actuator comes out 4.6 % low (502 against 526 N per unit duty),
+#: a bias the adapted feedforward then absorbs on the bench (doc/autotune.md).
+IDENT = ControllerGains(kp=0.008, ki=0.03, kd=0.0, kff=TUNED.kff, kv=14.0, d_filter=0.01,
+                        i_limit=0.15, i_band=3.0)
 #: The paper's actuator without the departures that make its gain depend on where the
 #: spool is (winding radius) and on the tension (routing friction).
 IDEAL = PlantParams(routing_friction=0.0, radius_growth=0.0)
@@ -52,7 +59,7 @@ class Bench:
     length and velocity are recorded at 200 Hz, as the state topic would carry them.
     """
 
-    def __init__(self, params: PlantParams, gains: ControllerGains = TUNED, seed: int = 0,
+    def __init__(self, params: PlantParams, gains: ControllerGains = IDENT, seed: int = 0,
                  setpoint_rate: float = 5000.0, duty_limit: float = 0.9) -> None:
         self.params = params
         self.plant = Plant(1, [params], dt=DT, seed=seed, slack=[0.0])
@@ -152,7 +159,7 @@ def model_data(fit: PlantFit, seconds: float = 5.0, seed: int = 0):
     """
     rng = np.random.default_rng(seed)
     sim = FittedPlantSim(fit, 1, DT, tension=20.0)
-    ctl = TensionController(1, replace(TUNED, kff=1.0 / fit.gain), duty_limit=0.9)
+    ctl = TensionController(1, replace(IDENT, kff=1.0 / fit.gain), duty_limit=0.9)
     on = np.ones(1, dtype=bool)
     rows = []
     k = 0

@@ -261,8 +261,58 @@ def steady_noise(run: Run, simulated: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.concatenate(parts) ** 2)))
 
 
+# ------------------------------------------------------------------ the model check
+#: The fit's misfit (the residual beyond the load cell's noise) above this share of the
+#: median step means the bench is outside the model's structure: warn.
+MISFIT_SHARE = 0.015
+#: A hold's first TRANSIENT_TIME (s) after its duty change is its transient part.
+TRANSIENT_TIME = 0.6
+
+
+def model_check(run: Run, fit: Fit) -> List[str]:
+    """Warnings when the fit cannot explain the run: the residual's structure, and which
+    identified values to distrust. Empty when the residual is the load cell's noise."""
+    r = run.tension - fit.simulated
+    misfit = math.sqrt(max(fit.rms ** 2 - fit.load_cell_noise_n ** 2, 0.0))
+    if misfit <= MISFIT_SHARE * fit.step:
+        return []
+    transient, steady, means = [], [], []
+    for a, b in holds(run):
+        cut = a + int(np.searchsorted(run.t[a:b], run.t[a] + TRANSIENT_TIME))
+        transient.append(r[a:cut])
+        if b - cut >= 10:
+            steady.append(r[cut:b])
+            means.append(float(np.mean(r[cut:b])))
+    tr = np.concatenate(transient) if transient else np.zeros(1)
+    st = np.concatenate(steady) if steady else np.zeros(1)
+    rms_tr, rms_st = float(np.sqrt(np.mean(tr ** 2))), float(np.sqrt(np.mean(st ** 2)))
+    bias = float(np.sqrt(np.mean(np.square(means)))) if means else 0.0
+    # The residual's dominant frequency (Hann-windowed spectrum, above 0.3 Hz).
+    dt = float(np.median(np.diff(run.t))) if run.t.size > 1 else 1e-3
+    spec = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(r.size)))
+    freq = np.fft.rfftfreq(r.size, dt)
+    band = freq > 0.3
+    peak = float(freq[band][np.argmax(spec[band])]) if np.any(band) else math.nan
+    out = [f"the fit leaves {misfit:.2f} N RMS beyond the load cell's noise "
+           f'({100 * misfit / fit.step:.1f} % of the median step): the bench is outside '
+           "the model's structure, and the values below absorb what it lacks"]
+    if rms_tr >= rms_st:
+        out.append(f'the residual is mostly transient ({rms_tr:.2f} N RMS in the first '
+                   f'{TRANSIENT_TIME:g} s after each duty change against {rms_st:.2f} N '
+                   f'after), ringing at {peak:.2f} Hz: distrust spring_stiffness and '
+                   'viscous_friction (the taut mode\'s frequency and damping), and '
+                   'coulomb_friction, which absorbs dissipation the model lacks')
+    else:
+        out.append(f'the residual is mostly in the steady holds ({rms_st:.2f} N RMS, '
+                   f'hold means {bias:.2f} N RMS, against {rms_tr:.2f} N in the '
+                   'transients): distrust current_gain and coulomb_friction (the steady '
+                   'tensions and the dead band)')
+    return out
+
+
 # ------------------------------------------------------------------ the file
-def plant_document(fit: Fit, actuator: str, source: str) -> dict:
+def plant_document(fit: Fit, actuator: str, source: str,
+                   warnings: Sequence[str] = ()) -> dict:
     """The plant file's contents: the fitted fields, the slack, and the fit's figures."""
     values = fit.values()
     params = {n: values[n] for n in values if n != 'slack'}
@@ -274,7 +324,7 @@ def plant_document(fit: Fit, actuator: str, source: str) -> dict:
         'fit': {'rms_residual_n': round(fit.rms, 4), 'median_step_n': round(fit.step, 3),
                 'rms_share_of_step': round(fit.rms / fit.step, 5),
                 'load_cell_noise_n': round(fit.load_cell_noise_n, 4),
-                'iterations': fit.iterations},
+                'iterations': fit.iterations, 'warnings': list(warnings)},
     }}
 
 
@@ -360,7 +410,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'identify: {e}', file=sys.stderr)
         return 1
     try:
-        write_plant_file(args.out, plant_document(fit, name, str(args.bag)))
+        warnings = model_check(run, fit)
+        write_plant_file(args.out, plant_document(fit, name, str(args.bag), warnings))
     except OSError as e:
         print(f'identify: cannot write {args.out} ({e.strerror or e})', file=sys.stderr)
         return 2
@@ -373,6 +424,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'  {key:18s} {value:12.6g}   (default {ref:.6g}, x{value / ref:.3f})')
     print(f'  residual RMS {fit.rms:.3f} N = {100 * fit.rms / fit.step:.2f} % of the median '
           f'step ({fit.step:.1f} N); load-cell noise {fit.load_cell_noise_n:.3f} N RMS')
+    for w in warnings:
+        print(f'identify: warning: {w}', file=sys.stderr)
     print(f'wrote {args.out}')
     if args.plot is not None:
         try:
