@@ -444,12 +444,7 @@ class ConfigKey(enum.IntEnum):
     SPOOL_RADIUS_M = 0x1B
     KS_SLOPE = 0x1C
     I_BAND_REL = 0x1D
-    ADAPT_FF = 0x1E
-    """1: the board adapts its feedforward online (doc/science.md); 0: kff as written."""
-    ADAPT_RANGE = 0x1F
-    """The adapted feedforward stays within KFF * (1 +- this)."""
-    ADAPT_RATE_PER_S = 0x23
-    """Largest rate of change of the adapted feedforward (fraction of KFF per second)."""
+    ADAPT_FF, ADAPT_RANGE, ADAPT_RATE_PER_S = 0x1E, 0x1F, 0x23  # the adapted feedforward
     SP_HOLD_MS = 0x20
     SP_ACTION = 0x21
     SP_RAMP_N_S = 0x22
@@ -515,8 +510,7 @@ CONFIG_RANGES: Dict[ConfigKey, Tuple[float, float, float]] = {
     ConfigKey.SPOOL_RADIUS_M: (0.001, 0.05, 0.004),
     ConfigKey.KS_SLOPE: (-0.01, 0.01, 0.0),
     ConfigKey.I_BAND_REL: (0.0, 10.0, 0.0),
-    ConfigKey.ADAPT_FF: (0.0, 1.0, 0.0),
-    ConfigKey.ADAPT_RANGE: (0.0, 0.9, 0.5),
+    ConfigKey.ADAPT_FF: (0.0, 1.0, 0.0), ConfigKey.ADAPT_RANGE: (0.0, 0.9, 0.5),
     ConfigKey.ADAPT_RATE_PER_S: (0.0, 10.0, 0.1),
     ConfigKey.SP_HOLD_MS: (0.0, 60_000.0, 0.0),
     ConfigKey.SP_ACTION: (0.0, 1.0, 0.0),
@@ -561,9 +555,7 @@ SETTINGS: Dict[str, Tuple[ConfigKey, float]] = {
     "i_limit": (ConfigKey.I_LIMIT, 1.0),
     "i_band": (ConfigKey.I_BAND_N, 1.0),
     "i_band_rel": (ConfigKey.I_BAND_REL, 1.0),
-    "adapt_ff": (ConfigKey.ADAPT_FF, 1.0),
-    "adapt_range": (ConfigKey.ADAPT_RANGE, 1.0),
-    "adapt_rate": (ConfigKey.ADAPT_RATE_PER_S, 1.0),
+    **{n: (GAIN_KEYS[n], 1.0) for n in ("adapt_ff", "adapt_range", "adapt_rate")},
     "max_setpoint_rate": (ConfigKey.SETPOINT_RATE_N_S, 1.0),
     "load_cell_gain": (ConfigKey.LOAD_CELL_GAIN_N_V, 1.0),
     "load_cell_offset": (ConfigKey.LOAD_CELL_OFFSET_V, 1.0),
