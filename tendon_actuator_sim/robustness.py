@@ -268,7 +268,7 @@ def grid_search(seed: int = 1, base: ControllerGains = TUNED
 
 
 def table(results: Sequence[CaseResult]) -> str:
-    """The results as a Markdown table (median / worst over seeds), then failing runs."""
+    """Return a Markdown table of the results (median / worst over seeds), then failures."""
     head = ('| case | rise (ms) | overshoot (%) | error (%) | settling (ms) | '
             'load cell: rise | overshoot | error | settling | goal |')
     lines = [head, '|' + '---|' * 10]

@@ -8,8 +8,11 @@ from tendon_actuator_sim import reproduce, table_fit
 
 @pytest.fixture(autouse=True)
 def coarse(monkeypatch):
-    """One integration step per period: these check the search and the report, not the
-    figures (test/test_convergence.py checks SIM_SUBSTEPS), and the CI budget is tight."""
+    """Run one integration step per period.
+
+    These check the search and the report, not the figures (test/test_convergence.py
+    checks SIM_SUBSTEPS), and the CI budget is tight.
+    """
     monkeypatch.setattr(reproduce, 'SIM_SUBSTEPS', 1)
 
 

@@ -270,8 +270,11 @@ TRANSIENT_TIME = 0.6
 
 
 def model_check(run: Run, fit: Fit) -> List[str]:
-    """Warnings when the fit cannot explain the run: the residual's structure, and which
-    identified values to distrust. Empty when the residual is the load cell's noise."""
+    """Return warnings when the fit cannot explain the run.
+
+    Each says the residual's structure and which identified values to distrust; none when
+    the residual is the load cell's noise.
+    """
     r = run.tension - fit.simulated
     misfit = math.sqrt(max(fit.rms ** 2 - fit.load_cell_noise_n ** 2, 0.0))
     if misfit <= MISFIT_SHARE * fit.step:
