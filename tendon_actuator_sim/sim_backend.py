@@ -143,9 +143,20 @@ class SimBackend(Backend):
         if self.plant is None:
             return super().diagnostics()
         p = self.plant
-        return [{'sim true tension (N)': f'{p.tension[i]:.3f}',
-                 'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}'}
-                for i in range(self.n)]
+        out = [{'sim true tension (N)': f'{p.tension[i]:.3f}',
+                'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}'}
+               for i in range(self.n)]
+        if self._boards:  # the boards' adapted feedforward (doc/science.md, section 2)
+            c = self.law.controller
+            with self._law_lock:
+                kff, conf = c.kff_used.copy(), c.adapter.confidence
+                frozen, on = c.adapter.frozen.copy(), c.adapt_ff.copy()
+            for i, d in enumerate(out):
+                d.update({'board kff estimate (duty/N)': f'{kff[i]:.6g}',
+                          'board adaptation confidence': f'{conf[i]:.3f}',
+                          'board adaptation': ('frozen' if frozen[i] else 'learning')
+                          if on[i] else 'off'})
+        return out
 
 
 #: The sim's own node-wide parameters, all read-only.

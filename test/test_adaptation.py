@@ -94,3 +94,17 @@ def test_the_board_law_adapts_and_a_board_reset_forgets():
     law.reset(0)
     assert law.controller.adapter.ratio[0] == 1.0
     assert law.controller.adapt_ff[0] == 1.0 and law.controller.adapt_rate[0] == TUNED.adapt_rate
+
+
+def test_the_sims_boards_report_their_estimate_in_diagnostics():
+    from tendon_actuator_sim.sim_backend import SimBackend
+    be = SimBackend(['a'], dt=1e-3, slack=[0.0], seed=1)
+    be.open()
+    try:
+        be.configure_actuator(0, dict(vars(TUNED), duty_limit=0.9))
+        be.law.controller.adapter.ratio[:] = 1.2
+        d = be.diagnostics()[0]
+        assert float(d['board kff estimate (duty/N)']) == pytest.approx(1.2 * TUNED.kff, rel=1e-5)
+        assert d['board adaptation'] == 'frozen' and d['board adaptation confidence'] == '0.000'
+    finally:
+        be.close()
