@@ -215,12 +215,17 @@ def test_gain_change_is_bumpless(sim_loop, location):
     sim_loop.enable(0, True)
     sim_loop.command(0, 120.0)
     run(sim_loop, 1.0)
-    before = applied[-1]
+    before, snap0 = applied[-1], sim_loop.snapshot()
     s = sim_loop.settings[0]
     sim_loop.apply_settings(0, replace(s, gains=replace(s.gains, kp=s.gains.kp * 3,
                                                         ki=s.gains.ki * 2)))
     run(sim_loop, 0.001)
-    assert abs(applied[-1] - before) < 0.01
+    snap1 = sim_loop.snapshot()
+    # Bumpless: the duty moves only as the new law moves it for this cycle's change of
+    # input (the load cell's noise times the tripled kp, the Hall's through kv).
+    moved = (s.gains.kp * 3 * ((snap1.setpoint - snap1.tension) - (snap0.setpoint - snap0.tension))
+             - s.gains.kv * (snap1.velocity - snap0.velocity))[0]
+    assert abs(applied[-1] - before - moved) < 0.01
     if location == 'board':  # the gains reached the board's own controller
         assert sim_loop.backend.law.controller.kp[0] == pytest.approx(s.gains.kp * 3)
 

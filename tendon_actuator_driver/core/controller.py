@@ -191,9 +191,11 @@ class TensionController:
         if 'duty_limit' in changes and self._enabled[j]:
             # The output is what was sent, clamped to the old limit: keep it there under a
             # new limit too, and let the transfer term fade the difference in.
+            # Through the transfer term the unclamped output becomes what was sent (under
+            # the new limit), however far beyond either limit it was.
             old, new = self.duty_limit[j], float(changes['duty_limit'])
             sent = min(max(self._raw[j], -old), old)
-            self.transfer[j] += min(max(sent, -new), new) - min(max(self._raw[j], -new), new)
+            self.transfer[j] += min(max(sent, -new), new) - self._raw[j]
         before = (self.kp[j] * self._last_e[j] + self.kff_used[j] * self._last_r[j]
                   - self.kv[j] * self._last_v[j] + self.kd[j] * self._deriv[j])
         if 'kff' in changes and float(changes['kff']) != self.kff[j]:
