@@ -60,7 +60,9 @@ def test_gain_change_shows_in_response_without_jump(node_process, client):
     # Live change of three gains at once, while driving: the duty goes on smoothly.
     n_before = len(two.states['a'])
     kff = get_params(client, NODE, ['a.kff'])[0]
-    results = set_params(client, NODE, {'a.kv': 0.0, 'a.kp': 0.012, 'a.kff': 0.9 * kff})
+    # (adapt_ff off: the feedforward is then exactly kff r, as checked below.)
+    results = set_params(client, NODE, {'a.kv': 0.0, 'a.kp': 0.012, 'a.kff': 0.9 * kff,
+                                        'a.adapt_ff': False})
     assert all(r.successful for r in results), [r.reason for r in results]
     client.spin_for(0.3)
     changed = two.states['a'][n_before - 1:]
