@@ -79,22 +79,30 @@ class FeedforwardAdapter:
         if dt != self._dt:
             self._dt = dt
             self._lam = math.exp(-dt / FORGET_TIME)
+            self._zeros = np.zeros(self.n)
+        # At a few actuators numpy's cost is per call: np.minimum/np.maximum for np.clip,
+        # masks multiplied in, and the cheap test first (nothing active: nothing to do).
+        learn = active > saturated
+        if not np.count_nonzero(learn):
+            self.frozen = ~learn
+            return self._zeros
         r = setpoint
-        e = np.abs(r - measured)
-        learn = (active & ~saturated & (r >= MIN_SETPOINT) & (measured > TAUT_SHARE * r)
-                 & (e < STEADY_BAND + STEADY_SHARE * r) & (regressor > 0.0))
+        learn &= r >= MIN_SETPOINT
+        learn &= measured > TAUT_SHARE * r
+        learn &= np.abs(r - measured) < STEADY_BAND + STEADY_SHARE * r
+        learn &= regressor > 0.0
         self.frozen = ~learn
         if not np.count_nonzero(learn):
-            return np.zeros(self.n)
-        x = np.where(learn, regressor, 0.0)
+            return self._zeros
+        x = regressor * learn
         px = self.p * x
         gain = px / (self._lam + x * px)
         wanted = self.ratio + gain * (target - self.ratio * x)
-        p_new = (self.p - gain * px) / self._lam
-        self.p = np.where(learn, np.minimum(p_new, P_START), self.p)
+        p_new = np.minimum((self.p - gain * px) / self._lam, P_START)
+        self.p = np.where(learn, p_new, self.p)
         step = adapt_rate * dt
-        moved = np.clip(wanted, self.ratio - step, self.ratio + step)
-        moved = np.clip(moved, 1.0 - adapt_range, 1.0 + adapt_range)
-        delta = np.where(learn, moved - self.ratio, 0.0)
+        moved = np.minimum(np.maximum(wanted, self.ratio - step), self.ratio + step)
+        moved = np.minimum(np.maximum(moved, 1.0 - adapt_range), 1.0 + adapt_range)
+        delta = (moved - self.ratio) * learn
         self.ratio = self.ratio + delta
         return delta

@@ -95,6 +95,8 @@ _GAIN_NAMES = GAIN_NAMES
 #: Time constant (s) over which the part of a gain change the integral cannot absorb
 #: fades into the output: 0.3 duty then moves the duty by < 0.001 per 1 ms cycle.
 TRANSFER_TAU = 0.5
+#: The feedforward estimate is updated every this many steps, over their time.
+ADAPT_EVERY = 10
 
 
 def _check_gains(values: dict) -> None:
@@ -155,6 +157,7 @@ class TensionController:
         self._one = np.ones(n)
         self.adapter = FeedforwardAdapter(n)
         """The online feedforward estimate (used where adapt_ff is 1)."""
+        self._adapt_count = 0
         self._derive()
 
     def _derive(self) -> None:
@@ -164,7 +167,8 @@ class TensionController:
         self._neg_i_limit = -self.i_limit
         # The separation band's setpoint part, skipped when no actuator has one.
         self._band_rel = bool(np.any(self.i_band_rel != 0.0))
-        self._adapting = bool(np.any(self.adapt_ff != 0.0))
+        self._adapt_on = self.adapt_ff != 0.0
+        self._adapting = bool(np.any(self._adapt_on))
         self.adapter.ratio = np.clip(np.where(self.adapt_ff != 0.0, self.adapter.ratio, 1.0),
                                      1.0 - self.adapt_range, 1.0 + self.adapt_range)
         self._dt = None  # and those that depend on dt too, at the next update
@@ -310,13 +314,20 @@ class TensionController:
         The change of the feedforward term comes out of the integral (what its clamp cannot
         take, out of the transfer term), so the output is continuous.
         """
+        # Every ADAPT_EVERY steps (over their time): the estimate moves slowly, and its
+        # ~35 numpy calls would otherwise double the cost of a step.
+        self._adapt_count += 1
+        if self._adapt_count < ADAPT_EVERY:
+            return
+        self._adapt_count = 0
         x = self.kff * r
-        target = self.ff_term + self.i_term + self.p_term
-        delta = self.adapter.update(x, target, r, y, en & (self.adapt_ff != 0.0), saturated,
-                                    self.adapt_range, self.adapt_rate, dt)
+        target = self.ff_term + self.i_term
+        target += self.p_term
+        delta = self.adapter.update(x, target, r, y, en & self._adapt_on, saturated,
+                                    self.adapt_range, self.adapt_rate, dt * ADAPT_EVERY)
         if np.count_nonzero(delta):
             held = self.i_term - delta * x
-            self.i_term = np.clip(held, self._neg_i_limit, self.i_limit)
+            self.i_term = np.minimum(np.maximum(held, self._neg_i_limit), self.i_limit)
             self.transfer += held - self.i_term
 
     def reset(self, mask: Optional[np.ndarray] = None) -> None:
