@@ -39,6 +39,10 @@ from tendon_actuator_driver.core.plant import Plant, PlantParams
 from tendon_actuator_driver.lab.report import PAPER_RISE_MS, PAPER_SSE_PCT
 
 DT = 1e-3
+#: Plant integration steps per control period in every figure-reporting simulation: the
+#: step at which halving it changes no reported figure by more than 0.1 point or 2 ms
+#: (doc/science.md; test/test_convergence.py).
+SIM_SUBSTEPS = 8
 SETPOINTS: Tuple[float, ...] = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0)
 
 OPEN_LOOP_STEP = 2.5      # s, paper section 4.2
@@ -86,6 +90,9 @@ def run_bench(
     spool_radius: float = 0.004,
     ks_slope: float = 0.0,
     bench: Optional[BenchHooks] = None,
+    controller: Optional[TensionController] = None,
+    on_step: Optional[Callable[[Plant, float], None]] = None,
+    substeps: Optional[int] = None,
 ) -> Record:
     """Run a batch of benches (one per entry of `slack`) for `duration` seconds.
 
@@ -95,16 +102,22 @@ def run_bench(
     actuator would. Samples are taken at each sensor reading, before the step. Besides the
     observer as configured, a twin observer re-references its length to 0 when the
     measured tension first exceeds TAUT_LEVEL (what a node does on taut detection).
+    `controller` (closed loop): run this controller instead of a new one of `gains`
+    (its state, the feedforward estimate included, carries over from a previous run);
+    `on_step(plant, t)` is called before each step (a drifting plant). `substeps`: the
+    plant's integration steps per control period (default SIM_SUBSTEPS).
     `bench` (closed loop only; default none) filters the measured tension before the
     controller and the duty after it (`tendon_actuator_sim.paper_bench`'s hypotheses).
     """
     slack = np.asarray(slack, dtype=float)
     n = slack.size
-    plant = Plant(n, params, dt=DT, seed=seed, slack=slack)
+    plant = Plant(n, params, dt=DT, seed=seed, slack=slack,
+                  substeps=SIM_SUBSTEPS if substeps is None else substeps)
     nominal = params if isinstance(params, PlantParams) else params[0]
     observer = LengthObserver(n, spool_radius=spool_radius, ks_slope=ks_slope)
     twin = LengthObserver(n, spool_radius=spool_radius, ks_slope=ks_slope)
-    controller = TensionController(n, list(gains)) if gains is not None else None
+    if controller is None and gains is not None:
+        controller = TensionController(n, list(gains))
     steps = int(round(duration / DT))
     shape = (steps, n)
     rec = Record(t=np.zeros(steps), **{f.name: np.zeros(shape)
@@ -141,6 +154,8 @@ def run_bench(
         rec.angle[k] = observer.cumulative_angle
         rec.load_displacement[k] = plant.load_displacement
         rec.taut_reference_length[k] = np.where(taut, twin.length, np.nan)
+        if on_step is not None:
+            on_step(plant, t)
         plant.step(u)
     return rec
 
@@ -478,9 +493,23 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument('--repeats', type=int, default=5,
                         help='slack draws per setpoint for TUNED (default: 5)')
     parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
+    parser.add_argument('--substeps', type=int, default=SIM_SUBSTEPS,
+                        help=f'plant integration steps per 1 ms (default: {SIM_SUBSTEPS})')
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error('--repeats must be at least 1')
+    if args.substeps < 1:
+        parser.error('--substeps must be at least 1')
+    module = sys.modules[__name__]
+    kept, module.SIM_SUBSTEPS = module.SIM_SUBSTEPS, args.substeps
+    try:
+        return _run(args)
+    finally:
+        module.SIM_SUBSTEPS = kept
+
+
+def _run(args: argparse.Namespace) -> int:
+    """Do main's work on its parsed arguments."""
     os.makedirs(args.out, exist_ok=True)
     params = PlantParams()
     wall = time.perf_counter()

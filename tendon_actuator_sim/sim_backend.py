@@ -154,10 +154,21 @@ class SimBackend(Backend):
         p = self.plant
         rtf = self.meter.factor()
         rtf = 'not measured yet' if rtf is None else f'{rtf:.3f}'
-        return [{'sim true tension (N)': f'{p.tension[i]:.3f}',
-                 'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}',
-                 'sim real-time factor, last 1 s': rtf}
-                for i in range(self.n)]
+        out = [{'sim true tension (N)': f'{p.tension[i]:.3f}',
+                'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}',
+                'sim real-time factor, last 1 s': rtf}
+               for i in range(self.n)]
+        if self._boards:  # the boards' adapted feedforward (doc/science.md, section 2)
+            c = self.law.controller
+            with self._law_lock:
+                kff, conf = c.kff_used.copy(), c.adapter.confidence
+                frozen, on = c.adapter.frozen.copy(), c.adapt_ff.copy()
+            for i, d in enumerate(out):
+                d.update({'board kff estimate (duty/N)': f'{kff[i]:.6g}',
+                          'board adaptation confidence': f'{conf[i]:.3f}',
+                          'board adaptation': ('frozen' if frozen[i] else 'learning')
+                          if on[i] else 'off'})
+        return out
 
 
 #: The sim's own node-wide parameters, all read-only.

@@ -444,6 +444,7 @@ class ConfigKey(enum.IntEnum):
     SPOOL_RADIUS_M = 0x1B
     KS_SLOPE = 0x1C
     I_BAND_REL = 0x1D
+    ADAPT_FF, ADAPT_RANGE, ADAPT_RATE_PER_S = 0x1E, 0x1F, 0x23  # the adapted feedforward
     SP_HOLD_MS = 0x20
     SP_ACTION = 0x21
     SP_RAMP_N_S = 0x22
@@ -466,6 +467,8 @@ GAIN_KEYS: Dict[str, "ConfigKey"] = {
     "kp": ConfigKey.KP, "ki": ConfigKey.KI, "kd": ConfigKey.KD, "kff": ConfigKey.KFF,
     "kv": ConfigKey.KV, "d_filter": ConfigKey.D_FILTER_S, "i_limit": ConfigKey.I_LIMIT,
     "i_band": ConfigKey.I_BAND_N, "i_band_rel": ConfigKey.I_BAND_REL,
+    "adapt_ff": ConfigKey.ADAPT_FF, "adapt_range": ConfigKey.ADAPT_RANGE,
+    "adapt_rate": ConfigKey.ADAPT_RATE_PER_S,
 }
 """The controller's gains (names of ControllerGains) and their keys."""
 
@@ -507,6 +510,8 @@ CONFIG_RANGES: Dict[ConfigKey, Tuple[float, float, float]] = {
     ConfigKey.SPOOL_RADIUS_M: (0.001, 0.05, 0.004),
     ConfigKey.KS_SLOPE: (-0.01, 0.01, 0.0),
     ConfigKey.I_BAND_REL: (0.0, 10.0, 0.0),
+    ConfigKey.ADAPT_FF: (0.0, 1.0, 0.0), ConfigKey.ADAPT_RANGE: (0.0, 0.9, 0.5),
+    ConfigKey.ADAPT_RATE_PER_S: (0.0, 10.0, 0.1),
     ConfigKey.SP_HOLD_MS: (0.0, 60_000.0, 0.0),
     ConfigKey.SP_ACTION: (0.0, 1.0, 0.0),
     ConfigKey.SP_RAMP_N_S: (1.0, 1.0e5, 100.0),
@@ -527,7 +532,7 @@ def check_config_value(key: int, value: float) -> ConfigResult:
     # kff's range [0, 0.1] (it is 0.10000000149 as a double).
     if not (to_float32(lo) <= value <= to_float32(hi)):  # also rejects NaN
         return ConfigResult.OUT_OF_RANGE
-    if key == ConfigKey.SP_ACTION and value not in (0.0, 1.0):
+    if key in (ConfigKey.SP_ACTION, ConfigKey.ADAPT_FF) and value not in (0.0, 1.0):
         return ConfigResult.OUT_OF_RANGE
     if key == ConfigKey.FRAME_FORMAT and value not in (0.0, 1.0, 2.0):
         return ConfigResult.OUT_OF_RANGE
@@ -552,6 +557,7 @@ SETTINGS: Dict[str, Tuple[ConfigKey, float]] = {
     "i_limit": (ConfigKey.I_LIMIT, 1.0),
     "i_band": (ConfigKey.I_BAND_N, 1.0),
     "i_band_rel": (ConfigKey.I_BAND_REL, 1.0),
+    **{n: (GAIN_KEYS[n], 1.0) for n in ("adapt_ff", "adapt_range", "adapt_rate")},
     "max_setpoint_rate": (ConfigKey.SETPOINT_RATE_N_S, 1.0),
     "load_cell_gain": (ConfigKey.LOAD_CELL_GAIN_N_V, 1.0),
     "load_cell_offset": (ConfigKey.LOAD_CELL_OFFSET_V, 1.0),
