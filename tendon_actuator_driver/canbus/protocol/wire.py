@@ -511,8 +511,7 @@ CONFIG_RANGES: Dict[ConfigKey, Tuple[float, float, float]] = {
     ConfigKey.KS_SLOPE: (-0.01, 0.01, 0.0),
     ConfigKey.I_BAND_REL: (0.0, 10.0, 0.0),
     ConfigKey.ADAPT_FF: (0.0, 1.0, 0.0), ConfigKey.ADAPT_RANGE: (0.0, 0.9, 0.5),
-    ConfigKey.ADAPT_RATE_PER_S: (0.0, 10.0, 0.1),
-    ConfigKey.SP_HOLD_MS: (0.0, 60_000.0, 0.0),
+    ConfigKey.ADAPT_RATE_PER_S: (0.0, 10.0, 0.1), ConfigKey.SP_HOLD_MS: (0.0, 60_000.0, 0.0),
     ConfigKey.SP_ACTION: (0.0, 1.0, 0.0),
     ConfigKey.SP_RAMP_N_S: (1.0, 1.0e5, 100.0),
 }
@@ -528,8 +527,7 @@ def check_config_value(key: int, value: float) -> ConfigResult:
         lo, hi, _ = CONFIG_RANGES[ConfigKey(key)]
     except (ValueError, KeyError):
         return ConfigResult.UNKNOWN_KEY
-    # The board holds its bounds as float32, as it holds the values: float32(0.1) is in
-    # kff's range [0, 0.1] (it is 0.10000000149 as a double).
+    # Bounds in float32, as the board holds them: float32(0.1) is in kff's [0, 0.1].
     if not (to_float32(lo) <= value <= to_float32(hi)):  # also rejects NaN
         return ConfigResult.OUT_OF_RANGE
     if key in (ConfigKey.SP_ACTION, ConfigKey.ADAPT_FF) and value not in (0.0, 1.0):
