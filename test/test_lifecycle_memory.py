@@ -46,3 +46,52 @@ def test_cycles_leave_no_weakrefs_and_publishers_have_no_event_handlers(node):
         sizes.append(len(group.entities))
     assert sizes == [sizes[0]] * len(sizes)
     assert all(ref() is not None for ref in group.entities)
+
+
+def _native_threads() -> int:
+    import os
+    return len(os.listdir('/proc/self/task'))
+
+
+def test_driver_cycles_join_every_thread():
+    """Cleanup joins what configure and activate started: the driver on emulated boards.
+
+    One actuator's loop on its board, one's in the node (host). Configure starts the CAN
+    backend's I/O thread, the emulator's thread and the intake's executor thread; activate
+    the control loop's and the state publisher's. After each configure, activate,
+    deactivate, cleanup the process has as many threads (native ones included) as before
+    the first configure. (The node's own MultiThreadedExecutor, absent here, grows its
+    pool on demand up to `num_threads`: bounded, not a thread per cycle.)
+    """
+    import threading
+    import time
+    from tendon_actuator_driver.main import CanBackendFactory
+    from tendon_actuator_driver.runtime.node import ActuatorNode
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    made = None
+    try:
+        made = ActuatorNode(CanBackendFactory(), context=context, parameter_overrides=[
+            Parameter('actuators', value=['a', 'b']), Parameter('autostart', value=False),
+            Parameter('length_store', value=''), Parameter('can.emulate', value=True),
+            Parameter('a.control_location', value='host'),
+            Parameter('b.control_location', value='board')])
+        before = (_native_threads(), sorted(t.name for t in threading.enumerate()))
+        during = []
+        for _ in range(4):
+            made.trigger_configure()
+            assert made.loop is not None
+            made.trigger_activate()
+            assert made.loop.running
+            during.append(_native_threads())
+            made.trigger_deactivate()
+            made.trigger_cleanup()
+            end = time.monotonic() + 10.0  # a join that timed out on a loaded machine
+            while _native_threads() > before[0] and time.monotonic() < end:
+                time.sleep(0.05)
+            assert (_native_threads(), sorted(t.name for t in threading.enumerate())) == before
+        assert min(during) > before[0]  # configure did start threads: the check is live
+    finally:
+        if made is not None:
+            made.destroy_node()
+        rclpy.try_shutdown(context=context)

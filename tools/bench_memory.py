@@ -100,7 +100,7 @@ def stop(proc: subprocess.Popen) -> int:
 
 
 def fit_slope(samples: List[Tuple[float, int]]) -> float:
-    """Least-squares slope of RSS over time (bytes/s)."""
+    """Least-squares slope of RSS over time (bytes/s), or over cycles (bytes/cycle)."""
     import numpy as np
     t = np.array([s[0] for s in samples])
     y = np.array([s[1] for s in samples], dtype=float)
@@ -278,9 +278,11 @@ def lifecycle(args: argparse.Namespace, workdir: Path) -> bool:
         before = rss_bytes(node_proc.pid)
         threads_before = proc_status(node_proc.pid, 'Threads')
         t0 = time.monotonic()
-        for _ in range(args.cycles):
+        per_cycle: List[Tuple[float, int]] = []
+        for k in range(args.cycles):
             transition(Transition.TRANSITION_CONFIGURE)
             transition(Transition.TRANSITION_CLEANUP)
+            per_cycle.append((float(k), rss_bytes(node_proc.pid)))
         wall = time.monotonic() - t0
         time.sleep(1.0)
         after = rss_bytes(node_proc.pid)
@@ -294,6 +296,12 @@ def lifecycle(args: argparse.Namespace, workdir: Path) -> bool:
           f'{after / MB:.2f} MB: growth {growth:+.2f} MB '
           f'({(after - before) / args.cycles / 1e3:+.1f} kB per cycle); threads '
           f'{threads_before} before, {threads_after} after')
+    if len(per_cycle) >= 4:  # a plateau (allocator pools filled) or a steady leak?
+        half = len(per_cycle) // 2
+        first, second = per_cycle[:half], per_cycle[half:]
+        print(f'    RSS sampled after each cycle: fitted slope {fit_slope(first) / 1e3:+.1f} '
+              f'kB per cycle over the first {len(first)}, '
+              f'{fit_slope(second) / 1e3:+.1f} over the last {len(second)}')
     ok = growth < 1.0
     print(f'    growth goal < 1 MB: {"met" if ok else "NOT met"}', flush=True)
     return ok
