@@ -59,12 +59,16 @@ def test_driver_cycles_join_every_thread():
     One actuator's loop on its board, one's in the node (host). Configure starts the CAN
     backend's I/O thread, the emulator's thread and the intake's executor thread; activate
     the control loop's and the state publisher's. After each configure, activate,
-    deactivate, cleanup the process has as many threads (native ones included) as before
+    deactivate, cleanup the process has no more threads (native ones included) than before
     the first configure. (The node's own MultiThreadedExecutor, absent here, grows its
-    pool on demand up to `num_threads`: bounded, not a thread per cycle.)
+    pool on demand up to `num_threads`: bounded, not a thread per cycle.) And the backend
+    is freed by cleanup itself, not at the cyclic collector's next full pass: its boards
+    are held in reference cycles, with their native memory (issue 21, item 14).
     """
+    import gc
     import threading
     import time
+    import weakref
     from tendon_actuator_driver.main import CanBackendFactory
     from tendon_actuator_driver.runtime.node import ActuatorNode
     context = rclpy.Context()
@@ -76,6 +80,7 @@ def test_driver_cycles_join_every_thread():
             Parameter('length_store', value=''), Parameter('can.emulate', value=True),
             Parameter('a.control_location', value='host'),
             Parameter('b.control_location', value='board')])
+        gc.collect()  # what an earlier test left to the collector goes first
         before = (_native_threads(), sorted(t.name for t in threading.enumerate()))
         during = []
         for _ in range(4):
@@ -83,14 +88,24 @@ def test_driver_cycles_join_every_thread():
             assert made.loop is not None
             made.trigger_activate()
             assert made.loop.running
-            during.append(_native_threads())
+            during.append({t.name for t in threading.enumerate()})
+            backend = weakref.ref(made.backend)
             made.trigger_deactivate()
-            made.trigger_cleanup()
+            gc.disable()  # no collection by chance: cleanup itself must free it
+            try:
+                made.trigger_cleanup()
+            finally:
+                gc.enable()
+            assert backend() is None  # its reference cycles and their native memory too
             end = time.monotonic() + 10.0  # a join that timed out on a loaded machine
             while _native_threads() > before[0] and time.monotonic() < end:
                 time.sleep(0.05)
-            assert (_native_threads(), sorted(t.name for t in threading.enumerate())) == before
-        assert min(during) > before[0]  # configure did start threads: the check is live
+            # Fewer is fine: a collection may end what an earlier test left to the collector.
+            assert _native_threads() <= before[0]
+            assert sorted(t.name for t in threading.enumerate()) == before[1]
+        live = {'command_intake', 'can_backend_io', 'board_emulator', 'state_publisher',
+                'control_loop'}
+        assert all(live <= names for names in during)  # threads were started: the check is live
     finally:
         if made is not None:
             made.destroy_node()

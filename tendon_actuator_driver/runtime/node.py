@@ -20,6 +20,7 @@ from __future__ import annotations
 import collections
 import ctypes
 import functools
+import gc
 import threading
 from typing import Any, Callable, Deque, List, Mapping, Optional, Protocol
 
@@ -459,6 +460,10 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         # drops it: without this, about 40 dead ones (5 kB) more on every cycle.
         group = self.default_callback_group
         group.entities.difference_update([r for r in list(group.entities) if r() is None])
+        # The CAN backend leaves its boards, links and emulator in reference cycles: they
+        # and their memory stayed until the cyclic collector's next full pass, about 20 kB
+        # more per cycle in host mode (issue 21, item 14). Collected now, they go at once.
+        gc.collect()
         if _MALLOC_TRIM is not None:
             _MALLOC_TRIM(0)  # see _MALLOC_TRIM
 
