@@ -1,12 +1,15 @@
 """What configure/cleanup cycles must not leave behind in the node (issue #16, item 8).
 
 RSS itself is measured by tools/bench_memory.py; here, in-process with a private
-Context and no executor, the two things that grew on every cycle and that a test can
-count exactly: dead weak references in the default callback group, and QoS event
-handlers of the publishers made on configure (which also raced the executor on cleanup).
+Context and no executor, what grew on every cycle and that a test can count exactly:
+dead weak references in the default callback group, QoS event handlers of the
+publishers made on configure (which also raced the executor on cleanup), and (issue 21,
+item 14) the driver's threads and its CAN backend, which must go with cleanup itself.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import pytest
 
@@ -14,22 +17,29 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.parameter import Parameter  # noqa: E402
 
 
-@pytest.fixture
-def node():
+@contextlib.contextmanager
+def _actuator_node(factory, *extra: Parameter):
+    """An unconfigured ActuatorNode with actuators a and b on a private Context."""
     from tendon_actuator_driver.runtime.node import ActuatorNode
-    from tendon_actuator_sim.sim_backend import SimBackendFactory
     context = rclpy.Context()
     rclpy.init(context=context)
     made = None
     try:
-        made = ActuatorNode(SimBackendFactory(), context=context, parameter_overrides=[
+        made = ActuatorNode(factory, context=context, parameter_overrides=[
             Parameter('actuators', value=['a', 'b']), Parameter('autostart', value=False),
-            Parameter('length_store', value='')])
+            Parameter('length_store', value='')] + list(extra))
         yield made
     finally:
         if made is not None:
             made.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def node():
+    from tendon_actuator_sim.sim_backend import SimBackendFactory
+    with _actuator_node(SimBackendFactory()) as made:
+        yield made
 
 
 def test_cycles_leave_no_weakrefs_and_publishers_have_no_event_handlers(node):
@@ -70,16 +80,9 @@ def test_driver_cycles_join_every_thread():
     import time
     import weakref
     from tendon_actuator_driver.main import CanBackendFactory
-    from tendon_actuator_driver.runtime.node import ActuatorNode
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    made = None
-    try:
-        made = ActuatorNode(CanBackendFactory(), context=context, parameter_overrides=[
-            Parameter('actuators', value=['a', 'b']), Parameter('autostart', value=False),
-            Parameter('length_store', value=''), Parameter('can.emulate', value=True),
-            Parameter('a.control_location', value='host'),
-            Parameter('b.control_location', value='board')])
+    with _actuator_node(CanBackendFactory(), Parameter('can.emulate', value=True),
+                        Parameter('a.control_location', value='host'),
+                        Parameter('b.control_location', value='board')) as made:
         gc.collect()  # what an earlier test left to the collector goes first
         before = (_native_threads(), sorted(t.name for t in threading.enumerate()))
         during = []
@@ -106,7 +109,3 @@ def test_driver_cycles_join_every_thread():
         live = {'command_intake', 'can_backend_io', 'board_emulator', 'state_publisher',
                 'control_loop'}
         assert all(live <= names for names in during)  # threads were started: the check is live
-    finally:
-        if made is not None:
-            made.destroy_node()
-        rclpy.try_shutdown(context=context)
