@@ -14,7 +14,8 @@
 (b) lifecycle: the node started unconfigured (autostart false): the sim, or with
     --backend board|host the driver on emulated boards; 100 configure / cleanup cycles
     through /tendon_actuator/change_state; RSS before and after (after a few warm-up
-    cycles). Goal: < 1 MB.
+    cycles), and the slope of RSS sampled after each cycle over each half of them (a
+    leak keeps its slope, allocator pools filling do not). Goal: < 1 MB.
 
 A script that prints its figures, not a test: (a) takes --minutes plus the warm-up.
 """
