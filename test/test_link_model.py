@@ -325,3 +325,21 @@ TestLinkModel.settings = settings(
     deadline=None, derandomize=not os.environ.get("LINK_MODEL_RANDOM"),
     phases=[Phase.explicit, Phase.reuse, Phase.generate],  # no shrinking: CI time
     suppress_health_check=list(HealthCheck))
+
+
+@pytest.mark.parametrize("during", ["CONFIGURING", "VERIFYING"])
+def test_a_setting_changed_while_the_board_is_checked_is_sent_not_refused(rig, during):
+    # Found under load at integration: the node sets its gains while a board is still
+    # being checked; the read-back then compared the board with a value it was never
+    # sent ("read-back of KP: the board holds 0, the driver sent 0.02") and refused it.
+    r = rig()
+    a = r.backend._acts[0]
+    for _ in range(200):
+        if a.state.name == during:
+            break
+        r.step()
+    assert a.state.name == during
+    r.backend.configure_actuator(0, {"kp": 0.05})
+    ready(r, 0.3)
+    assert r.backend.diagnostics()[0]["board refused"] == ""
+    assert r.boards[1].config[int(p.ConfigKey.KP)] == p.to_float32(0.05)

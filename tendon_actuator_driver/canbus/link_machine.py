@@ -134,9 +134,16 @@ class LinkMachine:
             _LOG.info("node %d: status back, link fault released", a.node_id)
 
     def live_change(self, a: BoardLink, keys: Iterable[int], now: float) -> Frames:
-        """Settings `keys` changed while running: sent now to a READY board (else later)."""
+        """Settings `keys` changed: sent now to a READY board, later to one not heard.
+
+        A board being configured or verified starts its configuration again with every
+        setting: its read-back would otherwise compare it with values it was never sent.
+        """
         if a.state is S.READY:
             return self._push(a, now, keys)
+        if a.state in (S.CONFIGURING, S.VERIFYING):
+            a.awaiting, a.reading, a.batch_full = set(), set(), False
+            return self.enter(a, S.CONFIGURING, now)
         return []
 
     # ------------------------------------------------------------------ transitions
