@@ -69,7 +69,11 @@ class Robot:
 
 
 def pushed_and_back(robot, setpoint, push):
-    """Hold 1 s, push for 0.1 s, let go for 2 s.
+    """Hold 1 s, push for 0.1 s, let go for 4 s.
+
+    4 s: with the stiffer default gains of issue 24 (kv 19) the hand stays where the push
+    left it for about 1.5 s, then comes back (to 44 % of the push after 2 s, 10 % after
+    3.5 s); the wrist is back within 1.5 s.
 
     Returns where it was, how far the push took it, where it came back to, and its
     speed then.
@@ -78,7 +82,7 @@ def pushed_and_back(robot, setpoint, push):
     held = robot.twin.joint_positions
     robot.run(setpoint, 0.1, push=push)
     pushed = np.abs(robot.twin.joint_positions - held).max()
-    robot.run(setpoint, 2.0)
+    robot.run(setpoint, 4.0)
     return held, pushed, robot.twin.joint_positions, np.abs(robot.twin.joint_velocities).max()
 
 
