@@ -291,8 +291,11 @@ def test_driver_and_sim_respond_alike_to_the_same_setpoint_steps(node_process, c
             d, sm = metrics['driver/a'], metrics['sim/a']
             settled_alike = max(errors) <= 0.02 and \
                 abs(d.steady_state - sm.steady_state) <= 0.02 * target
-            # The transient too: the same rise (within a quarter) and the same peak.
-            alike = abs(d.rise_time - sm.rise_time) <= 0.25 * sm.rise_time and \
+            # The transient too: the same rise (within a quarter) and the same peak. The
+            # rise is read off the states, so it is known to within the longest gap
+            # between them: 16-29 ms in the driver's stream against 70-110 ms rises with
+            # issue 24's faster gains (before them rises were ~300 ms).
+            alike = abs(d.rise_time - sm.rise_time) <= 0.25 * sm.rise_time + stall and \
                 abs(d.peak - sm.peak) <= 0.03 * target
             last = w.last('driver/a')
             # The emulated boards and their plant run in the driver's process, in real time.
