@@ -22,6 +22,7 @@ import yaml
 from tendon_actuator_driver.core.errors import ConfigurationError
 from tendon_actuator_driver.runtime.backend import Backend, SensorSample
 from tendon_actuator_driver.runtime.board_law import BoardLaw
+from tendon_actuator_driver.runtime.loop_types import adaptation_report
 from tendon_actuator_driver.core.plant import Plant, PlantParams
 from tendon_actuator_driver.runtime.params import ParamSpec
 
@@ -111,16 +112,16 @@ class SimBackend(Backend):
             c = law.controller
             board = law.tension_mode
             terms = {'p': c.p_term, 'i': c.i_term + c.transfer, 'd': c.d_term,
-                     'damping': c.damping_term, 'ff': c.ff_term}
+                     'damping': c.damping_term, 'ff': c.ff_term, **adaptation_report(c)}
             # Copies (a parameter change alters the controller's arrays in place), and
             # np.where only where some actuators are boards and some not.
             boards = np.count_nonzero(board)
             if boards == self.n:
                 terms = {k: v.copy() for k, v in terms.items()}
             elif boards == 0:
-                terms = {k: np.zeros(self.n) for k in terms}
+                terms = {k: np.zeros(self.n, v.dtype) for k, v in terms.items()}
             else:
-                terms = {k: np.where(board, v, 0.0) for k, v in terms.items()}
+                terms = {k: np.where(board, v, 0).astype(v.dtype) for k, v in terms.items()}
             counting = law.observer.initialised & self._boards
             multi_turn = law.multi_turn_angle if np.count_nonzero(counting) == self.n \
                 else np.where(counting, law.multi_turn_angle, np.nan)
@@ -158,16 +159,6 @@ class SimBackend(Backend):
                 'sim true tendon length (m)': f'{p.tendon_length[i]:.6f}',
                 'sim real-time factor, last 1 s': rtf}
                for i in range(self.n)]
-        if self._boards:  # the boards' adapted feedforward (doc/science.md, section 2)
-            c = self.law.controller
-            with self._law_lock:
-                kff, conf = c.kff_used.copy(), c.adapter.confidence
-                frozen, on = c.adapter.frozen.copy(), c.adapt_ff.copy()
-            for i, d in enumerate(out):
-                d.update({'board kff estimate (duty/N)': f'{kff[i]:.6g}',
-                          'board adaptation confidence': f'{conf[i]:.3f}',
-                          'board adaptation': ('frozen' if frozen[i] else 'learning')
-                          if on[i] else 'off'})
         return out
 
 

@@ -96,15 +96,44 @@ def test_the_board_law_adapts_and_a_board_reset_forgets():
     assert law.controller.adapt_ff[0] == 1.0 and law.controller.adapt_rate[0] == TUNED.adapt_rate
 
 
-def test_the_sims_boards_report_their_estimate_in_diagnostics():
+def test_the_sims_boards_report_their_estimate_with_their_terms():
     from tendon_actuator_sim.sim_backend import SimBackend
     be = SimBackend(['a'], dt=1e-3, slack=[0.0], seed=1)
     be.open()
     try:
         be.configure_actuator(0, dict(vars(TUNED), duty_limit=0.9))
         be.law.controller.adapter.ratio[:] = 1.2
-        d = be.diagnostics()[0]
-        assert float(d['board kff estimate (duty/N)']) == pytest.approx(1.2 * TUNED.kff, rel=1e-5)
-        assert d['board adaptation'] == 'frozen' and d['board adaptation confidence'] == '0.000'
+        be.write_commands(np.zeros(1), np.zeros(1), np.zeros(1, dtype=bool),
+                          np.ones(1, dtype=bool))
+        terms = be.read().control_terms
+        assert terms['kff'][0] == pytest.approx(1.2 * TUNED.kff, rel=1e-12)
+        assert terms['confidence'][0] == 0.0
     finally:
         be.close()
+
+
+def test_the_snapshot_takes_the_hosts_or_the_boards_estimate():
+    from tendon_actuator_driver.runtime.backend import SensorSample
+    from tendon_actuator_driver.runtime.loop_types import (
+        ADAPTATION_FROZEN, ADAPTATION_LEARNING, ADAPTATION_OFF, ADAPTATION_UNKNOWN,
+        control_terms)
+    host = TensionController(3, dataclasses.replace(TUNED, adapt_ff=1.0))
+    host.set_gains(2, adapt_ff=0.0)
+    host.adapter.ratio[:2] = 1.1  # set_gains holds it at 1 where adapt_ff is 0
+    host.adapter.frozen[:] = [True, False, True]
+    zeros = np.zeros(3)
+    board = {'p': zeros, 'i': zeros, 'd': zeros, 'ff': zeros, 'damping': zeros,
+             'kff': np.full(3, 0.5), 'confidence': np.full(3, 0.25),
+             'adaptation': np.full(3, ADAPTATION_LEARNING, np.uint8)}
+    sample = SensorSample(stamp=0.0, load_cell_v=zeros, hall_angle=zeros, motor_current=zeros,
+                          valid=np.ones(3, dtype=bool), control_terms=board)
+    t = control_terms(host, np.array([False, True, False]), sample)
+    np.testing.assert_allclose(t['kff_estimate'], [1.1 * TUNED.kff, 0.5, TUNED.kff])
+    np.testing.assert_array_equal(t['adaptation'],
+                                  [ADAPTATION_FROZEN, ADAPTATION_LEARNING, ADAPTATION_OFF])
+    assert t['adaptation_confidence'][1] == 0.25
+    # A board that reports its terms but not its estimate: NaN and UNKNOWN, nothing made up.
+    sample.control_terms = {k: board[k] for k in ('p', 'i', 'd', 'ff', 'damping')}
+    t = control_terms(host, np.ones(3, dtype=bool), sample)
+    assert np.isnan(t['kff_estimate']).all() and np.isnan(t['adaptation_confidence']).all()
+    assert (t['adaptation'] == ADAPTATION_UNKNOWN).all()

@@ -15,6 +15,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
 from .command_age import CLOCK_AHEAD_LIMIT_NS
+from .loop_types import ADAPTATION_NAMES
 from .control_loop import (MODE_DISABLED, MODE_NAMES, MODE_TENSION, NO_REFERENCE,
                            ControlLoop, LoopSnapshot, describe_faults)
 
@@ -158,6 +159,9 @@ def actuator_statuses(node_name: str, names: Sequence[str], kind: str, loop: Con
         if snap is not None:
             values['tension (N)'] = f'{snap.tension[i]:.3f}'
             values['setpoint (N)'] = f'{snap.setpoint[i]:.3f}'
+            values['kff estimate (duty/N)'] = f'{snap.kff_estimate[i]:.6g}'
+            values['adaptation confidence'] = f'{snap.adaptation_confidence[i]:.3f}'
+            values['adaptation'] = ADAPTATION_NAMES[int(snap.adaptation[i])]
         if i < len(extra):
             values.update(extra[i])
         statuses.append(DiagnosticStatus(

@@ -7,6 +7,7 @@ Plain data (numpy arrays), no rclpy: the node reads them, the parameter table bu
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 import threading
 from typing import Callable, Dict, Optional
 
@@ -36,6 +37,9 @@ PRETENSION_DUTY = 0.1   # largest duty while reeling in
 NO_REFERENCE = 'unreferenced: no reference set'
 #: A gap between cycles this many periods long (and at least 20 ms) counts as a host stall.
 STALL_GAP_PERIODS = 20
+#: ActuatorState.ADAPTATION_*: the online feedforward estimate's state.
+ADAPTATION_OFF, ADAPTATION_LEARNING, ADAPTATION_FROZEN, ADAPTATION_UNKNOWN = 0, 1, 2, 3
+ADAPTATION_NAMES = ('off', 'learning', 'frozen', 'not reported by the device')
 #: Time constant of the tension that a lowered over-tension level follows down (s).
 TENSION_FILTER = 0.02
 #: Host mode's deadline check (README: Safety): a cycle that starts more than
@@ -170,6 +174,12 @@ class LoopSnapshot:
     d_term: np.ndarray
     ff_term: np.ndarray
     damping_term: np.ndarray
+    kff_estimate: np.ndarray
+    """The feedforward gain in use (duty/N): the adapted one where adapt_ff is 1."""
+    adaptation_confidence: np.ndarray
+    """The estimate's confidence, 0..1 (NaN where the device does not report it)."""
+    adaptation: np.ndarray
+    """ADAPTATION_* per actuator."""
     due: np.ndarray
     """True for each actuator whose state is due for publication at this cycle."""
 
@@ -204,19 +214,51 @@ class Counters:
         return ring[:k].copy() if k <= ring.size else np.roll(ring, -(k % ring.size))
 
 
+def adaptation_report(controller) -> Dict[str, np.ndarray]:
+    """A TensionController's adapted feedforward: estimate, confidence, ADAPTATION_*.
+
+    The form backends put in SensorSample.control_terms (keys 'kff', 'confidence',
+    'adaptation') for a board's own controller.
+    """
+    a = controller.adapter
+    state = np.where(controller.adapt_ff != 0.0,
+                     np.where(a.frozen, ADAPTATION_FROZEN, ADAPTATION_LEARNING),
+                     ADAPTATION_OFF)
+    return {'kff': controller.kff_used.copy(), 'confidence': a.confidence.copy(),
+            'adaptation': state.astype(np.uint8)}
+
+
+#: The snapshot's names of the terms a board reports (SensorSample.control_terms).
+_TERM_NAMES = {'p_term': 'p', 'i_term': 'i', 'd_term': 'd', 'ff_term': 'ff',
+               'damping_term': 'damping', 'kff_estimate': 'kff',
+               'adaptation_confidence': 'confidence', 'adaptation': 'adaptation'}
+_UNREPORTED = {'kff': math.nan, 'confidence': math.nan, 'adaptation': ADAPTATION_UNKNOWN}
+
+
 def control_terms(controller, board: np.ndarray,
                   sample: SensorSample) -> Dict[str, np.ndarray]:
-    """The controller's terms: the host loop's, or the board's where the board closes it."""
+    """Return the controller's terms and adaptation: the host loop's, or the board's.
+
+    Where the board closes the loop its own report (SensorSample.control_terms) is used;
+    an adaptation it does not report reads NaN and ADAPTATION_UNKNOWN, terms it does not
+    report the host controller's (as before the adaptation was reported).
+    """
     c = controller
     ours = {'p_term': c.p_term.copy(), 'i_term': c.i_term + c.transfer,
             'd_term': c.d_term.copy(), 'ff_term': c.ff_term.copy(),
             'damping_term': c.damping_term.copy()}
-    terms = sample.control_terms
-    if terms is None or not board.any():
+    adapt = adaptation_report(c)
+    ours.update(kff_estimate=adapt['kff'], adaptation_confidence=adapt['confidence'],
+                adaptation=adapt['adaptation'])
+    if not board.any():
         return ours
-    names = {'p_term': 'p', 'i_term': 'i', 'd_term': 'd', 'ff_term': 'ff',
-             'damping_term': 'damping'}
-    return {k: np.where(board, terms[names[k]], v) for k, v in ours.items()}
+    terms = sample.control_terms or {}
+    out = {}
+    for k, v in ours.items():
+        key = _TERM_NAMES[k]
+        theirs = terms.get(key, _UNREPORTED.get(key, v))
+        out[k] = np.where(board, theirs, v).astype(v.dtype)
+    return out
 
 
 def board_settings(s: ActuatorSettings) -> Dict[str, float]:

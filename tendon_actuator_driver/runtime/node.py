@@ -558,15 +558,16 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         middle = np.stack([s.tension, s.setpoint, s.command, s.duty, s.motor_current,
                            s.spool_angle, s.spool_angle_raw, s.length, s.velocity],
                           axis=1)[due].tolist()
-        terms = np.stack([s.p_term, s.i_term, s.d_term, s.ff_term, s.damping_term],
-                         axis=1)[due].tolist()
+        terms = np.stack([s.p_term, s.i_term, s.d_term, s.ff_term, s.damping_term,
+                          s.kff_estimate, s.adaptation_confidence], axis=1)[due].tolist()
+        adaptation = s.adaptation[due].tolist()
         flags = zip(s.measured[due].tolist(), s.mode[due].tolist(), s.faults[due].tolist(),
                     s.watchdog_tripped[due].tolist(), s.length_referenced[due].tolist())
         for k, (i, (measured, mode, faults, tripped, referenced)) in enumerate(
                 zip(due.tolist(), flags)):
             self._state_pubs[i].publish(self._encoders[i].encode(
                 sec, nanosec, measured, mode, faults, tripped, middle[k], referenced,
-                terms[k]))
+                terms[k], adaptation[k]))
         self._states_published += len(due)
 
     def _publish_diagnostics(self) -> None:

@@ -20,6 +20,8 @@ MIDDLE_FIELDS = ('tension', 'tension_setpoint', 'tension_command', 'duty', 'moto
                  'spool_angle', 'spool_angle_raw', 'tendon_length', 'tendon_velocity')
 #: The float64 fields after length_referenced, in order.
 TERM_FIELDS = ('p_term', 'i_term', 'd_term', 'ff_term', 'damping_term')
+#: The float64 fields after the terms, in order; the uint8 `adaptation` follows them.
+ADAPTATION_FIELDS = ('kff_estimate', 'adaptation_confidence')
 
 
 def _pad(offset: int, align: int) -> int:
@@ -43,20 +45,24 @@ class ActuatorStateEncoder:
         offset += len(name_bytes)
         self._strings = frame + name_bytes
         # measured (bool), mode (uint8), faults (uint32), watchdog_tripped (bool),
-        # nine float64, length_referenced (bool), five float64.
+        # nine float64, length_referenced (bool), five + two float64, adaptation (uint8).
         fmt = '<?B'
         offset += 2
         fmt += 'x' * _pad(offset, 4) + 'I?'
         offset += _pad(offset, 4) + 5
         fmt += 'x' * _pad(offset, 8) + 'd' * len(MIDDLE_FIELDS) + '?'
         offset += _pad(offset, 8) + 8 * len(MIDDLE_FIELDS) + 1
-        fmt += 'x' * _pad(offset, 8) + 'd' * len(TERM_FIELDS)
+        fmt += 'x' * _pad(offset, 8) + 'd' * (len(TERM_FIELDS) + len(ADAPTATION_FIELDS)) + 'B'
         self._tail = struct.Struct(fmt)
         self._stamp = struct.Struct('<iI')
 
     def encode(self, sec: int, nanosec: int, measured: bool, mode: int, faults: int,
-               watchdog_tripped: bool, middle, length_referenced: bool, terms) -> bytes:
-        """The serialized message; `middle` and `terms` are the float64 fields in order."""
+               watchdog_tripped: bool, middle, length_referenced: bool, terms,
+               adaptation: int) -> bytes:
+        """The serialized message; `middle` and `terms` are the float64 fields in order.
+
+        `terms`: TERM_FIELDS then ADAPTATION_FIELDS; `adaptation` one of ADAPTATION_*.
+        """
         return b''.join((_CDR_LE, self._stamp.pack(sec, nanosec), self._strings,
                          self._tail.pack(measured, mode, faults, watchdog_tripped, *middle,
-                                         length_referenced, *terms)))
+                                         length_referenced, *terms, adaptation)))

@@ -12,6 +12,12 @@ uint8 MODE_FAULT = 3         # latched fault: duty 0 until clear_fault, then DIS
 uint8 MODE_PRETENSION = 4    # reeling in slack until the load cell sees the pretension
 uint8 MODE_TARE = 5          # measuring the load-cell zero, motor unpowered
 
+# adaptation: the online feedforward estimate (README: Parameters, adapt_ff).
+uint8 ADAPTATION_OFF = 0       # adapt_ff 0: kff_estimate is the configured kff
+uint8 ADAPTATION_LEARNING = 1  # taut, in tension control, not saturated: the estimate moves
+uint8 ADAPTATION_FROZEN = 2    # adapt_ff 1 but held (slack, saturated, a procedure, disabled)
+uint8 ADAPTATION_UNKNOWN = 3   # the device does not report it (kff_estimate, confidence NaN)
+
 uint32 FAULT_OVER_TENSION = 1     # measured tension above max_tension + tension_fault_margin
 uint32 FAULT_SENSOR_RANGE = 2     # a sensor reading outside its physical range
 uint32 FAULT_COMMS_TIMEOUT = 4    # no sensor data from the device within the timeout
@@ -41,3 +47,6 @@ float64 i_term                # integral part of duty (fraction)
 float64 d_term                # derivative part of duty (fraction)
 float64 ff_term               # feedforward part of duty (fraction)
 float64 damping_term          # velocity damping part of duty (fraction)
+float64 kff_estimate          # feedforward gain in use (duty/N): the adapted one when adapt_ff
+float64 adaptation_confidence # confidence of the estimate, 0 (none yet) .. 1
+uint8 adaptation              # one of ADAPTATION_*
