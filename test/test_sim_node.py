@@ -43,3 +43,49 @@ def test_setpoint_settles_and_other_actuator_stays(node_process, client):
     assert other.tension_command != 100.0 and other.tension_setpoint != 100.0
     after = np.mean([m.tension for m in states['triceps'][-20:]])
     assert abs(after - before) < 1.0
+
+
+def test_a_wrong_kff_is_learnt_in_board_and_host_mode_and_reported(node_process, client):
+    # biceps: the sim's board closes the loop; triceps: the node's own loop (host mode).
+    # Both start from a kff 30 % low; the state reports the estimate moving toward the
+    # sim's true slope while taut (LEARNING), held once relaxed at 0 N (FROZEN).
+    from tendon_actuator_driver.core.controller import TUNED
+    low = 0.7 * TUNED.kff
+    node_process('sim', params_file=CONFIG,
+                 params={'biceps.kff': low, 'triceps.kff': low,
+                         'triceps.control_location': 'host'})
+    names = ('biceps', 'triceps')
+    w = StateWatcher(client, list(names))
+    w.wait_measured()
+    first = {n: w.last(n) for n in names}
+    for n in names:
+        assert first[n].kff_estimate == pytest.approx(low, rel=1e-6)
+        assert first[n].adaptation == ActuatorState.ADAPTATION_FROZEN  # not yet taut
+    pubs = {n: client.node.create_publisher(Float64, f'/{n}/tension_command', 10)
+            for n in names}
+    client.spin_until(lambda: all(p.get_subscription_count() for p in pubs.values()), 10.0,
+                      'command subscribers')
+
+    def commanded(value):
+        def ok():
+            for n in names:
+                pubs[n].publish(Float64(data=value))
+            client.spin_for(0.05)
+            return all(w.last(n).tension_command == value for n in names)
+        return ok
+    client.spin_until(commanded(100.0), 5.0, '100 N accepted')
+    for n in names:
+        w.wait_state(n, lambda m: m.adaptation == ActuatorState.ADAPTATION_LEARNING, 10.0,
+                     f'{n} learning')
+        w.wait_state(n, lambda m: m.kff_estimate > 0.8 * TUNED.kff, 30.0,
+                     f'{n} estimate a third of the way to the true slope')
+        assert 0.0 < w.last(n).adaptation_confidence <= 1.0
+    client.spin_until(commanded(0.0), 5.0, '0 N accepted')
+    for n in names:
+        m = w.wait_state(n, lambda m: m.adaptation == ActuatorState.ADAPTATION_FROZEN, 10.0,
+                         f'{n} frozen once relaxed')
+        assert m.kff_estimate > 0.8 * TUNED.kff  # held, not reset
+        _, d = w.wait_diag(n, lambda st, d: d.get('adaptation') == 'frozen', 10.0,
+                           f'{n} diagnostics: frozen')
+        assert float(d['kff estimate (duty/N)']) > 0.8 * TUNED.kff
+        assert 0.0 < float(d['adaptation confidence']) <= 1.0
