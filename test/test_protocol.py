@@ -38,6 +38,8 @@ def db():
      0x110, "DC 05 40 00 F0 FF 2B 2A"),  # 500 N saturates at 409.5, the counter wraps
     (p.make_control_terms(2, 0.5, -0.25, 0.0, -0.125, 0.25), 0x282,
      "00 04 E0 00 00 F0 00 02"),
+    (p.make_control_terms(2, 0.5, -0.25, 0.0, -0.125, 0.25, p.ADAPTATION_FROZEN), 0x282,
+     "00 04 E0 00 00 F0 00 22"),
     (p.make_identity(4, 2, 1, 3, 7, 0x5A000004), 0x744, "02 01 03 07 04 00 00 5A"),
     (p.make_config(2, p.ConfigKey.KP | p.READ_FLAG, 0.0), 0x602, "90 00 00 00 00 00 00 00"),
     (p.make_fault(2, p.DeviceFault.OVERCURRENT | p.DeviceFault.HALL_SENSOR, 3),
@@ -138,7 +140,8 @@ def test_current_range_and_out_of_range_count():
     (0x181, bytes(8) + b"\0", "long"),
     (0x181, bytes.fromhex("00 00 00 80 00 00 00 00"), "status reserved bit 31"),
     (0x110, bytes.fromhex("00 08 00 00 00 00 10 00"), "setpoint duty -2048"),
-    (0x281, bytes.fromhex("00 00 00 00 00 00 00 10"), "control reserved bit 60"),
+    (0x281, bytes.fromhex("00 00 00 00 00 00 00 40"), "control reserved bit 62"),
+    (0x281, bytes.fromhex("00 00 00 00 00 00 00 30"), "control adaptation 3"),
     (0x100, bytes.fromhex("00 00 00 00 00 00 10 00"), "duty reserved bit 52"),
     (0x100, bytes.fromhex("00 08 00 00 00 00 00 00"), "duty -2048"),
     (0x081, bytes.fromhex("00 00 00 00 00 01 00 00"), "fault reserved"),
@@ -382,9 +385,12 @@ def test_control_and_identity_match_dbc(db):
     for _ in range(100):
         k = int(rng.choice(list(DBC_NODES)))
         terms = rng.uniform(-1.0, 1.0, 5)
-        frame = p.make_control_terms(k, *terms)
+        adaptation = int(rng.integers(0, 3))
+        frame = p.make_control_terms(k, *terms, adaptation)
         phys = db.decode_message(frame.arbitration_id, frame.data)
         mine = p.decode(frame.arbitration_id, frame.data)
+        assert int(db.decode_message(frame.arbitration_id, frame.data, decode_choices=False)[
+            "Adaptation"]) == mine.adaptation == adaptation
         np.testing.assert_allclose([phys[n] for n in ("TermP", "TermI", "TermD",
                                                       "TermDamping", "TermFF")],
                                    [mine.p, mine.i, mine.d, mine.damping, mine.ff])

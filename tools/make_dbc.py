@@ -137,9 +137,11 @@ def main() -> None:
         cycle.append((0x180 + k, 1))
         msgs.append([f'BO_ {0x280 + k} CONTROL_N{k}: 8 {b}'] + [
             f' SG_ {n} : {12 * i}|12@1- ({DUTY},0) {DUTY_RANGE} "" DRIVER'
-            for i, n in enumerate(('TermP', 'TermI', 'TermD', 'TermDamping', 'TermFF'))])
+            for i, n in enumerate(('TermP', 'TermI', 'TermD', 'TermDamping', 'TermFF'))]
+            + [sig('Adaptation', 60, 2, lo=0, hi=2)])
         comments.append(f'CM_ BO_ {0x280 + k} "Control terms of node {k} (board mode), duty; '
-                        'bits 60..63 reserved, 0.";')
+                        'Adaptation: the adapted feedforward; bits 62..63 reserved, 0.";')
+        vals.append(f'VAL_ {0x280 + k} Adaptation 0 "off" 1 "learning" 2 "frozen" ;')
         cycle.append((0x280 + k, 100))
         msgs.append([f'BO_ {0x80 + k} FAULT_N{k}: 8 {b}', sig('ActiveFaults', 0, 32),
                      sig('FaultCount', 32, 8)])

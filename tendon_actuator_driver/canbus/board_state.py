@@ -18,6 +18,13 @@ FAULT_REPEAT = 0.1
 """While a fault is latched, its frame is repeated at this period (s)."""
 
 
+def adaptation_state(controller, index: int) -> int:
+    """CONTROL's adaptation field for actuator `index` of a TensionController."""
+    if controller.adapt_ff[index] == 0.0:
+        return p.ADAPTATION_OFF
+    return p.ADAPTATION_FROZEN if controller.adapter.frozen[index] else p.ADAPTATION_LEARNING
+
+
 @dataclass
 class BoardSnapshot:
     """What one emulated board holds, for tests and tools (a copy)."""

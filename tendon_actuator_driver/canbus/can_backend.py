@@ -342,6 +342,10 @@ class CanBackend(Backend):
             if any(a.location == p.BOARD for a in acts):
                 terms = {k: np.array([getattr(a.terms, k) if a.terms is not None else 0.0
                                       for a in acts]) for k in ("p", "i", "d", "damping", "ff")}
+                # The state of the board's adapted feedforward, 3 until its first CONTROL
+                # (ActuatorState.ADAPTATION_UNKNOWN); its estimate does not go over CAN.
+                terms["adaptation"] = np.array([a.terms.adaptation if a.terms is not None
+                                                else 3 for a in acts], dtype=np.uint8)
             return SensorSample(stamp=now, load_cell_v=self._load_cell_v.copy(),
                                 hall_angle=self._hall_angle.copy(),
                                 motor_current=self._current.copy(), valid=valid,

@@ -40,8 +40,8 @@ import numpy as np
 
 from . import protocol as p
 from .board_state import (answer_config, board_ranges, BoardSnapshot,  # noqa: F401
-                          CommandChange, EmulatedBoard, FAULT_REPEAT, settings_of,
-                          status_on_wire)
+                          adaptation_state as _adaptation, CommandChange, EmulatedBoard,
+                          FAULT_REPEAT, settings_of, status_on_wire)
 from ..core.plant import Plant, PlantParams
 from ..runtime.board_law import BoardLaw
 
@@ -409,7 +409,7 @@ class ActuatorBoardEmulator:
                     c = law.controller
                     self._send(p.make_control_terms(
                         b.node_id, c.p_term[i], c.i_term[i] + c.transfer[i], c.d_term[i],
-                        c.damping_term[i], c.ff_term[i]))
+                        c.damping_term[i], c.ff_term[i], _adaptation(c, i)))
             if now >= b.next_heartbeat:
                 b.next_heartbeat = now + b.config[p.ConfigKey.HEARTBEAT_PERIOD_MS] * 1e-3
                 if not b.muted:

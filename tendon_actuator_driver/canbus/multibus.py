@@ -218,8 +218,11 @@ class MultiBusBackend(Backend):
             if s.control_terms is not None:
                 if terms is None:
                     terms = {k: np.zeros(n) for k in _TERMS}
+                    terms["adaptation"] = np.full(n, 3, dtype=np.uint8)  # not reported
                 for k in _TERMS:
                     terms[k][idx] = s.control_terms[k]
+                if "adaptation" in s.control_terms:
+                    terms["adaptation"][idx] = s.control_terms["adaptation"]
         out.control_terms = terms
         out.turns_lost = lost or None
         return out

@@ -15,6 +15,9 @@ from .wire import (CanFrame, check_node_id, CONTROL_BASE, counts_to_duty, DUTY_S
                    SETPOINT_BASE, SLOTS_PER_GROUP, TENSION_N_PER_COUNT, tension_to_counts)
 
 __all__ = [
+    'ADAPTATION_FROZEN',
+    'ADAPTATION_LEARNING',
+    'ADAPTATION_OFF',
     'ControlTerms',
     'Identity',
     'make_control_terms',
@@ -97,7 +100,8 @@ class ControlTerms:
     """The board's tension controller terms (board -> driver, every CONTROL_PERIOD_MS, v2).
 
     Layout: ``p``, ``i``, ``d``, ``damping``, ``ff`` signed 12 bit duty counts (counts/2048,
-    saturating at +-2047) at bits 0, 12, 24, 36, 48; bits 60..63 reserved (0). ``i``
+    saturating at +-2047) at bits 0, 12, 24, 36, 48; ``adaptation`` (ADAPTATION_OFF,
+    _LEARNING, _FROZEN; 3 is reserved) at bits 60..61; bits 62..63 reserved (0). ``i``
     includes the fading bumpless-transfer term; the duty before the limit is their sum.
     """
 
@@ -107,16 +111,22 @@ class ControlTerms:
     d: float
     damping: float
     ff: float
+    adaptation: int = 0
+    """The adapted feedforward's state: 0 off, 1 learning, 2 frozen."""
 
 
 _TERMS = ("p", "i", "d", "damping", "ff")
+#: CONTROL's adaptation field (bits 60..61): what the board's feedforward estimate does.
+ADAPTATION_OFF, ADAPTATION_LEARNING, ADAPTATION_FROZEN = 0, 1, 2
 
 
 def make_control_terms(node_id: int, p: float, i: float, d: float, damping: float,
-                       ff: float) -> CanFrame:
-    """Build a control-terms frame (duty fractions)."""
+                       ff: float, adaptation: int = ADAPTATION_OFF) -> CanFrame:
+    """Build a control-terms frame (duty fractions, ADAPTATION_*)."""
     check_node_id(node_id)
-    word = 0
+    if adaptation not in (ADAPTATION_OFF, ADAPTATION_LEARNING, ADAPTATION_FROZEN):
+        raise ValueError(f"adaptation must be 0, 1 or 2, got {adaptation}")
+    word = _put(60, 2, int(adaptation))
     for k, v in enumerate((p, i, d, damping, ff)):
         word |= _put_signed(12 * k, 12, duty_to_counts(float(v)))
     return CanFrame(CONTROL_BASE + node_id, _to_bytes(word))
@@ -125,10 +135,13 @@ def make_control_terms(node_id: int, p: float, i: float, d: float, damping: floa
 def parse_control_terms(node_id: int, data: bytes) -> ControlTerms:
     """Decode a control-terms frame; MalformedFrameError on length or reserved bits."""
     word = _word(data, "control terms")
-    if _field(word, 60, 4):
-        raise MalformedFrameError("control terms: reserved bits 60..63 set")
+    if _field(word, 62, 2):
+        raise MalformedFrameError("control terms: reserved bits 62..63 set")
+    adaptation = _field(word, 60, 2)
+    if adaptation == 3:
+        raise MalformedFrameError("control terms: adaptation 3 is reserved")
     vals = [counts_to_duty(_signed(_field(word, 12 * k, 12), 12)) for k in range(5)]
-    return ControlTerms(node_id, *vals)
+    return ControlTerms(node_id, *vals, adaptation)
 
 
 @dataclass(frozen=True)
