@@ -19,6 +19,7 @@ show a board) and, once `run` has returned, prints what every board last receive
 from __future__ import annotations
 
 import json
+import math
 import os
 import queue
 import signal
@@ -318,6 +319,14 @@ def test_driver_and_sim_respond_alike_to_the_same_setpoint_steps(node_process, c
         assert last.mode == ActuatorState.MODE_TENSION and last.faults == 0
         previous = target
     print(f'transients compared and alike: {transients_compared} of {len(STEPS)}')
+    # The boards' adapted feedforward, over CAN (CONTROL's adaptation field): frozen
+    # before the first taut step, learning in tension control; its estimate stays on the
+    # board (NaN), while the sim, whose boards are in-process, reports it.
+    seen = [m.adaptation for m in w.states['driver/a'] if m.measured]
+    frozen = seen.index(ActuatorState.ADAPTATION_FROZEN)
+    assert ActuatorState.ADAPTATION_LEARNING in seen[frozen:]
+    assert math.isnan(w.last('driver/a').kff_estimate)
+    assert math.isfinite(w.last('sim/a').kff_estimate) and w.last('sim/a').kff_estimate > 0
 
 
 # ------------------------------------------------------------------ faults at the node
