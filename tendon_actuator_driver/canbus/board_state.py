@@ -19,7 +19,7 @@ FAULT_REPEAT = 0.1
 
 
 def adaptation_state(controller, index: int) -> int:
-    """CONTROL's adaptation field for actuator `index` of a TensionController."""
+    """Return CONTROL's adaptation field for actuator `index` of a TensionController."""
     if controller.adapt_ff[index] == 0.0:
         return p.ADAPTATION_OFF
     return p.ADAPTATION_FROZEN if controller.adapter.frozen[index] else p.ADAPTATION_LEARNING
