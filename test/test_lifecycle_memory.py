@@ -67,7 +67,7 @@ def test_driver_cycles_join_every_thread():
     """Cleanup joins what configure and activate started: the driver on emulated boards.
 
     One actuator's loop on its board, one's in the node (host). Configure starts the CAN
-    backend's I/O thread, the emulator's thread and the intake's executor thread; activate
+    backend's I/O thread (and the boards' process) and the intake's executor thread; activate
     the control loop's and the state publisher's. After each configure, activate,
     deactivate, cleanup the process has no more threads (native ones included) than before
     the first configure. (The node's own MultiThreadedExecutor, absent here, grows its
@@ -106,6 +106,6 @@ def test_driver_cycles_join_every_thread():
             # Fewer is fine: a collection may end what an earlier test left to the collector.
             assert _native_threads() <= before[0]
             assert sorted(t.name for t in threading.enumerate()) == before[1]
-        live = {'command_intake', 'can_backend_io', 'board_emulator', 'state_publisher',
-                'control_loop'}
+        # The emulated boards run in a process of their own (one per bus, can.emulate).
+        live = {'command_intake', 'can_backend_io', 'state_publisher', 'control_loop'}
         assert all(live <= names for names in during)  # threads were started: the check is live
