@@ -288,6 +288,9 @@ class LinkModel(RuleBasedStateMachine):
                  "commit": p.make_config_ack(1, p.ConfigKey.COMMIT, p.ConfigResult.OK, 0.0),
                  "fault": p.make_fault(1, 0, 0)}[kind]
         self.rig.emit(frame)
+        # As after a reset: an IDENTITY tells of a boot, and a boot within SAME_RESET of
+        # one counted is that same reset by the document's rule (the heartbeat's latency).
+        self.rig.run(0.01, duty_mode=self.host)
 
     @rule()
     def duplicate_and_reorder(self):
@@ -323,5 +326,36 @@ TestLinkModel = LinkModel.TestCase
 TestLinkModel.settings = settings(
     max_examples=int(os.environ.get("LINK_MODEL_EXAMPLES", 30)), stateful_step_count=10,
     deadline=None, derandomize=not os.environ.get("LINK_MODEL_RANDOM"),
-    phases=[Phase.explicit, Phase.reuse, Phase.generate],  # no shrinking: CI time
+    # No shrinking in CI (its time); LINK_MODEL_SHRINK=1 shrinks what a random run finds.
+    phases=[Phase.explicit, Phase.reuse, Phase.generate]
+    + ([Phase.shrink] if os.environ.get("LINK_MODEL_SHRINK") else []),
     suppress_health_check=list(HealthCheck))
+
+
+# ------------------------------------------------------------------ the model's findings
+
+def _check(m: "LinkModel") -> None:
+    m.no_violation()
+    m.length_is_right_or_unreferenced()
+
+
+def test_model_finding_a_board_swapped_in_twice_while_silent():
+    """Found by the random model (shrunk): the length came back one turn wrong.
+
+    The second swap's reboot showed only in its heartbeat's uptime, and the board was
+    refused (no identity in effect): the reboot was not counted, and its restarted turn
+    count was taken on its word across the silence.
+    """
+    m = LinkModel()
+    try:
+        m.start(host=False)
+        _check(m)
+        m.silence(ms=50, swap=True)
+        _check(m)
+        m.move(turns=1)
+        _check(m)
+        m.silence(ms=91, swap=True)
+        _check(m)
+    finally:
+        m.teardown()
+

@@ -255,11 +255,12 @@ class LinkMachine:
         # was verified is void. Its uptime going back proves a boot, verified before it
         # unless its identity came after that boot; a first heartbeat's boot time is late
         # by the frame's latency, and only a boot `slack` after the identity counts.
+        # Its uptime going back proves a boot whether or not an identity is in effect (a
+        # refused board, one being identified): its turn count restarted all the same.
         slack = max(SAME_RESET, self.status_timeout)
-        if math.isfinite(a.identified_at) and (
-                (back and a.identified_at < booted and a.reset_at < booted - SAME_RESET)
-                or (first and booted > a.identified_at + slack
-                    and a.reset_at < booted - slack)):
+        if ((back and a.identified_at < booted and a.reset_at < booted - SAME_RESET)
+                or (first and math.isfinite(a.identified_at)
+                    and booted > a.identified_at + slack and a.reset_at < booted - slack)):
             board_reports.reset_unseen(a, booted)
             a.status = None  # its flags from before the reset tell nothing now
             a.identified_at = -math.inf
