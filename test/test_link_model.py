@@ -223,6 +223,17 @@ class LinkModel(RuleBasedStateMachine):
         self.rig.run(0.02, duty_mode=host)
         self.offset = None
         self.unreferenced = False
+        self.told = -math.inf
+
+    def space_boot(self):
+        """Let 10 ms pass since the last boot the driver was told of, then reboot now.
+
+        Two boots within SAME_RESET (5 ms: a heartbeat's latency) are one reset by the
+        document's rule; a board whose second boot shows in nothing else is not seen.
+        """
+        if self.rig.t - self.told < 0.01:
+            self.rig.run(0.01, duty_mode=self.host)
+        self.told = self.rig.t
 
     def teardown(self):
         self.rig.close()
@@ -245,6 +256,7 @@ class LinkModel(RuleBasedStateMachine):
     def reset(self, restores, announce, status_first, hall_error):
         b = self.rig.boards[1]
         b.restores = restores
+        self.space_boot()
         self.rig.reset(1, announce=announce)
         self.rig.step(status=status_first, heartbeat=not status_first)
         if hall_error:
@@ -259,6 +271,7 @@ class LinkModel(RuleBasedStateMachine):
         self.rig.silence(1, False)
         if swap:  # another board (or firmware) was plugged in meanwhile: it booted
             b.conventions ^= 0x04
+            self.space_boot()
             self.rig.reset(1, announce=False)
         # The loop commands zero while the link is faulted, then drives again.
         self.rig.run(0.01, enable=False, duty_mode=self.host)
@@ -278,6 +291,7 @@ class LinkModel(RuleBasedStateMachine):
     def identity_change(self, conventions, protocol):
         b = self.rig.boards[1]
         b.conventions, b.protocol = conventions, protocol
+        self.space_boot()
         self.rig.reset(1)
 
     @rule(kind=st.sampled_from(["identity", "ack", "fault", "commit"]))
@@ -288,9 +302,8 @@ class LinkModel(RuleBasedStateMachine):
                  "commit": p.make_config_ack(1, p.ConfigKey.COMMIT, p.ConfigResult.OK, 0.0),
                  "fault": p.make_fault(1, 0, 0)}[kind]
         self.rig.emit(frame)
-        # As after a reset: an IDENTITY tells of a boot, and a boot within SAME_RESET of
-        # one counted is that same reset by the document's rule (the heartbeat's latency).
-        self.rig.run(0.01, duty_mode=self.host)
+        if kind == "identity":  # the driver takes it as a boot
+            self.told = self.rig.t
 
     @rule()
     def duplicate_and_reorder(self):
@@ -359,3 +372,21 @@ def test_model_finding_a_board_swapped_in_twice_while_silent():
     finally:
         m.teardown()
 
+
+
+def test_model_finding_a_restored_reset_after_a_host_stall():
+    """Found by the random model (shrunk): enabled before it was verified again."""
+    m = LinkModel()
+    try:
+        m.start(host=False)
+        _check(m)
+        m.identity_change(conventions=7, protocol=2)
+        _check(m)
+        m.host_stall(stall=1.0)
+        _check(m)
+        m.hall_error()
+        _check(m)
+        m.reset(announce=False, hall_error=False, restores=True, status_first=False)
+        _check(m)
+    finally:
+        m.teardown()

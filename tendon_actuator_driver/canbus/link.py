@@ -150,6 +150,8 @@ class BoardLink:
     """When the identity in effect was received."""
     reset_at: float = -math.inf
     """When its latest reset was counted."""
+    status_since_reset: bool = True
+    """A STATUS came since its latest reset was counted."""
     turns_wire: Optional[int] = None
     turns: int = 0
     count: float = math.nan

@@ -186,6 +186,7 @@ class LinkMachine:
             a.turns_wire = None  # its count restarted at boot
         a.stats.board_resets += 1
         a.reset_at = now
+        a.status_since_reset = False
         _LOG.warning("node %d reset (%s); identifying and configuring it again",
                      a.node_id, what)
         return self.enter(a, S.IDENTIFYING, now)
@@ -236,9 +237,12 @@ class LinkMachine:
         # accepted our COMMIT), and is not now.
         restarted = lost_config and was is not None and bool(
             was.flags & p.StatusFlag.CONFIGURED)
+        # Its first STATUS since a reset counted is that reset's, however late it comes.
+        first_since_reset, a.status_since_reset = not a.status_since_reset, True
         board_reports.take_status(a, st, now, restarted=restarted)
         if lost_config and (a.state in (S.VERIFYING, S.READY) or restarted and not (
-                a.state in SETUP and now - a.reset_at < RESET_DEDUPE)):
+                a.state in SETUP
+                and (first_since_reset or now - a.reset_at < RESET_DEDUPE))):
             return self._reset(a, now, "its STATUS shows CONFIGURED 0")
         if a.state in (S.UNKNOWN, S.LOST):
             if a.state is S.LOST:
@@ -267,6 +271,7 @@ class LinkMachine:
             if a.state is S.LOST:  # it is identified again when its status is back
                 a.stats.board_resets += 1
                 a.reset_at = now
+                a.status_since_reset = False
                 return []
             return self._reset(a, now, "its HEARTBEAT shows it booted since it identified")
         if a.state is S.UNKNOWN:
