@@ -270,8 +270,8 @@ class LinkModel(RuleBasedStateMachine):
         self.rig.run(ms / 1000, enable=False, duty_mode=self.host)
         self.rig.silence(1, False)
         if swap:  # another board (or firmware) was plugged in meanwhile: it booted
-            b.conventions ^= 0x04
             self.space_boot()
+            b.conventions ^= 0x04
             self.rig.reset(1, announce=False)
         # The loop commands zero while the link is faulted, then drives again.
         self.rig.run(0.01, enable=False, duty_mode=self.host)
@@ -290,8 +290,8 @@ class LinkModel(RuleBasedStateMachine):
           protocol=st.sampled_from([2, 1]))
     def identity_change(self, conventions, protocol):
         b = self.rig.boards[1]
-        b.conventions, b.protocol = conventions, protocol
         self.space_boot()
+        b.conventions, b.protocol = conventions, protocol
         self.rig.reset(1)
 
     @rule(kind=st.sampled_from(["identity", "ack", "fault", "commit"]))
@@ -390,3 +390,4 @@ def test_model_finding_a_restored_reset_after_a_host_stall():
         _check(m)
     finally:
         m.teardown()
+
