@@ -390,4 +390,3 @@ def test_model_finding_a_restored_reset_after_a_host_stall():
         _check(m)
     finally:
         m.teardown()
-
