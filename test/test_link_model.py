@@ -373,9 +373,13 @@ def test_model_finding_a_board_swapped_in_twice_while_silent():
         m.teardown()
 
 
-
 def test_model_finding_a_restored_reset_after_a_host_stall():
-    """Found by the random model (shrunk): enabled before it was verified again."""
+    """Found by the random model (shrunk): enabled before it was verified again.
+
+    The first boot's STATUS (CONFIGURED 0) came a second after its IDENTITY, and counted
+    it again; the second boot, restored and unannounced, fell within SAME_RESET of that
+    count, and its heartbeat was taken for the same reset.
+    """
     m = LinkModel()
     try:
         m.start(host=False)

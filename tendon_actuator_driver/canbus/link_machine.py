@@ -46,7 +46,7 @@ SETUP = frozenset({S.IDENTIFYING, S.CONFIGURING, S.VERIFYING})
 """States of a board being checked: it must leave them within `setup_timeout`."""
 RESET_DEDUPE = 0.05
 """A board being identified after a reset counted this recently, whose STATUS then shows
-CONFIGURED 0, shows that same reset (s)."""
+CONFIGURED 0, shows that same reset (s); so does its first STATUS since, however late."""
 SETUP_TIMEOUT = 1.0
 """A heard board not READY after this long faults its actuator (s; 5 s when emulating)."""
 SAME_RESET = 0.005
