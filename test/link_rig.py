@@ -71,6 +71,9 @@ class Board:
     lied: bool = False
     """It answered a read-back with a value it does not hold, since it booted."""
     read: Set[int] = field(default_factory=set)
+    booted_identified: bool = False
+    booted_read: Set[int] = field(default_factory=set)
+    """The same, since it last booted only (what an unseen reset leaves verified)."""
     enabled_by: List[float] = field(default_factory=list)
 
     def boot(self, now: float) -> None:
@@ -87,13 +90,13 @@ class Board:
         # the boot, and says what the board is now.
         in_flight = self.identity_at == now
         self.forget()
-        self.identified = in_flight
+        self.identified = self.booted_identified = in_flight
         self.lied = False
 
     def forget(self) -> None:
         """The driver must identify and verify this board again."""
-        self.identified = False
-        self.read = set()
+        self.identified = self.booted_identified = False
+        self.read, self.booted_read = set(), set()
 
     @property
     def count(self) -> int:
@@ -137,7 +140,7 @@ class Board:
             return [p.make_config_ack(node, key, p.ConfigResult.OUT_OF_RANGE,
                                       self.config.get(key, math.nan))]
         if key == p.ConfigKey.IDENTIFY:
-            self.identified = True
+            self.identified = self.booted_identified = True
             self.identity_at = now
             return [self.identity()]
         if key == p.ConfigKey.COMMIT:
@@ -146,7 +149,8 @@ class Board:
                 n = len(self.staged)
                 self.staged = {}
                 self.configured = True
-                self.read = set()  # what was read before this commit tells nothing now
+                # What was read before this commit tells nothing now.
+                self.read, self.booted_read = set(), set()
                 return [p.make_config_ack(node, key, p.ConfigResult.OK, float(n))]
             n = len(self.staged)
             self.staged = {}
@@ -159,6 +163,7 @@ class Board:
             if k not in self.config:
                 return [p.make_config_ack(node, key, p.ConfigResult.UNKNOWN_KEY, math.nan)]
             self.read.add(k)
+            self.booted_read.add(k)
             self.lied = self.lied or self.lie.get(k, self.config[k]) != self.config[k]
             return [p.make_config_ack(node, key, p.ConfigResult.OK,
                                       self.lie.get(k, self.config[k]))]
@@ -320,8 +325,9 @@ class Rig:
             if heartbeat:
                 uptime = int((self.t - b.boot_at) * 1e3)
                 self.emit(b.heartbeat(self.t))
-                if b.unseen_reset and uptime < b.last_uptime:  # it shows the reset
-                    b.forget()
+                if b.unseen_reset and uptime < b.last_uptime:  # it shows the reset:
+                    # what was verified before the boot is void, not what came after it
+                    b.identified, b.read = b.booted_identified, set(b.booted_read)
                 b.unseen_reset, b.last_uptime = False, uptime
             if status:
                 self.emit(b.status())

@@ -394,3 +394,24 @@ def test_model_finding_a_restored_reset_after_a_host_stall():
         _check(m)
     finally:
         m.teardown()
+
+
+def test_model_finding_verified_after_an_unseen_reset_is_verified():
+    """Found by the random model (shrunk): the rig voided a check made after the boot.
+
+    An IDENTITY stamped a second before a restored, unannounced reboot left the driver
+    configuring on it; its retry identified and verified the board after the boot, which
+    the rig's heartbeat then voided with what came before it.
+    """
+    m = LinkModel()
+    try:
+        m.start(host=False)
+        m.move(turns=1)
+        m.duplicate_and_reorder()
+        m.hall_error()
+        m.unsolicited(kind="identity")
+        m.host_stall(stall=1.0)
+        m.reset(announce=False, hall_error=False, restores=True, status_first=True)
+        _check(m)
+    finally:
+        m.teardown()
