@@ -73,6 +73,7 @@ class Board:
     read: Set[int] = field(default_factory=set)
     booted_identified: bool = False
     booted_read: Set[int] = field(default_factory=set)
+    booted_lied: bool = False
     """The same, since it last booted only (what an unseen reset leaves verified)."""
     enabled_by: List[float] = field(default_factory=list)
 
@@ -91,7 +92,7 @@ class Board:
         in_flight = self.identity_at == now
         self.forget()
         self.identified = self.booted_identified = in_flight
-        self.lied = False
+        self.lied = self.booted_lied = False
 
     def forget(self) -> None:
         """The driver must identify and verify this board again."""
@@ -164,7 +165,8 @@ class Board:
                 return [p.make_config_ack(node, key, p.ConfigResult.UNKNOWN_KEY, math.nan)]
             self.read.add(k)
             self.booted_read.add(k)
-            self.lied = self.lied or self.lie.get(k, self.config[k]) != self.config[k]
+            lied = self.lie.get(k, self.config[k]) != self.config[k]
+            self.lied, self.booted_lied = self.lied or lied, self.booted_lied or lied
             return [p.make_config_ack(node, key, p.ConfigResult.OK,
                                       self.lie.get(k, self.config[k]))]
         if key not in p.CONFIG_RANGES:
@@ -328,6 +330,7 @@ class Rig:
                 if b.unseen_reset and uptime < b.last_uptime:  # it shows the reset:
                     # what was verified before the boot is void, not what came after it
                     b.identified, b.read = b.booted_identified, set(b.booted_read)
+                    b.lied = b.booted_lied
                 b.unseen_reset, b.last_uptime = False, uptime
             if status:
                 self.emit(b.status())

@@ -415,3 +415,21 @@ def test_model_finding_verified_after_an_unseen_reset_is_verified():
         _check(m)
     finally:
         m.teardown()
+
+
+def test_model_finding_a_board_that_lied_then_rebooted_unseen():
+    """Found by the random model (shrunk): the rig held a lie told before the boot.
+
+    Refused for a read-back it lied on, the board rebooted (restored, unannounced) and
+    told the truth; the driver saw the reboot in its heartbeat and verified it again.
+    """
+    m = LinkModel()
+    try:
+        m.start(host=False)
+        m.lie(lie=True)
+        m.silence(ms=100, swap=False)
+        m.lie(lie=False)
+        m.reset(announce=False, hall_error=False, restores=True, status_first=False)
+        _check(m)
+    finally:
+        m.teardown()
