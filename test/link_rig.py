@@ -74,7 +74,7 @@ class Board:
     booted_identified: bool = False
     booted_read: Set[int] = field(default_factory=set)
     booted_lied: bool = False
-    """The same, since it last booted only (what an unseen reset leaves verified)."""
+    """The same three, since it last booted only (what an unseen reset leaves)."""
     enabled_by: List[float] = field(default_factory=list)
 
     def boot(self, now: float) -> None:
@@ -92,12 +92,12 @@ class Board:
         in_flight = self.identity_at == now
         self.forget()
         self.identified = self.booted_identified = in_flight
-        self.lied = self.booted_lied = False
 
     def forget(self) -> None:
-        """The driver must identify and verify this board again."""
+        """The driver must identify and verify this board again (a lie before is void)."""
         self.identified = self.booted_identified = False
         self.read, self.booted_read = set(), set()
+        self.lied = self.booted_lied = False
 
     @property
     def count(self) -> int:
@@ -141,7 +141,10 @@ class Board:
             return [p.make_config_ack(node, key, p.ConfigResult.OUT_OF_RANGE,
                                       self.config.get(key, math.nan))]
         if key == p.ConfigKey.IDENTIFY:
+            # A check starts again from the identity: what it lied on before is void.
             self.identified = self.booted_identified = True
+            self.read, self.booted_read = set(), set()
+            self.lied = self.booted_lied = False
             self.identity_at = now
             return [self.identity()]
         if key == p.ConfigKey.COMMIT:

@@ -433,3 +433,21 @@ def test_model_finding_a_board_that_lied_then_rebooted_unseen():
         _check(m)
     finally:
         m.teardown()
+
+
+def test_model_finding_a_board_that_lied_then_reappeared():
+    """Found by the random model (shrunk): the rig held a lie told before a timeout.
+
+    Refused for a read-back it lied on, the board went silent for the status timeout and
+    came back telling the truth: it was identified and verified again, as it must be.
+    """
+    m = LinkModel()
+    try:
+        m.start(host=False)
+        m.lie(lie=True)
+        m.silence(ms=100, swap=False)
+        m.lie(lie=False)
+        m.silence(ms=100, swap=False)
+        _check(m)
+    finally:
+        m.teardown()
