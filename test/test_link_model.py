@@ -374,11 +374,11 @@ def test_model_finding_a_board_swapped_in_twice_while_silent():
 
 
 def test_model_finding_a_restored_reset_after_a_host_stall():
-    """Found by the random model (shrunk): enabled before it was verified again.
+    """Found by the random model (shrunk): one reboot counted twice.
 
-    The first boot's STATUS (CONFIGURED 0) came a second after its IDENTITY, and counted
-    it again; the second boot, restored and unannounced, fell within SAME_RESET of that
-    count, and its heartbeat was taken for the same reset.
+    The boot's STATUS (CONFIGURED 0) came a second after its IDENTITY and counted it again,
+    which put the count of that reset a second late; a second boot, restored and
+    unannounced, then fell within SAME_RESET of it.
     """
     m = LinkModel()
     try:
@@ -390,6 +390,7 @@ def test_model_finding_a_restored_reset_after_a_host_stall():
         _check(m)
         m.hall_error()
         _check(m)
+        assert m.rig.backend.link_stats(0).board_resets == 1
         m.reset(announce=False, hall_error=False, restores=True, status_first=False)
         _check(m)
     finally:
@@ -417,11 +418,13 @@ def test_model_finding_verified_after_an_unseen_reset_is_verified():
         m.teardown()
 
 
-def test_model_finding_a_board_that_lied_then_rebooted_unseen():
-    """Found by the random model (shrunk): the rig held a lie told before the boot.
+@pytest.mark.parametrize("back", ["rebooted unseen", "reappeared"])
+def test_model_finding_a_board_that_lied_then_came_back(back):
+    """Found by the random model (shrunk): the rig held a lie told before the board came back.
 
-    Refused for a read-back it lied on, the board rebooted (restored, unannounced) and
-    told the truth; the driver saw the reboot in its heartbeat and verified it again.
+    Refused for a read-back it lied on, the board rebooted (restored, unannounced: seen in
+    its heartbeat) or went silent for the status timeout, and came back telling the truth:
+    it was identified and verified again, as it must be.
     """
     m = LinkModel()
     try:
@@ -429,25 +432,10 @@ def test_model_finding_a_board_that_lied_then_rebooted_unseen():
         m.lie(lie=True)
         m.silence(ms=100, swap=False)
         m.lie(lie=False)
-        m.reset(announce=False, hall_error=False, restores=True, status_first=False)
-        _check(m)
-    finally:
-        m.teardown()
-
-
-def test_model_finding_a_board_that_lied_then_reappeared():
-    """Found by the random model (shrunk): the rig held a lie told before a timeout.
-
-    Refused for a read-back it lied on, the board went silent for the status timeout and
-    came back telling the truth: it was identified and verified again, as it must be.
-    """
-    m = LinkModel()
-    try:
-        m.start(host=False)
-        m.lie(lie=True)
-        m.silence(ms=100, swap=False)
-        m.lie(lie=False)
-        m.silence(ms=100, swap=False)
+        if back == "reappeared":
+            m.silence(ms=100, swap=False)
+        else:
+            m.reset(announce=False, hall_error=False, restores=True, status_first=False)
         _check(m)
     finally:
         m.teardown()
