@@ -223,6 +223,17 @@ class LinkModel(RuleBasedStateMachine):
         self.rig.run(0.02, duty_mode=host)
         self.offset = None
         self.unreferenced = False
+        self.told = -math.inf
+
+    def space_boot(self):
+        """Let 10 ms pass since the last boot the driver was told of, then reboot now.
+
+        Two boots within SAME_RESET (5 ms: a heartbeat's latency) are one reset by the
+        document's rule; a board whose second boot shows in nothing else is not seen.
+        """
+        if self.rig.t - self.told < 0.01:
+            self.rig.run(0.01, duty_mode=self.host)
+        self.told = self.rig.t
 
     def teardown(self):
         self.rig.close()
@@ -245,6 +256,7 @@ class LinkModel(RuleBasedStateMachine):
     def reset(self, restores, announce, status_first, hall_error):
         b = self.rig.boards[1]
         b.restores = restores
+        self.space_boot()
         self.rig.reset(1, announce=announce)
         self.rig.step(status=status_first, heartbeat=not status_first)
         if hall_error:
@@ -258,6 +270,7 @@ class LinkModel(RuleBasedStateMachine):
         self.rig.run(ms / 1000, enable=False, duty_mode=self.host)
         self.rig.silence(1, False)
         if swap:  # another board (or firmware) was plugged in meanwhile: it booted
+            self.space_boot()
             b.conventions ^= 0x04
             self.rig.reset(1, announce=False)
         # The loop commands zero while the link is faulted, then drives again.
@@ -277,6 +290,7 @@ class LinkModel(RuleBasedStateMachine):
           protocol=st.sampled_from([2, 1]))
     def identity_change(self, conventions, protocol):
         b = self.rig.boards[1]
+        self.space_boot()
         b.conventions, b.protocol = conventions, protocol
         self.rig.reset(1)
 
@@ -288,6 +302,8 @@ class LinkModel(RuleBasedStateMachine):
                  "commit": p.make_config_ack(1, p.ConfigKey.COMMIT, p.ConfigResult.OK, 0.0),
                  "fault": p.make_fault(1, 0, 0)}[kind]
         self.rig.emit(frame)
+        if kind == "identity":  # the driver takes it as a boot
+            self.told = self.rig.t
 
     @rule()
     def duplicate_and_reorder(self):
@@ -323,7 +339,9 @@ TestLinkModel = LinkModel.TestCase
 TestLinkModel.settings = settings(
     max_examples=int(os.environ.get("LINK_MODEL_EXAMPLES", 30)), stateful_step_count=10,
     deadline=None, derandomize=not os.environ.get("LINK_MODEL_RANDOM"),
-    phases=[Phase.explicit, Phase.reuse, Phase.generate],  # no shrinking: CI time
+    # No shrinking in CI (its time); LINK_MODEL_SHRINK=1 shrinks what a random run finds.
+    phases=[Phase.explicit, Phase.reuse, Phase.generate]
+    + ([Phase.shrink] if os.environ.get("LINK_MODEL_SHRINK") else []),
     suppress_health_check=list(HealthCheck))
 
 
@@ -343,3 +361,99 @@ def test_a_setting_changed_while_the_board_is_checked_is_sent_not_refused(rig, d
     ready(r, 0.3)
     assert r.backend.diagnostics()[0]["board refused"] == ""
     assert r.boards[1].config[int(p.ConfigKey.KP)] == p.to_float32(0.05)
+
+
+# ------------------------------------------------------------------ the model's findings
+
+def _check(m: "LinkModel") -> None:
+    m.no_violation()
+    m.length_is_right_or_unreferenced()
+
+
+def test_model_finding_a_board_swapped_in_twice_while_silent():
+    """Found by the random model (shrunk): the length came back one turn wrong.
+
+    The second swap's reboot showed only in its heartbeat's uptime, and the board was
+    refused (no identity in effect): the reboot was not counted, and its restarted turn
+    count was taken on its word across the silence.
+    """
+    m = LinkModel()
+    try:
+        m.start(host=False)
+        _check(m)
+        m.silence(ms=50, swap=True)
+        _check(m)
+        m.move(turns=1)
+        _check(m)
+        m.silence(ms=91, swap=True)
+        _check(m)
+    finally:
+        m.teardown()
+
+
+def test_model_finding_a_restored_reset_after_a_host_stall():
+    """Found by the random model (shrunk): one reboot counted twice.
+
+    The boot's STATUS (CONFIGURED 0) came a second after its IDENTITY and counted it again,
+    which put the count of that reset a second late; a second boot, restored and
+    unannounced, then fell within SAME_RESET of it.
+    """
+    m = LinkModel()
+    try:
+        m.start(host=False)
+        _check(m)
+        m.identity_change(conventions=7, protocol=2)
+        _check(m)
+        m.host_stall(stall=1.0)
+        _check(m)
+        m.hall_error()
+        _check(m)
+        assert m.rig.backend.link_stats(0).board_resets == 1
+        m.reset(announce=False, hall_error=False, restores=True, status_first=False)
+        _check(m)
+    finally:
+        m.teardown()
+
+
+def test_model_finding_verified_after_an_unseen_reset_is_verified():
+    """Found by the random model (shrunk): the rig voided a check made after the boot.
+
+    An IDENTITY stamped a second before a restored, unannounced reboot left the driver
+    configuring on it; its retry identified and verified the board after the boot, which
+    the rig's heartbeat then voided with what came before it.
+    """
+    m = LinkModel()
+    try:
+        m.start(host=False)
+        m.move(turns=1)
+        m.duplicate_and_reorder()
+        m.hall_error()
+        m.unsolicited(kind="identity")
+        m.host_stall(stall=1.0)
+        m.reset(announce=False, hall_error=False, restores=True, status_first=True)
+        _check(m)
+    finally:
+        m.teardown()
+
+
+@pytest.mark.parametrize("back", ["rebooted unseen", "reappeared"])
+def test_model_finding_a_board_that_lied_then_came_back(back):
+    """Found by the random model (shrunk): the rig held a lie told before the board came back.
+
+    Refused for a read-back it lied on, the board rebooted (restored, unannounced: seen in
+    its heartbeat) or went silent for the status timeout, and came back telling the truth:
+    it was identified and verified again, as it must be.
+    """
+    m = LinkModel()
+    try:
+        m.start(host=False)
+        m.lie(lie=True)
+        m.silence(ms=100, swap=False)
+        m.lie(lie=False)
+        if back == "reappeared":
+            m.silence(ms=100, swap=False)
+        else:
+            m.reset(announce=False, hall_error=False, restores=True, status_first=False)
+        _check(m)
+    finally:
+        m.teardown()

@@ -46,7 +46,7 @@ SETUP = frozenset({S.IDENTIFYING, S.CONFIGURING, S.VERIFYING})
 """States of a board being checked: it must leave them within `setup_timeout`."""
 RESET_DEDUPE = 0.05
 """A board being identified after a reset counted this recently, whose STATUS then shows
-CONFIGURED 0, shows that same reset (s)."""
+CONFIGURED 0, shows that same reset (s); so does its first STATUS since, however late."""
 SETUP_TIMEOUT = 1.0
 """A heard board not READY after this long faults its actuator (s; 5 s when emulating)."""
 SAME_RESET = 0.005
@@ -193,6 +193,7 @@ class LinkMachine:
             a.turns_wire = None  # its count restarted at boot
         a.stats.board_resets += 1
         a.reset_at = now
+        a.status_since_reset = False
         _LOG.warning("node %d reset (%s); identifying and configuring it again",
                      a.node_id, what)
         return self.enter(a, S.IDENTIFYING, now)
@@ -243,9 +244,12 @@ class LinkMachine:
         # accepted our COMMIT), and is not now.
         restarted = lost_config and was is not None and bool(
             was.flags & p.StatusFlag.CONFIGURED)
+        # Its first STATUS since a reset counted is that reset's, however late it comes.
+        first_since_reset, a.status_since_reset = not a.status_since_reset, True
         board_reports.take_status(a, st, now, restarted=restarted)
         if lost_config and (a.state in (S.VERIFYING, S.READY) or restarted and not (
-                a.state in SETUP and now - a.reset_at < RESET_DEDUPE)):
+                a.state in SETUP
+                and (first_since_reset or now - a.reset_at < RESET_DEDUPE))):
             return self._reset(a, now, "its STATUS shows CONFIGURED 0")
         if a.state in (S.UNKNOWN, S.LOST):
             if a.state is S.LOST:
@@ -262,17 +266,19 @@ class LinkMachine:
         # was verified is void. Its uptime going back proves a boot, verified before it
         # unless its identity came after that boot; a first heartbeat's boot time is late
         # by the frame's latency, and only a boot `slack` after the identity counts.
+        # Its uptime going back proves a boot whether or not an identity is in effect (a
+        # refused board, one being identified): its turn count restarted all the same.
         slack = max(SAME_RESET, self.status_timeout)
-        if math.isfinite(a.identified_at) and (
-                (back and a.identified_at < booted and a.reset_at < booted - SAME_RESET)
-                or (first and booted > a.identified_at + slack
-                    and a.reset_at < booted - slack)):
+        if ((back and a.identified_at < booted and a.reset_at < booted - SAME_RESET)
+                or (first and math.isfinite(a.identified_at)
+                    and booted > a.identified_at + slack and a.reset_at < booted - slack)):
             board_reports.reset_unseen(a, booted)
             a.status = None  # its flags from before the reset tell nothing now
             a.identified_at = -math.inf
             if a.state is S.LOST:  # it is identified again when its status is back
                 a.stats.board_resets += 1
                 a.reset_at = now
+                a.status_since_reset = False
                 return []
             return self._reset(a, now, "its HEARTBEAT shows it booted since it identified")
         if a.state is S.UNKNOWN:
