@@ -192,8 +192,8 @@ class ActuatorNode(CheckedDeclarations, LifecycleNode):
         factory.declare_parameters(self, self.names)
         foreign = getattr(factory, 'foreign_parameters', lambda names, given: [])
         foreign_namespaces = getattr(factory, 'foreign_namespaces', lambda names: [])
-        given = {k: p.value for k, p in self._parameter_overrides.items()}
-        self.refuse_unknown_overrides(foreign(self.names, given), foreign_namespaces(self.names))
+        self.refuse_unknown_overrides(foreign(self.names, overrides),
+                                      foreign_namespaces(self.names))
         self._refuse_topic_clash(getattr(factory, 'topics', lambda node: [])(self))
         self.add_post_set_parameters_callback(self._apply_parameters_callback)
 
