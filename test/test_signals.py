@@ -32,6 +32,17 @@ def test_an_invalid_context_is_a_stop_only_once_the_context_went_down(default_co
         raise _rclpy.RCLError('the given context is not valid')
 
 
+def test_a_signal_inside_a_pybind11_call_is_a_stop_once_the_context_went_down(
+        default_context):
+    # Seen in the demo: SIGINT inside rclpy's take_message came out as this RuntimeError.
+    with pytest.raises(RuntimeError):
+        with stop_on_signal():
+            raise RuntimeError('a real failure, the context still up')
+    with stop_on_signal():
+        rclpy.shutdown()  # as rclpy's SIGINT handler does
+        raise RuntimeError("Unable to convert call argument '0' to Python object")
+
+
 def test_an_error_before_the_context_was_up_goes_through(ros_domain):
     with pytest.raises(_rclpy.RCLError):
         with stop_on_signal():

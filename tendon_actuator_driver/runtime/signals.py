@@ -8,7 +8,6 @@ from typing import Iterator
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 
 @contextlib.contextmanager
@@ -16,17 +15,19 @@ def stop_on_signal() -> Iterator[None]:
     """End the block quietly when a signal stopped it; let any other error through.
 
     rclpy's signal handler shuts the context down, then raises KeyboardInterrupt. A
-    spinning executor therefore ends in one of three ways: KeyboardInterrupt,
-    ExternalShutdownException, or, when the signal lands while it builds its wait set,
-    RCLError 'the given context is not valid'. The last is a stop only if the default
-    context was up when the block began and went down during it.
+    spinning executor therefore ends in one of four ways: KeyboardInterrupt,
+    ExternalShutdownException, RCLError 'the given context is not valid' when the signal
+    lands while it builds its wait set, or a plain RuntimeError when it lands inside a
+    pybind11 call (pybind11 turns the KeyboardInterrupt into 'Unable to convert call
+    argument'; seen in `take_message`). The last two (RCLError is a RuntimeError) are a
+    stop only if the default context was up when the block began and went down during it.
     """
     was_up = rclpy.ok()
     try:
         yield
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except _rclpy.RCLError:
+    except RuntimeError:
         if not was_up or rclpy.ok():
             raise
 
